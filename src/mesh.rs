@@ -1,0 +1,250 @@
+//! The scan's triangle mesh: positions, shading normals and the UV atlas coordinates.
+
+use glam::{Vec2, Vec3};
+use std::collections::HashMap;
+use std::path::Path;
+
+use crate::scan::ScanError;
+
+/// A triangle mesh with one UV and one shading normal per vertex.
+#[derive(Clone, Debug)]
+pub struct Mesh {
+    pub positions: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+    pub uvs: Vec<Vec2>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Triangles dropped on load because they were degenerate (only with `skip_degenerate`).
+    pub skipped_degenerate: usize,
+    /// Whether the file carried vertex normals (otherwise they are area-weighted).
+    pub normals_from_file: bool,
+}
+
+/// How to treat degenerate triangles when loading.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MeshLoadOptions {
+    /// Drop (and count) triangles with zero area in 3D or in UV instead of failing.
+    pub skip_degenerate: bool,
+}
+
+/// A triangle is degenerate when its area is below this fraction of the squared
+/// bounding-box diagonal (3D) or of the unit UV square.
+const DEGENERATE_AREA_REL: f32 = 1e-12;
+/// UVs may exceed [0, 1] by this much (rounding in exporters).
+const UV_TOLERANCE: f32 = 1e-5;
+
+impl Mesh {
+    /// Load a Wavefront OBJ, triangulating polygons, and validate it (SPEC section 1).
+    pub fn load_obj(path: &Path, options: MeshLoadOptions) -> Result<Mesh, ScanError> {
+        if !path.is_file() {
+            return Err(ScanError::MissingFile {
+                path: path.to_path_buf(),
+                what: "mesh".into(),
+            });
+        }
+        let load = tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ignore_points: true,
+            ignore_lines: true,
+        };
+        let (models, _materials) = tobj::load_obj(path, &load).map_err(|e| ScanError::Invalid {
+            path: path.to_path_buf(),
+            problem: format!("cannot parse OBJ: {e}"),
+        })?;
+        let mut positions = Vec::new();
+        let mut normals = Vec::new();
+        let mut uvs = Vec::new();
+        let mut triangles = Vec::new();
+        let mut all_have_normals = true;
+        for model in &models {
+            let m = &model.mesh;
+            let n = m.positions.len() / 3;
+            if m.indices.is_empty() {
+                continue;
+            }
+            if m.texcoords.len() / 2 != n {
+                return Err(ScanError::NoUvs {
+                    path: path.to_path_buf(),
+                    object: model.name.clone(),
+                });
+            }
+            let base = positions.len() as u32;
+            positions.extend(
+                m.positions
+                    .chunks_exact(3)
+                    .map(|p| Vec3::new(p[0], p[1], p[2])),
+            );
+            uvs.extend(m.texcoords.chunks_exact(2).map(|t| Vec2::new(t[0], t[1])));
+            if m.normals.len() / 3 == n {
+                normals.extend(
+                    m.normals
+                        .chunks_exact(3)
+                        .map(|v| Vec3::new(v[0], v[1], v[2])),
+                );
+            } else {
+                all_have_normals = false;
+                normals.extend(std::iter::repeat_n(Vec3::ZERO, n));
+            }
+            triangles.extend(
+                m.indices
+                    .chunks_exact(3)
+                    .map(|t| [base + t[0], base + t[1], base + t[2]]),
+            );
+        }
+        if triangles.is_empty() {
+            return Err(ScanError::Invalid {
+                path: path.to_path_buf(),
+                problem: "the mesh has no triangles".into(),
+            });
+        }
+        let mut mesh = Mesh {
+            positions,
+            normals,
+            uvs,
+            triangles,
+            skipped_degenerate: 0,
+            normals_from_file: all_have_normals,
+        };
+        mesh.validate(path, options)?;
+        if !all_have_normals
+            || mesh
+                .normals
+                .iter()
+                .any(|n| !n.is_finite() || n.length() < 1e-12)
+        {
+            mesh.normals_from_file = false;
+            mesh.normals = mesh.area_weighted_normals();
+        } else {
+            for n in &mut mesh.normals {
+                *n = n.normalize();
+            }
+        }
+        Ok(mesh)
+    }
+
+    fn validate(&mut self, path: &Path, options: MeshLoadOptions) -> Result<(), ScanError> {
+        let invalid = |problem: String| ScanError::Invalid {
+            path: path.to_path_buf(),
+            problem,
+        };
+        for (i, p) in self.positions.iter().enumerate() {
+            if !p.is_finite() {
+                return Err(invalid(format!(
+                    "vertex {} has a non-finite position {p}",
+                    i + 1
+                )));
+            }
+        }
+        for (i, uv) in self.uvs.iter().enumerate() {
+            let outside =
+                |x: f32| !x.is_finite() || !(-UV_TOLERANCE..=1.0 + UV_TOLERANCE).contains(&x);
+            if outside(uv.x) || outside(uv.y) {
+                return Err(ScanError::UvOutOfRange {
+                    path: path.to_path_buf(),
+                    vertex: i,
+                    uv: [uv.x, uv.y],
+                });
+            }
+        }
+        let diag = self.bounds_diagonal();
+        let min_area3 = DEGENERATE_AREA_REL * diag * diag;
+        let mut kept = Vec::with_capacity(self.triangles.len());
+        for (face, tri) in self.triangles.iter().enumerate() {
+            let [a, b, c] = tri.map(|i| self.positions[i as usize]);
+            let area3 = 0.5 * (b - a).cross(c - a).length();
+            let [ta, tb, tc] = tri.map(|i| self.uvs[i as usize]);
+            let area_uv = 0.5 * (tb - ta).perp_dot(tc - ta).abs();
+            let problem = if area3 <= min_area3 {
+                Some("zero area in 3D")
+            } else if area_uv <= DEGENERATE_AREA_REL {
+                Some("zero area in UV (it would own no texels)")
+            } else {
+                None
+            };
+            match problem {
+                Some(_) if options.skip_degenerate => self.skipped_degenerate += 1,
+                Some(problem) => {
+                    return Err(ScanError::DegenerateTriangle {
+                        path: path.to_path_buf(),
+                        face,
+                        problem: problem.into(),
+                    })
+                }
+                None => kept.push(*tri),
+            }
+        }
+        if kept.is_empty() {
+            return Err(invalid("every triangle is degenerate".into()));
+        }
+        self.triangles = kept;
+        Ok(())
+    }
+
+    /// Diagonal of the axis-aligned bounding box.
+    pub fn bounds_diagonal(&self) -> f32 {
+        let (lo, hi) = self.bounds();
+        (hi - lo).length()
+    }
+
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        self.positions.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+        )
+    }
+
+    /// Smooth area-weighted vertex normals. Vertices at the same position (split at UV
+    /// seams) share one normal, so seams do not show in the shading.
+    pub fn area_weighted_normals(&self) -> Vec<Vec3> {
+        let mut welded: HashMap<[u32; 3], usize> = HashMap::new();
+        let weld_id: Vec<usize> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+                let next = welded.len();
+                *welded.entry(key).or_insert(next)
+            })
+            .collect();
+        let mut sums = vec![Vec3::ZERO; welded.len()];
+        for tri in &self.triangles {
+            let [a, b, c] = tri.map(|i| self.positions[i as usize]);
+            // The cross product's length is twice the area: area weighting for free.
+            let n = (b - a).cross(c - a);
+            for &i in tri {
+                sums[weld_id[i as usize]] += n;
+            }
+        }
+        weld_id
+            .iter()
+            .map(|&w| sums[w].try_normalize().unwrap_or(Vec3::Z))
+            .collect()
+    }
+
+    /// The triangle's three corners.
+    #[inline]
+    pub fn corners(&self, tri: usize) -> [Vec3; 3] {
+        self.triangles[tri].map(|i| self.positions[i as usize])
+    }
+
+    /// Write as OBJ with `v`, `vt`, `vn` per vertex (used by synth); atomic.
+    pub fn write_obj(&self, path: &Path) -> Result<(), crate::export::ExportError> {
+        use std::fmt::Write as _;
+        let mut s = String::with_capacity(self.positions.len() * 96);
+        s.push_str("# lumifit synthetic mesh\n");
+        for p in &self.positions {
+            let _ = writeln!(s, "v {} {} {}", p.x, p.y, p.z);
+        }
+        for t in &self.uvs {
+            let _ = writeln!(s, "vt {} {}", t.x, t.y);
+        }
+        for n in &self.normals {
+            let _ = writeln!(s, "vn {} {} {}", n.x, n.y, n.z);
+        }
+        for tri in &self.triangles {
+            let [a, b, c] = tri.map(|i| i + 1);
+            let _ = writeln!(s, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}");
+        }
+        crate::export::write_atomic(path, s.as_bytes())
+    }
+}

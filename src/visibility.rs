@@ -1,0 +1,276 @@
+//! Visibility, CPU reference: which (texel, image) pairs yield a sample.
+//!
+//! A pair yields a sample only if, in this order: the view is not grazing
+//! (`cos_o > min_cos_view`), the point is in front of the camera, it projects inside the
+//! image, no pixel it reads is masked, the light is not grazing (`cos_i > min_cos_light`),
+//! the segment to the camera centre is clear, and the segment to the light is clear.
+//! Segments start and stop `ray_epsilon × bounding-box diagonal` short of their ends so
+//! that the surface the point lies on does not occlude itself.
+
+use glam::{Vec2, Vec3, Vec3A};
+use obvhs::{cwbvh::CwBvh, ray::Ray, triangle::Triangle, BvhBuildParams};
+
+use crate::atlas::AtlasTexel;
+use crate::mesh::Mesh;
+use crate::scan::{Camera, Light};
+
+/// Thresholds of the acceptance rules.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct VisibilityOptions {
+    /// Minimum `dot(n, w_o)`; default 0.1 (about 84°): grazing views smear the footprint.
+    pub min_cos_view: f32,
+    /// Minimum `dot(n, w_i)`; default 0.1: grazing light makes `cos_i` noise-dominated.
+    pub min_cos_light: f32,
+    /// Ray offset relative to the bounding-box diagonal; default 1e-4.
+    pub ray_epsilon: f32,
+}
+
+impl Default for VisibilityOptions {
+    fn default() -> Self {
+        VisibilityOptions {
+            min_cos_view: 0.1,
+            min_cos_light: 0.1,
+            ray_epsilon: 1e-4,
+        }
+    }
+}
+
+/// Why a (texel, image) pair gave no sample. Each pair is counted under the first rule
+/// it fails.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Rejection {
+    GrazingView = 0,
+    BehindCamera = 1,
+    OutsideImage = 2,
+    Masked = 3,
+    GrazingLight = 4,
+    Occluded = 5,
+    Shadowed = 6,
+    /// The photograph has a NaN, infinite or negative value where the sample reads.
+    BadPixel = 7,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; 8] = [
+        Rejection::GrazingView,
+        Rejection::BehindCamera,
+        Rejection::OutsideImage,
+        Rejection::Masked,
+        Rejection::GrazingLight,
+        Rejection::Occluded,
+        Rejection::Shadowed,
+        Rejection::BadPixel,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::GrazingView => "grazing_view",
+            Rejection::BehindCamera => "behind_camera",
+            Rejection::OutsideImage => "outside_image",
+            Rejection::Masked => "masked",
+            Rejection::GrazingLight => "grazing_light",
+            Rejection::Occluded => "occluded",
+            Rejection::Shadowed => "shadowed",
+            Rejection::BadPixel => "bad_pixel",
+        }
+    }
+}
+
+/// Counts of rejected pairs, indexed by [`Rejection`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RejectionCounts(pub [u64; 8]);
+
+impl RejectionCounts {
+    pub fn add(&mut self, r: Rejection) {
+        self.0[r as usize] += 1;
+    }
+    pub fn get(&self, r: Rejection) -> u64 {
+        self.0[r as usize]
+    }
+    pub fn total(&self) -> u64 {
+        self.0.iter().sum()
+    }
+    pub fn merge(&mut self, other: &RejectionCounts) {
+        for (a, b) in self.0.iter_mut().zip(other.0) {
+            *a += b;
+        }
+    }
+}
+
+/// A pair that passed: where it projects and the directions it was seen and lit from.
+#[derive(Clone, Copy, Debug)]
+pub struct Visible {
+    pub pixel: Vec2,
+    /// Unit direction to the light, and its distance.
+    pub w_i: Vec3,
+    pub light_distance: f32,
+    /// Unit direction to the camera centre.
+    pub w_o: Vec3,
+    pub cos_i: f32,
+    pub cos_o: f32,
+}
+
+/// The mesh in a BVH, for closest-hit and segment queries.
+pub struct MeshBvh {
+    bvh: CwBvh,
+    triangles: Vec<Triangle>,
+    /// Bounding-box diagonal, the unit of the ray epsilon.
+    pub diagonal: f32,
+}
+
+/// A ray's first hit.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    pub triangle: u32,
+    pub t: f32,
+}
+
+impl MeshBvh {
+    pub fn build(mesh: &Mesh) -> MeshBvh {
+        let triangles: Vec<Triangle> = mesh
+            .triangles
+            .iter()
+            .map(|t| {
+                let [v0, v1, v2] = t.map(|i| Vec3A::from(mesh.positions[i as usize]));
+                Triangle { v0, v1, v2 }
+            })
+            .collect();
+        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(
+            &triangles,
+            BvhBuildParams::medium_build(),
+            &mut std::time::Duration::default(),
+        );
+        MeshBvh {
+            bvh,
+            triangles,
+            diagonal: mesh.bounds_diagonal(),
+        }
+    }
+
+    /// Nearest hit along `origin + t dir`, `t` in `[tmin, tmax]`; `dir` unit length.
+    pub fn closest_hit(&self, origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Option<Hit> {
+        let ray = Ray::new(origin.into(), dir.into(), tmin, tmax);
+        let mut hit = obvhs::ray::RayHit::none();
+        if self.bvh.ray_traverse(ray, &mut hit, |ray, id| {
+            intersect(
+                &self.triangles[self.bvh.primitive_indices[id] as usize],
+                ray,
+            )
+        }) {
+            Some(Hit {
+                triangle: self.bvh.primitive_indices[hit.primitive_id as usize],
+                t: hit.t,
+            })
+        } else {
+            None
+        }
+    }
+
+    /// Whether nothing lies on the segment between `from` and `to`, `eps` short of both ends.
+    pub fn segment_clear(&self, from: Vec3, to: Vec3, eps: f32) -> bool {
+        let d = to - from;
+        let len = d.length();
+        if len <= 2.0 * eps {
+            return true;
+        }
+        let ray = Ray::new(from.into(), (d / len).into(), eps, len - eps);
+        self.bvh.ray_traverse_miss(ray, |ray, id| {
+            intersect(
+                &self.triangles[self.bvh.primitive_indices[id] as usize],
+                ray,
+            )
+        })
+    }
+
+    /// The absolute ray epsilon for these options.
+    pub fn epsilon(&self, options: &VisibilityOptions) -> f32 {
+        options.ray_epsilon * self.diagonal
+    }
+}
+
+/// Barycentric slack of the ray–triangle test. Plain Möller–Trumbore is not watertight:
+/// a ray in the plane of a shared edge can slip between both triangles (seen as a row
+/// of missed pixels along a UV seam). Widening every triangle by this much closes the gap.
+const EDGE_SLACK: f32 = 1e-6;
+
+/// Möller–Trumbore with [`EDGE_SLACK`]; distance along the ray or infinity.
+#[inline(always)]
+fn intersect(tri: &Triangle, ray: &Ray) -> f32 {
+    let e1 = tri.v1 - tri.v0;
+    let e2 = tri.v2 - tri.v0;
+    let p = ray.direction.cross(e2);
+    let det = e1.dot(p);
+    if det.abs() < 1e-20 {
+        return f32::INFINITY;
+    }
+    let inv_det = 1.0 / det;
+    let s = ray.origin - tri.v0;
+    let u = s.dot(p) * inv_det;
+    if !(-EDGE_SLACK..=1.0 + EDGE_SLACK).contains(&u) {
+        return f32::INFINITY;
+    }
+    let q = s.cross(e1);
+    let v = ray.direction.dot(q) * inv_det;
+    if v < -EDGE_SLACK || u + v > 1.0 + EDGE_SLACK {
+        return f32::INFINITY;
+    }
+    let t = e2.dot(q) * inv_det;
+    if t >= ray.tmin && t <= ray.tmax {
+        t
+    } else {
+        f32::INFINITY
+    }
+}
+
+/// Decide one (texel, image) pair. `masked(pixel)` says whether any pixel the sample would
+/// read is excluded by the image's mask.
+pub fn classify(
+    bvh: &MeshBvh,
+    options: &VisibilityOptions,
+    texel: &AtlasTexel,
+    camera: &Camera,
+    light: &Light,
+    masked: impl Fn(Vec2) -> bool,
+) -> Result<Visible, Rejection> {
+    let p = texel.position;
+    let n = texel.normal;
+    let to_camera = camera.centre - p;
+    let w_o = to_camera.normalize();
+    let cos_o = n.dot(w_o);
+    if cos_o <= options.min_cos_view {
+        return Err(Rejection::GrazingView);
+    }
+    let pc = camera.to_camera(p);
+    if pc.z <= 0.0 {
+        return Err(Rejection::BehindCamera);
+    }
+    let pixel = camera.project_camera(pc);
+    if !camera.inside(pixel) {
+        return Err(Rejection::OutsideImage);
+    }
+    if masked(pixel) {
+        return Err(Rejection::Masked);
+    }
+    let to_light = light.position - p;
+    let light_distance = to_light.length();
+    let w_i = to_light / light_distance;
+    let cos_i = n.dot(w_i);
+    if cos_i <= options.min_cos_light {
+        return Err(Rejection::GrazingLight);
+    }
+    let eps = bvh.epsilon(options);
+    if !bvh.segment_clear(p, camera.centre, eps) {
+        return Err(Rejection::Occluded);
+    }
+    if !bvh.segment_clear(p, light.position, eps) {
+        return Err(Rejection::Shadowed);
+    }
+    Ok(Visible {
+        pixel,
+        w_i,
+        light_distance,
+        w_o,
+        cos_i,
+        cos_o,
+    })
+}
