@@ -94,9 +94,10 @@ impl Renderer<'_> {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut pixels = vec![[0.0f32; 3]; w * h];
         pixels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(
-                seed ^ (y as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            );
+            // Separate streams: turning noise on must not move the jitter.
+            let row_seed = seed ^ (y as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(row_seed);
+            let mut noise_rng = rand_pcg::Pcg64Mcg::seed_from_u64(row_seed ^ 0xD1B5_4A32_D192_ED03);
             let normal = rand_distr::Normal::new(1.0f32, noise.max(0.0)).expect("finite sigma");
             for (x, out) in row.iter_mut().enumerate() {
                 let mut sum = [0.0f32; 3];
@@ -117,7 +118,11 @@ impl Renderer<'_> {
                 }
                 let inv = 1.0 / (grid * grid) as f32;
                 for c in 0..3 {
-                    let factor = if noise > 0.0 { rng.sample(normal) } else { 1.0 };
+                    let factor = if noise > 0.0 {
+                        noise_rng.sample(normal)
+                    } else {
+                        1.0
+                    };
                     out[c] = sum[c] * inv * factor;
                 }
             }
