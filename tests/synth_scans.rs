@@ -4,7 +4,7 @@
 mod common;
 
 use common::{tiny_options, write_scan};
-use lumifit::export::{exr_channel_names, read_exr_channels};
+use lumifit::export::exr_channel_names;
 use lumifit::pipeline::prepare;
 use lumifit::resample::ResampleOptions;
 use lumifit::scan::{read_exr_rgb, Scan, ScanLoadOptions};
