@@ -9,12 +9,17 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod atlas;
+pub mod backend;
+pub mod cluster;
 pub mod export;
 pub mod inspect;
 pub mod lafortune;
+pub mod lm;
 pub mod mesh;
 pub mod pipeline;
 pub mod progress;
+pub mod projection;
+pub mod render;
 pub mod resample;
 pub mod scan;
 pub mod synth;

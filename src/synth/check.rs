@@ -8,9 +8,9 @@ use std::path::Path;
 use crate::atlas::Atlas;
 use crate::export::read_exr_channels;
 use crate::lafortune::{eval_blend, Lafortune, MaterialsFile, SampleGeometry};
+use crate::render::Renderer;
 use crate::resample::Lumitexels;
 use crate::scan::{Scan, ScanError};
-use crate::synth::render::Renderer;
 use crate::synth::scenes::MaterialLayout;
 use crate::visibility::{classify, MeshBvh, Rejection, VisibilityOptions};
 
@@ -110,7 +110,7 @@ pub fn resampling_accuracy(
     let renderer = Renderer {
         mesh: &scan.mesh,
         bvh,
-        layout: &truth.layout,
+        appearance: &truth.layout,
     };
     let per_texel: Vec<(Vec<f64>, Vec<f64>)> = (0..atlas.texels.len())
         .into_par_iter()
@@ -167,7 +167,7 @@ pub fn resampling_accuracy(
 /// Whether the pixels a sample integrates (±1.5 px around its projection) see a
 /// silhouette, an occlusion boundary or a shadow boundary, by the renderer's own rays.
 pub fn near_edge(
-    renderer: &Renderer,
+    renderer: &Renderer<MaterialLayout>,
     camera: &crate::scan::Camera,
     light: &crate::scan::Light,
     p: glam::Vec3,
@@ -229,7 +229,7 @@ pub fn visibility_agreement(
     let renderer = Renderer {
         mesh: &scan.mesh,
         bvh,
-        layout,
+        appearance: layout,
     };
     let tol = 1e-3 * bvh.diagonal;
     scan.images

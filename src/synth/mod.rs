@@ -6,7 +6,6 @@
 //! out, and the generator options).
 
 pub mod check;
-pub mod render;
 pub mod scenes;
 
 use glam::{Mat3, Vec3};
@@ -19,6 +18,7 @@ use crate::atlas::{Atlas, AtlasOptions};
 use crate::export::{self, ExportError};
 use crate::lafortune::MaterialsFile;
 use crate::mesh::Mesh;
+use crate::render::{PixelSampling, Renderer};
 use crate::scan::{CameraFile, ImageFile, LightFile, ScanFile, SCAN_FORMAT};
 use crate::visibility::MeshBvh;
 pub use scenes::{MaterialLayout, SceneKind};
@@ -237,10 +237,10 @@ pub fn generate(
     scene.mesh.write_obj(&dir.join("mesh.obj"))?;
     // Cameras and lights through the same validation a loaded scan gets.
     let (cameras, lights) = validated(&scene.scan);
-    let renderer = render::Renderer {
+    let renderer = Renderer {
         mesh: &scene.mesh,
         bvh: &bvh,
-        layout: &scene.layout,
+        appearance: &scene.layout,
     };
     let render_start = std::time::Instant::now();
     let total = scene.scan.images.len();
@@ -248,7 +248,13 @@ pub fn generate(
         let camera = &cameras[&img.camera];
         let light = &lights[&img.light];
         let seed = options.seed.wrapping_mul(1_000_003).wrapping_add(k as u64);
-        let pixels = renderer.render(camera, light, options.spp, options.noise, seed);
+        let pixels = renderer.render(
+            camera,
+            light,
+            options.spp,
+            PixelSampling::Jittered { seed },
+            options.noise,
+        );
         export::write_exr_rgb(
             &dir.join(&img.file),
             camera.width as usize,

@@ -248,6 +248,15 @@ impl MaterialLayout {
     }
 }
 
+impl crate::render::Appearance for MaterialLayout {
+    fn materials(&self) -> &[Lafortune] {
+        &self.materials
+    }
+    fn shading(&self, hit: &crate::render::PixelTrace) -> (Vec<f32>, Vec3) {
+        (self.weights(hit.position), hit.normal)
+    }
+}
+
 /// `n` nearly uniform unit vectors (golden-angle spiral), rotated by `offset` turns.
 pub fn fibonacci_sphere(n: usize, offset: f32) -> Vec<Vec3> {
     let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());

@@ -1,15 +1,24 @@
-//! The synthetic scan's renderer: a CPU ray caster with shadows and jittered
-//! supersampling, so silhouettes are antialiased like real photographs.
+//! A CPU ray caster with shadows and supersampling, direct light only (SPEC
+//! radiometry). It renders the synthetic scans (jittered, so silhouettes are
+//! antialiased like real photographs), the `render` command and the previews; what the
+//! surface looks like comes from an [`Appearance`].
 
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::lafortune::{eval_blend, SampleGeometry};
+use crate::lafortune::{eval_blend, Lafortune, SampleGeometry};
 use crate::mesh::Mesh;
 use crate::scan::{Camera, Light};
-use crate::synth::scenes::MaterialLayout;
 use crate::visibility::MeshBvh;
+
+/// The materials of a surface point.
+pub trait Appearance: Sync {
+    /// The basis BRDFs blended by [`Appearance::shading`].
+    fn materials(&self) -> &[Lafortune];
+    /// Blend weights and unit shading normal at a traced point.
+    fn shading(&self, hit: &PixelTrace) -> (Vec<f32>, Vec3);
+}
 
 /// What a camera ray through one pixel position sees.
 #[derive(Clone, Copy, Debug)]
@@ -18,7 +27,11 @@ pub struct PixelTrace {
     /// Distance from the camera centre.
     pub t: f32,
     pub position: Vec3,
+    /// Barycentric coordinates on `triangle`.
+    pub barycentric: [f32; 3],
+    /// Interpolated mesh normal and texture coordinates.
     pub normal: Vec3,
+    pub uv: glam::Vec2,
     /// The light is blocked at the hit point.
     pub shadowed: bool,
 }
@@ -26,13 +39,22 @@ pub struct PixelTrace {
 /// The renderer's ray epsilon, relative to the bounding-box diagonal.
 pub const RENDER_EPSILON: f32 = 1e-4;
 
-pub struct Renderer<'a> {
+pub struct Renderer<'a, A: Appearance + ?Sized> {
     pub mesh: &'a Mesh,
     pub bvh: &'a MeshBvh,
-    pub layout: &'a MaterialLayout,
+    pub appearance: &'a A,
 }
 
-impl Renderer<'_> {
+/// How to place the samples within a pixel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PixelSampling {
+    /// Random within each cell of a square grid, seeded (photographs).
+    Jittered { seed: u64 },
+    /// At the centres of the grid cells (re-renderings, deterministic).
+    Stratified,
+}
+
+impl<A: Appearance + ?Sized> Renderer<'_, A> {
     /// Trace the camera ray through continuous pixel coordinates; None on a miss.
     pub fn trace(&self, camera: &Camera, light: &Light, pixel: Vec2) -> Option<PixelTrace> {
         let dir = camera.ray_direction(pixel);
@@ -47,13 +69,18 @@ impl Renderer<'_> {
             + self.mesh.normals[tri[1] as usize] * bary[1]
             + self.mesh.normals[tri[2] as usize] * bary[2])
             .normalize_or_zero();
+        let uv = self.mesh.uvs[tri[0] as usize] * bary[0]
+            + self.mesh.uvs[tri[1] as usize] * bary[1]
+            + self.mesh.uvs[tri[2] as usize] * bary[2];
         let eps = RENDER_EPSILON * self.bvh.diagonal;
         let shadowed = !self.bvh.segment_clear(position, light.position, eps);
         Some(PixelTrace {
             triangle: hit.triangle,
             t: hit.t,
             position,
+            barycentric: bary,
             normal,
+            uv,
             shadowed,
         })
     }
@@ -67,29 +94,33 @@ impl Renderer<'_> {
         let d2 = to_light.length_squared();
         let w_i = to_light / d2.sqrt();
         let w_o = (camera.centre - hit.position).normalize();
+        let (weights, normal) = self.appearance.shading(hit);
         let g = SampleGeometry::from_directions(
-            hit.normal.as_dvec3().to_array(),
+            normal.as_dvec3().to_array(),
             w_i.as_dvec3().to_array(),
             w_o.as_dvec3().to_array(),
         );
         if g.cos_i <= 0.0 || g.cos_o <= 0.0 {
             return [0.0; 3];
         }
-        let weights = self.layout.weights(hit.position);
-        let f = eval_blend(&self.layout.materials, &weights, &g);
+        let f = eval_blend(self.appearance.materials(), &weights, &g);
         [0, 1, 2].map(|c| (f[c] * g.cos_i) as f32 * light.intensity[c] / d2)
     }
 
-    /// Render one photograph: `spp` jittered samples per pixel (rounded to a square grid),
-    /// multiplicative Gaussian noise of relative `noise`, deterministic in `seed`.
+    /// Render one image: `spp` samples per pixel (rounded to a square grid) placed by
+    /// `sampling`, multiplicative Gaussian noise of relative `noise` (jittered only).
     pub fn render(
         &self,
         camera: &Camera,
         light: &Light,
         spp: usize,
+        sampling: PixelSampling,
         noise: f32,
-        seed: u64,
     ) -> Vec<[f32; 3]> {
+        let (seed, jitter) = match sampling {
+            PixelSampling::Jittered { seed } => (seed, true),
+            PixelSampling::Stratified => (0, false),
+        };
         let grid = (spp as f32).sqrt().round().max(1.0) as usize;
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut pixels = vec![[0.0f32; 3]; w * h];
@@ -103,10 +134,14 @@ impl Renderer<'_> {
                 let mut sum = [0.0f32; 3];
                 for sy in 0..grid {
                     for sx in 0..grid {
-                        let jitter: (f32, f32) = (rng.random(), rng.random());
+                        let offset: (f32, f32) = if jitter {
+                            (rng.random(), rng.random())
+                        } else {
+                            (0.5, 0.5)
+                        };
                         let px = Vec2::new(
-                            x as f32 + (sx as f32 + jitter.0) / grid as f32,
-                            y as f32 + (sy as f32 + jitter.1) / grid as f32,
+                            x as f32 + (sx as f32 + offset.0) / grid as f32,
+                            y as f32 + (sy as f32 + offset.1) / grid as f32,
                         );
                         if let Some(hit) = self.trace(camera, light, px) {
                             let l = self.shade(camera, light, &hit);
@@ -118,7 +153,7 @@ impl Renderer<'_> {
                 }
                 let inv = 1.0 / (grid * grid) as f32;
                 for c in 0..3 {
-                    let factor = if noise > 0.0 {
+                    let factor = if noise > 0.0 && jitter {
                         noise_rng.sample(normal)
                     } else {
                         1.0

@@ -1,0 +1,497 @@
+//! Levenberg–Marquardt for many small independent problems at once, written like Ceres'
+//! `tiny_solver`: named options with documented defaults, a [`Summary`] per problem,
+//! stop reasons named after their exact conditions, and a guard that rejects steps whose
+//! parameters or cost are not finite.
+//!
+//! Each problem is one channel of one cluster (1 + 3K parameters). The caller evaluates
+//! all problems' normal equations in one bulk call per iteration (a backend pass over
+//! the samples); the step control here runs on the CPU.
+//!
+//! Conventions: `cost = sum_s w_s e_s²` (no ½), `g = Jᵀ W e`, `H = Jᵀ W J`; the damped
+//! step solves `(H + D / radius) δ = -g` with `D` the diagonal of `H` clamped to
+//! `[min_diagonal, max_diagonal]` (Ceres' trust-region form of LM). Parameters are kept
+//! in their box ([`ChannelParams::bounds`]) by projecting every step, as Gpufit does.
+
+use crate::backend::NormalEquations;
+use crate::lafortune::{ChannelParams, MAX_PARAMS};
+
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct LmOptions {
+    /// Most iterations (evaluations after the first). Default 100.
+    pub max_iterations: usize,
+    /// Stop when the largest component of the projected gradient `|2 g|` is at most this.
+    /// Default 1e-14.
+    pub gradient_tolerance: f64,
+    /// Stop when the step is at most `parameter_tolerance * (|θ| + parameter_tolerance)`.
+    /// Default 1e-9.
+    pub parameter_tolerance: f64,
+    /// Stop when an accepted step lowers the cost by less than `function_tolerance * cost`.
+    /// Default 1e-10.
+    pub function_tolerance: f64,
+    /// Starting trust-region radius (inverse damping). Default 1e3.
+    pub initial_trust_region_radius: f64,
+    /// Stop when repeated rejections shrink the radius below this. Default 1e-20.
+    pub min_trust_region_radius: f64,
+    /// Upper limit of the radius. Default 1e16.
+    pub max_trust_region_radius: f64,
+    /// Clamp of diag(H) used for damping. Defaults 1e-12 and 1e32.
+    pub min_diagonal: f64,
+    pub max_diagonal: f64,
+    /// Accept a step when actual / predicted decrease exceeds this. Default 1e-3.
+    pub min_relative_decrease: f64,
+}
+
+impl Default for LmOptions {
+    fn default() -> Self {
+        LmOptions {
+            max_iterations: 100,
+            gradient_tolerance: 1e-14,
+            parameter_tolerance: 1e-9,
+            function_tolerance: 1e-10,
+            initial_trust_region_radius: 1e3,
+            min_trust_region_radius: 1e-20,
+            max_trust_region_radius: 1e16,
+            min_diagonal: 1e-12,
+            max_diagonal: 1e32,
+            min_relative_decrease: 1e-3,
+        }
+    }
+}
+
+/// Why a problem stopped, named after the exact condition that held.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum StopReason {
+    /// `max |2 g_i| <= gradient_tolerance` (projected onto the box).
+    GradientBelowTolerance,
+    /// `|δ| <= parameter_tolerance * (|θ| + parameter_tolerance)`.
+    StepBelowParameterTolerance,
+    /// An accepted step lowered the cost by less than `function_tolerance * cost`.
+    CostChangeBelowFunctionTolerance,
+    /// The cost is exactly zero.
+    CostZero,
+    /// Rejected steps shrank the radius below `min_trust_region_radius`.
+    TrustRegionBelowMinimum,
+    /// `max_iterations` reached.
+    MaxIterationsReached,
+    /// The problem has no samples.
+    NoData,
+}
+
+/// What happened to one problem.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Summary {
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    pub iterations: usize,
+    pub accepted_steps: usize,
+    pub rejected_steps: usize,
+    /// Steps rejected because the parameters or the cost were not finite, or the damped
+    /// system could not be factorised.
+    pub non_finite_steps: usize,
+    pub stop: StopReason,
+}
+
+/// Solve `(a) x = b` for a small symmetric positive definite `a` (Cholesky); None if
+/// not positive definite or not finite.
+pub fn cholesky_solve(
+    a: &[[f64; MAX_PARAMS]; MAX_PARAMS],
+    b: &[f64],
+    n: usize,
+) -> Option<[f64; MAX_PARAMS]> {
+    let mut l = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut sum = a[i][j];
+            for k in 0..j {
+                sum -= l[i][k] * l[j][k];
+            }
+            if i == j {
+                if !(sum > 0.0) || !sum.is_finite() {
+                    return None;
+                }
+                l[i][i] = sum.sqrt();
+            } else {
+                l[i][j] = sum / l[j][j];
+            }
+        }
+    }
+    let mut y = [0.0; MAX_PARAMS];
+    for i in 0..n {
+        let mut sum = b[i];
+        for k in 0..i {
+            sum -= l[i][k] * y[k];
+        }
+        y[i] = sum / l[i][i];
+    }
+    let mut x = [0.0; MAX_PARAMS];
+    for i in (0..n).rev() {
+        let mut sum = y[i];
+        for k in i + 1..n {
+            sum -= l[k][i] * x[k];
+        }
+        x[i] = sum / l[i][i];
+    }
+    x[..n].iter().all(|v| v.is_finite()).then_some(x)
+}
+
+struct State {
+    params: ChannelParams,
+    ne: NormalEquations,
+    radius: f64,
+    decrease_factor: f64,
+    summary: Summary,
+    done: bool,
+    /// The candidate being evaluated this round and its predicted decrease.
+    candidate: Option<(ChannelParams, f64)>,
+}
+
+/// Gradient component i, zeroed where the parameter sits on a bound and descent would
+/// leave the box.
+fn projected_gradient(p: &ChannelParams, g: &[f64; MAX_PARAMS], i: usize) -> f64 {
+    let (lo, hi) = ChannelParams::bounds(i);
+    if (p.p[i] <= lo && g[i] > 0.0) || (p.p[i] >= hi && g[i] < 0.0) {
+        0.0
+    } else {
+        g[i]
+    }
+}
+
+/// Run LM on every problem. `evaluate(params, active)` returns the normal equations of
+/// each problem at `params` (entries of inactive problems are ignored).
+pub fn solve(
+    options: &LmOptions,
+    initial: &[ChannelParams],
+    mut evaluate: impl FnMut(&[ChannelParams], &[bool]) -> Vec<NormalEquations>,
+) -> (Vec<ChannelParams>, Vec<Summary>) {
+    let n_problems = initial.len();
+    let mut start: Vec<ChannelParams> = initial.to_vec();
+    for p in &mut start {
+        p.clamp();
+    }
+    let all = vec![true; n_problems];
+    let first = evaluate(&start, &all);
+    let mut states: Vec<State> = start
+        .iter()
+        .zip(first)
+        .map(|(p, ne)| {
+            let finite = ne.cost.is_finite();
+            State {
+                params: *p,
+                ne,
+                radius: options.initial_trust_region_radius,
+                decrease_factor: 2.0,
+                summary: Summary {
+                    initial_cost: ne.cost,
+                    final_cost: ne.cost,
+                    iterations: 0,
+                    accepted_steps: 0,
+                    rejected_steps: 0,
+                    non_finite_steps: usize::from(!finite),
+                    stop: if ne.samples == 0 {
+                        StopReason::NoData
+                    } else if ne.cost == 0.0 {
+                        StopReason::CostZero
+                    } else {
+                        StopReason::MaxIterationsReached
+                    },
+                },
+                done: ne.samples == 0 || ne.cost == 0.0 || !finite,
+                candidate: None,
+            }
+        })
+        .collect();
+
+    for _ in 0..options.max_iterations {
+        for s in states.iter_mut().filter(|s| !s.done) {
+            propose(options, s);
+        }
+        let active: Vec<bool> = states.iter().map(|s| s.candidate.is_some()).collect();
+        if !active.iter().any(|&a| a) {
+            break;
+        }
+        let candidates: Vec<ChannelParams> = states
+            .iter()
+            .map(|s| s.candidate.map_or(s.params, |c| c.0))
+            .collect();
+        let evaluated = evaluate(&candidates, &active);
+        for (s, ne) in states.iter_mut().zip(evaluated) {
+            if let Some((cand, predicted)) = s.candidate.take() {
+                judge(options, s, cand, predicted, ne);
+            }
+        }
+    }
+    for s in &mut states {
+        s.summary.final_cost = s.ne.cost;
+    }
+    states.into_iter().map(|s| (s.params, s.summary)).unzip()
+}
+
+/// Compute the next candidate of one problem, or stop it.
+fn propose(options: &LmOptions, s: &mut State) {
+    let n = s.params.count();
+    let g = s.ne.jtr;
+    let max_grad = (0..n)
+        .map(|i| (2.0 * projected_gradient(&s.params, &g, i)).abs())
+        .fold(0.0, f64::max);
+    if max_grad <= options.gradient_tolerance {
+        s.summary.stop = StopReason::GradientBelowTolerance;
+        s.done = true;
+        return;
+    }
+    loop {
+        let mut a = s.ne.jtj;
+        for i in 0..n {
+            let d = s.ne.jtj[i][i].clamp(options.min_diagonal, options.max_diagonal);
+            a[i][i] += d / s.radius;
+        }
+        let rhs: Vec<f64> = (0..n).map(|i| -g[i]).collect();
+        let step = cholesky_solve(&a, &rhs, n);
+        let mut cand = s.params;
+        let ok = match step {
+            Some(delta) => {
+                for i in 0..n {
+                    cand.p[i] += delta[i];
+                }
+                cand.clamp();
+                cand.is_finite()
+            }
+            None => false,
+        };
+        if !ok {
+            // Guard: a singular or non-finite step counts as a rejection.
+            s.summary.non_finite_steps += 1;
+            if !reject(options, s) {
+                return;
+            }
+            continue;
+        }
+        let mut step_norm = 0.0;
+        let mut param_norm = 0.0;
+        let mut delta = [0.0; MAX_PARAMS];
+        for i in 0..n {
+            delta[i] = cand.p[i] - s.params.p[i];
+            step_norm += delta[i] * delta[i];
+            param_norm += s.params.p[i] * s.params.p[i];
+        }
+        let (step_norm, param_norm) = (step_norm.sqrt(), param_norm.sqrt());
+        if step_norm <= options.parameter_tolerance * (param_norm + options.parameter_tolerance) {
+            s.summary.stop = StopReason::StepBelowParameterTolerance;
+            s.done = true;
+            return;
+        }
+        // Predicted decrease of the quadratic model: -(2 δᵀg + δᵀHδ).
+        let mut quad = 0.0;
+        let mut lin = 0.0;
+        for i in 0..n {
+            lin += delta[i] * g[i];
+            for j in 0..n {
+                quad += delta[i] * s.ne.jtj[i][j] * delta[j];
+            }
+        }
+        s.candidate = Some((cand, -(2.0 * lin + quad)));
+        return;
+    }
+}
+
+/// Shrink the trust region after a rejected step; false when the problem stopped.
+fn reject(options: &LmOptions, s: &mut State) -> bool {
+    s.summary.rejected_steps += 1;
+    s.radius /= s.decrease_factor;
+    s.decrease_factor *= 2.0;
+    if s.radius < options.min_trust_region_radius {
+        s.summary.stop = StopReason::TrustRegionBelowMinimum;
+        s.done = true;
+        return false;
+    }
+    true
+}
+
+/// Accept or reject an evaluated candidate.
+fn judge(
+    options: &LmOptions,
+    s: &mut State,
+    cand: ChannelParams,
+    predicted: f64,
+    ne: NormalEquations,
+) {
+    s.summary.iterations += 1;
+    if !ne.cost.is_finite() || !ne.jtr.iter().all(|v| v.is_finite()) {
+        s.summary.non_finite_steps += 1;
+        reject(options, s);
+        return;
+    }
+    let actual = s.ne.cost - ne.cost;
+    let rho = if predicted > 0.0 {
+        actual / predicted
+    } else {
+        -1.0
+    };
+    if actual > 0.0 && rho > options.min_relative_decrease {
+        let old_cost = s.ne.cost;
+        s.params = cand;
+        s.ne = ne;
+        s.summary.accepted_steps += 1;
+        let factor = (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+        s.radius = (s.radius / factor).min(options.max_trust_region_radius);
+        s.decrease_factor = 2.0;
+        if ne.cost == 0.0 {
+            s.summary.stop = StopReason::CostZero;
+            s.done = true;
+        } else if actual < options.function_tolerance * old_cost {
+            s.summary.stop = StopReason::CostChangeBelowFunctionTolerance;
+            s.done = true;
+        }
+    } else {
+        reject(options, s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lafortune::{model_and_gradient, SampleGeometry};
+
+    /// Normal equations of a problem given as (geometry, target) pairs, weight 1.
+    fn sums(p: &ChannelParams, data: &[(SampleGeometry, f64)]) -> NormalEquations {
+        let mut ne = NormalEquations::default();
+        let mut grad = [0.0; MAX_PARAMS];
+        let n = p.count();
+        for (g, r) in data {
+            let e = model_and_gradient(p, g, &mut grad) - r;
+            ne.cost += e * e;
+            ne.samples += 1;
+            for i in 0..n {
+                ne.jtr[i] += grad[i] * e;
+                for j in 0..n {
+                    ne.jtj[i][j] += grad[i] * grad[j];
+                }
+            }
+        }
+        ne
+    }
+
+    fn dataset(truth: &ChannelParams) -> Vec<(SampleGeometry, f64)> {
+        let mut out = Vec::new();
+        for a in 0..20 {
+            for b in 0..20 {
+                let ti = 0.05 + 1.4 * a as f64 / 20.0;
+                let to = 0.05 + 1.4 * b as f64 / 20.0;
+                let wi = [ti.sin(), 0.0, ti.cos()];
+                let phi = 3.0 * b as f64 / 20.0;
+                let wo = [-to.sin() * phi.cos(), to.sin() * phi.sin(), to.cos()];
+                let g = SampleGeometry::from_local(wi, wo);
+                out.push((g, crate::lafortune::model(truth, &g)));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn recovers_a_lobe_and_reports_why_it_stopped() {
+        let mut truth = ChannelParams {
+            lobes: 1,
+            p: [0.0; MAX_PARAMS],
+        };
+        truth.p[..4].copy_from_slice(&[0.4, -1.02, 0.98, 30.0]);
+        let data = dataset(&truth);
+        let mut start = truth;
+        start.p[..4].copy_from_slice(&[0.2, -1.0, 1.0, 10.0]);
+        let (found, summary) = solve(&LmOptions::default(), &[start], |ps, _| {
+            ps.iter().map(|p| sums(p, &data)).collect()
+        });
+        let s = summary[0];
+        assert!(s.final_cost < 1e-20 * s.initial_cost.max(1.0), "{s:?}");
+        for i in 0..4 {
+            assert!(
+                (found[0].p[i] - truth.p[i]).abs() < 1e-6 * truth.p[i].abs(),
+                "{:?}",
+                found[0]
+            );
+        }
+        assert_ne!(s.stop, StopReason::MaxIterationsReached);
+        assert!(s.accepted_steps > 3);
+    }
+
+    #[test]
+    fn box_constraints_hold_and_non_finite_costs_are_rejected() {
+        // Targets that want a negative albedo: the fit must stop at rho_d = 0.
+        let mut truth = ChannelParams {
+            lobes: 0,
+            p: [0.0; MAX_PARAMS],
+        };
+        truth.p[0] = -0.3;
+        let data = dataset(&truth);
+        let mut start = truth;
+        start.p[0] = 0.5;
+        let (found, summary) = solve(&LmOptions::default(), &[start], |ps, _| {
+            ps.iter().map(|p| sums(p, &data)).collect()
+        });
+        assert_eq!(found[0].p[0], 0.0);
+        assert!(summary[0].final_cost < summary[0].initial_cost);
+
+        // An evaluator that returns NaN for the first two candidates: those steps are
+        // rejected and the solver still converges.
+        let mut truth = ChannelParams {
+            lobes: 0,
+            p: [0.0; MAX_PARAMS],
+        };
+        truth.p[0] = 0.8;
+        let data = dataset(&truth);
+        let mut start = truth;
+        start.p[0] = 0.1;
+        let mut calls = 0;
+        let (found, summary) = solve(&LmOptions::default(), &[start], |ps, _| {
+            calls += 1;
+            ps.iter()
+                .map(|p| {
+                    let mut ne = sums(p, &data);
+                    if (2..=3).contains(&calls) {
+                        ne.cost = f64::NAN;
+                    }
+                    ne
+                })
+                .collect()
+        });
+        assert_eq!(summary[0].non_finite_steps, 2, "{:?}", summary[0]);
+        assert_eq!(summary[0].rejected_steps, 2);
+        assert!((found[0].p[0] - 0.8).abs() < 1e-9, "{:?}", found[0]);
+    }
+
+    #[test]
+    fn singular_normal_equations_are_damped_not_fatal() {
+        // A lobe that is clamped to zero on every sample has an all-zero Jacobian block:
+        // JᵀJ is singular, the diagonal floor keeps the damped system solvable.
+        let mut truth = ChannelParams {
+            lobes: 0,
+            p: [0.0; MAX_PARAMS],
+        };
+        truth.p[0] = 0.5;
+        let data = dataset(&truth);
+        let mut start = ChannelParams {
+            lobes: 1,
+            p: [0.0; MAX_PARAMS],
+        };
+        start.p[..4].copy_from_slice(&[0.1, 1.0, -1.0, 5.0]); // base < 0 for all samples
+        let (found, summary) = solve(&LmOptions::default(), &[start], |ps, _| {
+            ps.iter().map(|p| sums(p, &data)).collect()
+        });
+        assert!(
+            (found[0].p[0] - 0.5).abs() < 1e-9,
+            "{:?} {:?}",
+            found[0],
+            summary[0]
+        );
+        assert!(found[0].is_finite());
+    }
+
+    #[test]
+    fn cholesky_rejects_indefinite_matrices() {
+        let mut a = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        a[0][0] = 1.0;
+        a[1][1] = -1.0;
+        assert!(cholesky_solve(&a, &[1.0, 1.0], 2).is_none());
+        a[1][1] = 4.0;
+        let x = cholesky_solve(&a, &[1.0, 2.0], 2).unwrap();
+        assert_eq!(&x[..2], &[1.0, 0.5]);
+    }
+}

@@ -1,0 +1,272 @@
+//! Projection: every texel's BRDF as a non-negative combination of the basis BRDFs.
+//!
+//! Per texel this is the linear least-squares problem `min |A w - b|², w ≥ 0` over the
+//! stacked samples of all channels (one column of `A` per basis BRDF, `f_c cos_i`). The
+//! backend forms its normal equations (`AᵀA`, `Aᵀb`, `bᵀb`); [`nnls`] solves them
+//! exactly with Lawson and Hanson's active-set method: it terminates after finitely
+//! many steps at the point satisfying the KKT conditions, each step an exact Cholesky
+//! solve on the passive set.
+
+use rayon::prelude::*;
+
+use crate::backend::{Backend, ClusterParams};
+use crate::resample::Lumitexels;
+
+/// Lawson–Hanson NNLS on normal equations: minimise `wᵀ G w - 2 hᵀ w` subject to
+/// `w ≥ 0` (`G = AᵀA` is k×k row-major). Columns that are linearly dependent on the
+/// passive set (a singular sub-system) are left at zero.
+pub fn nnls(gram: &[f64], h: &[f64], k: usize) -> Vec<f64> {
+    let tol = 1e-12
+        * (0..k)
+            .map(|i| gram[i * k + i])
+            .fold(0.0f64, f64::max)
+            .max(f64::MIN_POSITIVE);
+    let mut w = vec![0.0; k];
+    let mut passive = vec![false; k];
+    let mut excluded = vec![false; k];
+    let gradient = |w: &[f64]| -> Vec<f64> {
+        (0..k)
+            .map(|i| h[i] - (0..k).map(|j| gram[i * k + j] * w[j]).sum::<f64>())
+            .collect()
+    };
+    for _outer in 0..3 * k + 3 {
+        let g = gradient(&w);
+        let candidate = (0..k)
+            .filter(|&j| !passive[j] && !excluded[j] && g[j] > tol)
+            .max_by(|&a, &b| g[a].total_cmp(&g[b]));
+        let Some(t) = candidate else {
+            break;
+        };
+        passive[t] = true;
+        for _inner in 0..3 * k + 3 {
+            let idx: Vec<usize> = (0..k).filter(|&j| passive[j]).collect();
+            let Some(z_p) = solve_spd(gram, h, k, &idx) else {
+                // The new column is dependent on the passive set: it cannot lower the error.
+                passive[t] = false;
+                excluded[t] = true;
+                break;
+            };
+            let mut z = vec![0.0; k];
+            for (a, &j) in idx.iter().enumerate() {
+                z[j] = z_p[a];
+            }
+            if idx.iter().all(|&j| z[j] > 0.0) {
+                w = z;
+                break;
+            }
+            // Step from w towards z until the first passive variable hits zero.
+            let alpha = idx
+                .iter()
+                .filter(|&&j| z[j] <= 0.0)
+                .map(|&j| w[j] / (w[j] - z[j]))
+                .fold(f64::INFINITY, f64::min);
+            for j in 0..k {
+                w[j] += alpha * (z[j] - w[j]);
+                if passive[j] && w[j] <= 1e-15 {
+                    w[j] = 0.0;
+                    passive[j] = false;
+                }
+            }
+        }
+    }
+    w
+}
+
+/// Cholesky solve of the sub-system on `idx`; None when it is not positive definite.
+fn solve_spd(gram: &[f64], h: &[f64], k: usize, idx: &[usize]) -> Option<Vec<f64>> {
+    let n = idx.len();
+    let scale = idx.iter().map(|&i| gram[i * k + i]).fold(0.0f64, f64::max);
+    let mut l = vec![0.0; n * n];
+    for a in 0..n {
+        for b in 0..=a {
+            let mut sum = gram[idx[a] * k + idx[b]];
+            for c in 0..b {
+                sum -= l[a * n + c] * l[b * n + c];
+            }
+            if a == b {
+                if !(sum > 1e-12 * scale) {
+                    return None;
+                }
+                l[a * n + a] = sum.sqrt();
+            } else {
+                l[a * n + b] = sum / l[b * n + b];
+            }
+        }
+    }
+    let mut y = vec![0.0; n];
+    for a in 0..n {
+        let mut sum = h[idx[a]];
+        for c in 0..a {
+            sum -= l[a * n + c] * y[c];
+        }
+        y[a] = sum / l[a * n + a];
+    }
+    let mut x = vec![0.0; n];
+    for a in (0..n).rev() {
+        let mut sum = y[a];
+        for c in a + 1..n {
+            sum -= l[c * n + a] * x[c];
+        }
+        x[a] = sum / l[a * n + a];
+    }
+    Some(x)
+}
+
+/// The projection of every texel.
+#[derive(Clone, Debug)]
+pub struct Projection {
+    pub k: usize,
+    /// Per lumitexel (all of them), `k` weights; zero for texels without samples.
+    pub weights: Vec<f32>,
+    /// Per lumitexel: the seed's error (mean over samples, summed over channels) of its
+    /// projected BRDF; 0 without samples.
+    pub error: Vec<f64>,
+    /// Texels that had too few samples and took their cluster's BRDF instead.
+    pub fallback: usize,
+    /// Texels without samples (all weights zero).
+    pub empty: usize,
+}
+
+impl Projection {
+    pub fn total_error(&self) -> f64 {
+        self.error.iter().sum()
+    }
+    pub fn of(&self, texel: usize) -> &[f32] {
+        &self.weights[texel * self.k..(texel + 1) * self.k]
+    }
+}
+
+/// Project all lumitexels onto `basis`. Texels with fewer than `min_samples` samples take
+/// weight 1 on their nearest basis BRDF (by the seed's error).
+pub fn project(
+    backend: &dyn Backend,
+    data: &Lumitexels,
+    basis: &[ClusterParams],
+    min_samples: usize,
+) -> Projection {
+    let k = basis.len();
+    let n = data.texel_count();
+    let (full, few): (Vec<u32>, Vec<u32>) = (0..n as u32)
+        .filter(|&t| data.samples_of(t as usize) > 0)
+        .partition(|&t| data.samples_of(t as usize) >= min_samples.max(1));
+    let mut weights = vec![0.0f32; n * k];
+    let mut error = vec![0.0f64; n];
+    let systems = backend.projection(data, &full, basis);
+    let solved: Vec<(Vec<f64>, f64)> = (0..full.len())
+        .into_par_iter()
+        .map(|i| {
+            let (gram, atb, btb) = systems.texel(i);
+            let w = nnls(gram, atb, k);
+            // |Aw - b|² = bᵀb - 2 wᵀAᵀb + wᵀAᵀAw, as the mean over the texel's samples.
+            let mut sq = btb;
+            for a in 0..k {
+                sq -= 2.0 * w[a] * atb[a];
+                for b in 0..k {
+                    sq += w[a] * gram[a * k + b] * w[b];
+                }
+            }
+            (w, sq.max(0.0))
+        })
+        .collect();
+    for (i, &t) in full.iter().enumerate() {
+        let t = t as usize;
+        for a in 0..k {
+            weights[t * k + a] = solved[i].0[a] as f32;
+        }
+        error[t] = solved[i].1 / data.samples_of(t) as f64;
+    }
+    if !few.is_empty() {
+        let errs = backend.texel_errors(data, &few, basis);
+        for (i, &t) in few.iter().enumerate() {
+            let row = &errs[i * k..(i + 1) * k];
+            let best = (0..k)
+                .min_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0);
+            weights[t as usize * k + best] = 1.0;
+            error[t as usize] = row[best];
+        }
+    }
+    Projection {
+        k,
+        weights,
+        error,
+        fallback: few.len(),
+        empty: n - full.len() - few.len(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn normal_equations(a: &[Vec<f64>], b: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let k = a[0].len();
+        let mut g = vec![0.0; k * k];
+        let mut h = vec![0.0; k];
+        for (row, &bi) in a.iter().zip(b) {
+            for i in 0..k {
+                h[i] += row[i] * bi;
+                for j in 0..k {
+                    g[i * k + j] += row[i] * row[j];
+                }
+            }
+        }
+        (g, h)
+    }
+
+    #[test]
+    fn nnls_recovers_an_exact_non_negative_combination() {
+        let a: Vec<Vec<f64>> = (0..20)
+            .map(|i| {
+                let x = i as f64 / 19.0;
+                vec![1.0, x, x * x, (3.0 * x).sin()]
+            })
+            .collect();
+        let truth = [0.5, 0.0, 2.0, 0.25];
+        let b: Vec<f64> = a
+            .iter()
+            .map(|r| r.iter().zip(&truth).map(|(p, q)| p * q).sum())
+            .collect();
+        let (g, h) = normal_equations(&a, &b);
+        let w = nnls(&g, &h, 4);
+        for i in 0..4 {
+            assert!((w[i] - truth[i]).abs() < 1e-9, "{w:?}");
+        }
+    }
+
+    #[test]
+    fn nnls_satisfies_kkt_when_the_unconstrained_optimum_is_negative() {
+        let a: Vec<Vec<f64>> = (0..30)
+            .map(|i| {
+                let x = i as f64 / 29.0;
+                vec![1.0, x, 1.0 - x]
+            })
+            .collect();
+        // b = 1 - 3x: wants a negative weight on x.
+        let b: Vec<f64> = (0..30).map(|i| 1.0 - 3.0 * i as f64 / 29.0).collect();
+        let (g, h) = normal_equations(&a, &b);
+        let w = nnls(&g, &h, 3);
+        assert!(w.iter().all(|&x| x >= 0.0));
+        // KKT: gradient h - Gw is zero on positive weights and non-positive on zero ones.
+        for i in 0..3 {
+            let grad: f64 = h[i] - (0..3).map(|j| g[i * 3 + j] * w[j]).sum::<f64>();
+            if w[i] > 0.0 {
+                assert!(grad.abs() < 1e-9, "{w:?} {grad}");
+            } else {
+                assert!(grad <= 1e-9, "{w:?} {grad}");
+            }
+        }
+    }
+
+    #[test]
+    fn nnls_survives_duplicate_columns() {
+        let a: Vec<Vec<f64>> = (0..10).map(|i| vec![1.0, 1.0, i as f64]).collect();
+        let b: Vec<f64> = (0..10).map(|i| 2.0 + i as f64).collect();
+        let (g, h) = normal_equations(&a, &b);
+        let w = nnls(&g, &h, 3);
+        assert!(
+            (w[0] + w[1] - 2.0).abs() < 1e-9 && (w[2] - 1.0).abs() < 1e-9,
+            "{w:?}"
+        );
+    }
+}
