@@ -385,7 +385,7 @@ fn principal_direction(
             .map(|i| (0..dim).map(|j| cov[i * dim + j] * v[j]).sum())
             .collect();
         let norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if !(norm > 0.0) || !norm.is_finite() {
+        if norm.is_nan() || norm <= 0.0 || !norm.is_finite() {
             return None;
         }
         lambda = norm;

@@ -106,7 +106,7 @@ pub fn cholesky_solve(
                 sum -= l[i][k] * l[j][k];
             }
             if i == j {
-                if !(sum > 0.0) || !sum.is_finite() {
+                if sum.is_nan() || sum <= 0.0 || !sum.is_finite() {
                     return None;
                 }
                 l[i][i] = sum.sqrt();

@@ -84,7 +84,7 @@ fn solve_spd(gram: &[f64], h: &[f64], k: usize, idx: &[usize]) -> Option<Vec<f64
                 sum -= l[a * n + c] * l[b * n + c];
             }
             if a == b {
-                if !(sum > 1e-12 * scale) {
+                if sum.is_nan() || sum <= 1e-12 * scale {
                     return None;
                 }
                 l[a * n + a] = sum.sqrt();
