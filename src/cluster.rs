@@ -440,7 +440,7 @@ pub fn split_recluster_fit(
     reassignments += 1;
     let total = |e: &[f64]| e.iter().sum::<f64>();
     let projected = |params: &[ClusterParams]| {
-        crate::projection::project(backend, data, params, min_samples).total_error()
+        crate::projection::project(backend, data, params, min_samples).error_of(&texels)
     };
     let single_projected = projected(&params);
     let mut last_projected = single_projected;
@@ -490,13 +490,19 @@ pub fn split_recluster_fit(
             if m.iter().any(Vec::is_empty) {
                 break;
             }
-            let fit = fit_clusters(
-                backend,
-                data,
-                &m,
-                &[vec![pair[0]], vec![pair[1]]],
-                &options.lm,
-            );
+            // The first refit also tries the generic starts: a perturbed start can sit in
+            // another basin of a channel's exponent.
+            let starts: Vec<Vec<ClusterParams>> = if round == 0 {
+                let generic = initial_guesses(backend, data, &m, lobes, options.starts);
+                evaluations += 1;
+                pair.iter()
+                    .zip(generic)
+                    .map(|(p, g)| std::iter::once(*p).chain(g).collect())
+                    .collect()
+            } else {
+                vec![vec![pair[0]], vec![pair[1]]]
+            };
+            let fit = fit_clusters(backend, data, &m, &starts, &options.lm);
             evaluations += fit.evaluations;
             pair = [fit.params[0], fit.params[1]];
             pair_summaries = [fit.summaries[0], fit.summaries[1]];
@@ -574,8 +580,8 @@ pub fn split_recluster_fit(
 
 /// Alternate projection and refitting each cluster on the lumitexels whose projected
 /// weight is at least `purity` of their total (blend lumitexels bias a cluster towards
-/// its neighbours). Returns the parameters, summaries, the projected error and the
-/// backend evaluations used.
+/// its neighbours), until the pure sets hold still. Returns the parameters, summaries,
+/// the projected error and the backend evaluations used.
 #[allow(clippy::too_many_arguments)]
 fn purify(
     backend: &dyn Backend,
@@ -587,14 +593,15 @@ fn purify(
     min_samples: usize,
     options: &ClusterOptions,
 ) -> (Vec<ClusterParams>, Vec<[Summary; 3]>, f64, usize) {
-    const ROUNDS: usize = 3;
+    const ROUNDS: usize = 5;
     let k = params.len();
     let mut evaluations = 0;
     let mut pr = crate::projection::project(backend, data, &params, min_samples);
     if k < 2 || options.purity >= 1.0 {
-        return (params, summaries, pr.total_error(), evaluations);
+        return (params, summaries, pr.error_of(texels), evaluations);
     }
     let assigned = members_of(texels, assignment, k);
+    let mut previous: Vec<Vec<u32>> = Vec::new();
     for _ in 0..ROUNDS {
         let mut pure = vec![Vec::new(); k];
         for &t in texels {
@@ -620,18 +627,24 @@ fn purify(
                 }
             })
             .collect();
+        // A fixed point: stop once the pure sets hold still.
+        let changed: usize = members
+            .iter()
+            .zip(previous.iter().chain(std::iter::repeat(&Vec::new())))
+            .map(|(a, b)| a.len().abs_diff(b.len()))
+            .sum();
+        if !previous.is_empty() && (changed as f64) < options.stable_share * texels.len() as f64 {
+            break;
+        }
         let starts: Vec<Vec<ClusterParams>> = params.iter().map(|p| vec![*p]).collect();
         let fit = fit_clusters(backend, data, &members, &starts, &options.lm);
         evaluations += fit.evaluations;
-        let next = crate::projection::project(backend, data, &fit.params, min_samples);
-        if next.total_error() >= pr.total_error() {
-            break;
-        }
         params = fit.params;
         summaries = fit.summaries;
-        pr = next;
+        pr = crate::projection::project(backend, data, &params, min_samples);
+        previous = members;
     }
-    (params, summaries, pr.total_error(), evaluations)
+    (params, summaries, pr.error_of(texels), evaluations)
 }
 
 type Refined = (

@@ -261,6 +261,20 @@ pub fn srgb8(linear: f32) -> u8 {
 /// Tone-map HDR radiance for display: scale so the 99th percentile of the non-zero
 /// luminance maps to 0.9, then sRGB.
 pub fn tonemap(width: usize, height: usize, rgb: &[[f32; 3]]) -> RgbImage {
+    tonemap_scaled(width, height, rgb, exposure(rgb))
+}
+
+/// Linear radiance times `scale`, sRGB-encoded (share one scale to compare images).
+pub fn tonemap_scaled(width: usize, height: usize, rgb: &[[f32; 3]], scale: f32) -> RgbImage {
+    RgbImage {
+        width,
+        height,
+        pixels: rgb.iter().map(|p| p.map(|v| srgb8(v * scale))).collect(),
+    }
+}
+
+/// The scale [`tonemap`] uses.
+pub fn exposure(rgb: &[[f32; 3]]) -> f32 {
     let mut lum: Vec<f32> = rgb
         .iter()
         .map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2])
@@ -273,11 +287,7 @@ pub fn tonemap(width: usize, height: usize, rgb: &[[f32; 3]]) -> RgbImage {
         let (_, p99, _) = lum.select_nth_unstable_by(k, f32::total_cmp);
         0.9 / p99.max(1e-12)
     };
-    RgbImage {
-        width,
-        height,
-        pixels: rgb.iter().map(|p| p.map(|v| srgb8(v * scale))).collect(),
-    }
+    scale
 }
 
 /// A perceptually ordered colour map (a coarse viridis), t in [0, 1].

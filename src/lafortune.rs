@@ -224,13 +224,15 @@ pub fn model_and_gradient(
         let (cxy, cz, n) = (p[1 + 3 * k], p[2 + 3 * k], p[3 + 3 * k]);
         let base = cxy * tangential + cz * normal;
         if base > 0.0 {
-            let lobe = base.powf(n);
+            // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
+            let ln_base = base.ln();
+            let lobe = (n * ln_base).exp();
             // d/dC: n b^(n-1) * db/dC, with b^(n-1) = lobe / b.
             let dlobe_dbase = n * lobe / base;
             f += lobe;
             grad[1 + 3 * k] = g.cos_i * dlobe_dbase * tangential;
             grad[2 + 3 * k] = g.cos_i * dlobe_dbase * normal;
-            grad[3 + 3 * k] = g.cos_i * lobe * base.ln();
+            grad[3 + 3 * k] = g.cos_i * lobe * ln_base;
         } else {
             grad[1 + 3 * k] = 0.0;
             grad[2 + 3 * k] = 0.0;

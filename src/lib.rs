@@ -11,7 +11,9 @@
 pub mod atlas;
 pub mod backend;
 pub mod cluster;
+pub mod evaluate;
 pub mod export;
+pub mod fit;
 pub mod inspect;
 pub mod lafortune;
 pub mod lm;
@@ -21,6 +23,7 @@ pub mod progress;
 pub mod projection;
 pub mod render;
 pub mod resample;
+pub mod samples;
 pub mod scan;
 pub mod synth;
 pub mod visibility;

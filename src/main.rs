@@ -5,9 +5,14 @@ use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use lumifit::backend::{cpu::CpuBackend, Backend};
+use lumifit::cluster::ClusterOptions;
+use lumifit::evaluate::{evaluate, image_error, RelativeRms};
+use lumifit::fit::{fit_scan, render_fit, write_fit, FitOptions};
 use lumifit::inspect::inspect;
 use lumifit::pipeline::prepare;
 use lumifit::resample::ResampleOptions;
+use lumifit::samples::{fit_samples, read_samples_csv};
 use lumifit::scan::{Scan, ScanLoadOptions};
 use lumifit::synth::check::{resampling_accuracy, GroundTruth};
 use lumifit::synth::{self, SynthOptions};
@@ -50,19 +55,133 @@ enum Command {
         #[command(flatten)]
         visibility: VisibilityArgs,
     },
-    /// Synthesise the default scan, resample it, and compare with the ground truth.
+    /// Fit basis BRDFs and per-texel blend weights to a scan (SPEC section 3 outputs).
+    Fit {
+        scan: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        fit: FitArgs,
+        #[command(flatten)]
+        load: LoadArgs,
+        #[command(flatten)]
+        visibility: VisibilityArgs,
+    },
+    /// Render a fit for every image entry of a scan (its cameras and lights) into EXRs.
+    Render {
+        fit: PathBuf,
+        scan: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Samples per pixel (a square grid at cell centres).
+        #[arg(long, default_value_t = 4)]
+        spp: usize,
+        #[command(flatten)]
+        load: LoadArgs,
+    },
+    /// Fit one BRDF to samples of a homogeneous material (SPEC section 4).
+    FitSamples {
+        csv: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        lobes: usize,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+        /// Exponent starts (1-3); the best per channel is kept.
+        #[arg(long, default_value_t = 3)]
+        starts: usize,
+    },
+    /// Synthesise the default scan, fit it, and print how close the fit is to the truth.
     Demo {
         #[arg(long, default_value = "lumifit-demo")]
         out: PathBuf,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
     },
-    /// Time synthesis and resampling on a synthetic scan and print throughput.
-    Bench {
+    /// Benchmarks that print their figures (see README).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Synthesis and resampling of a synthetic scan: seconds and samples per second.
+    Resample {
         #[command(flatten)]
         options: SynthOptions,
         /// Resampling repetitions (the best is reported).
         #[arg(long, default_value_t = 3)]
         repeat: usize,
     },
+    /// A full fit of a synthetic scan: seconds per stage.
+    Fit {
+        #[command(flatten)]
+        options: SynthOptions,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+    },
+    /// fit-samples on generated samples of the peers' two-lobe material.
+    FitSamples {
+        #[arg(long, default_value_t = 1_000_000)]
+        n: usize,
+        #[arg(long, default_value_t = 2)]
+        lobes: usize,
+        #[arg(long, default_value_t = 0.02)]
+        noise: f64,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+    },
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum BackendChoice {
+    Auto,
+    Cpu,
+    Gpu,
+}
+
+/// The backend asked for. The GPU backend is not part of this build yet: `auto` uses the
+/// CPU, `gpu` is an error.
+fn backend(choice: BackendChoice) -> Result<Box<dyn Backend>> {
+    match choice {
+        BackendChoice::Cpu | BackendChoice::Auto => Ok(Box::new(CpuBackend)),
+        BackendChoice::Gpu => anyhow::bail!(
+            "the GPU backend is not available in this build of lumifit; use --backend cpu"
+        ),
+    }
+}
+
+#[derive(Args)]
+struct FitArgs {
+    /// Number of basis BRDFs; by default chosen by the projected-error criterion.
+    #[arg(long)]
+    clusters: Option<usize>,
+    /// Lobes per basis BRDF (1-3).
+    #[arg(long, default_value_t = 1)]
+    lobes: usize,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+}
+
+impl FitArgs {
+    fn options(&self, visibility: &VisibilityArgs) -> Result<FitOptions> {
+        if !(1..=lumifit::lafortune::MAX_LOBES).contains(&self.lobes) {
+            anyhow::bail!("--lobes must be 1, 2 or 3");
+        }
+        if self.clusters == Some(0) {
+            anyhow::bail!("--clusters must be at least 1");
+        }
+        Ok(FitOptions {
+            cluster: ClusterOptions {
+                lobes: self.lobes,
+                clusters: self.clusters,
+                ..ClusterOptions::default()
+            },
+            resample: visibility.options(),
+            ..FitOptions::default()
+        })
+    }
 }
 
 #[derive(Args)]
@@ -139,8 +258,102 @@ fn run(cli: Cli) -> Result<()> {
                 .context("inspecting the scan")?;
             print!("{summary}");
         }
-        Command::Demo { out } => demo(&out, cli.quiet)?,
-        Command::Bench { options, repeat } => bench(&options, repeat, cli.quiet)?,
+        Command::Fit {
+            scan,
+            out,
+            fit,
+            load,
+            visibility,
+        } => {
+            let options = fit.options(&visibility)?;
+            let backend = backend(fit.backend)?;
+            let t = Instant::now();
+            let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
+            let load_seconds = t.elapsed().as_secs_f64();
+            let (mut outcome, prepared) =
+                fit_scan(&scan, backend.as_ref(), &options, load_seconds, cli.quiet)
+                    .context("fitting")?;
+            let written = write_fit(&out, &scan, &prepared, &mut outcome, &options, cli.quiet)
+                .with_context(|| format!("writing the fit to {}", out.display()))?;
+            print_fit(&outcome);
+            println!("wrote {} files into {}", written.len(), out.display());
+        }
+        Command::Render {
+            fit,
+            scan,
+            out,
+            spp,
+            load,
+        } => {
+            let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
+            let n = render_fit(&fit, &scan, &out, spp, cli.quiet).context("rendering the fit")?;
+            println!("rendered {n} images into {}", out.display());
+        }
+        Command::FitSamples {
+            csv,
+            out,
+            lobes,
+            backend: choice,
+            starts,
+        } => {
+            if !(1..=lumifit::lafortune::MAX_LOBES).contains(&lobes) {
+                anyhow::bail!("--lobes must be 1, 2 or 3");
+            }
+            let backend = backend(choice)?;
+            let set = read_samples_csv(&csv)?;
+            if set.skipped_non_finite + set.skipped_below_horizon > 0 {
+                eprintln!(
+                    "warning: {}: skipped {} rows with NaN/inf values and {} with a direction at or below the horizon",
+                    csv.display(),
+                    set.skipped_non_finite,
+                    set.skipped_below_horizon
+                );
+            }
+            let fit = fit_samples(backend.as_ref(), &set, lobes, starts, &Default::default());
+            lumifit::export::write_json(
+                &out.join("materials.json"),
+                &lumifit::lafortune::MaterialsFile::new(vec![fit.material.clone()]),
+            )?;
+            lumifit::export::write_json(
+                &out.join("report.json"),
+                &serde_json::json!({
+                    "lumifit": env!("CARGO_PKG_VERSION"),
+                    "samples": set.rows,
+                    "skipped_non_finite": set.skipped_non_finite,
+                    "skipped_below_horizon": set.skipped_below_horizon,
+                    "renormalised_directions": set.renormalised,
+                    "backend": backend.name(),
+                    "lobes": lobes,
+                    "final_error": fit.cost,
+                    "iterations": fit.lm.map(|s| s.iterations),
+                    "lm": fit.lm,
+                    "evaluations": fit.evaluations,
+                    "seconds": fit.seconds,
+                }),
+            )?;
+            println!("{}", serde_json::to_string(&fit.material)?);
+            println!(
+                "samples={} seconds={:.3} cost={:.6e}",
+                set.rows, fit.seconds, fit.cost
+            );
+        }
+        Command::Demo {
+            out,
+            backend: choice,
+        } => demo(&out, choice, cli.quiet)?,
+        Command::Bench(b) => match b {
+            BenchCommand::Resample { options, repeat } => bench(&options, repeat, cli.quiet)?,
+            BenchCommand::Fit {
+                options,
+                backend: choice,
+            } => bench_fit(&options, choice, cli.quiet)?,
+            BenchCommand::FitSamples {
+                n,
+                lobes,
+                noise,
+                backend: choice,
+            } => bench_fit_samples(n, lobes, noise, choice)?,
+        },
     }
     Ok(())
 }
@@ -154,29 +367,111 @@ fn synthesise(options: &SynthOptions, out: &Path, quiet: bool) -> Result<synth::
     Ok(summary)
 }
 
-fn demo(out: &Path, quiet: bool) -> Result<()> {
-    let options = SynthOptions::default();
+fn print_fit(outcome: &lumifit::fit::FitOutcome) {
+    let r = &outcome.report;
     println!(
-        "1. synthesising the default scan ({} scene) into {}",
-        options.scene.name(),
-        out.display()
+        "{} clusters from {} lumitexels ({} samples) on {}",
+        r.counts.clusters, r.counts.texels_fitted, r.counts.samples, r.backend
     );
-    let s = synthesise(&options, out, quiet)?;
-    println!("   {} images in {:.1} s", s.images, s.total_seconds);
-    let scan = Scan::load(out, ScanLoadOptions::default()).context("loading the synthetic scan")?;
-    println!("2. resampling into lumitexels and inspecting");
-    let summary = inspect(
+    for t in &r.cluster_counts_tried {
+        println!(
+            "  {} clusters: error {:.4e}, projected {:.4e}{}",
+            t.clusters,
+            t.total_error,
+            t.projected_error,
+            if t.kept { "" } else { " (split not kept)" }
+        );
+    }
+    let s = &r.seconds;
+    println!(
+        "seconds: load {:.2}, atlas {:.2}, visibility+resampling {:.2}, clustering {:.2}, projection {:.2}, export {:.2}",
+        s.load, s.atlas, s.visibility_and_resampling, s.clustering, s.projection, s.export
+    );
+}
+
+fn demo(out: &Path, choice: BackendChoice, quiet: bool) -> Result<()> {
+    let total = Instant::now();
+    let backend = backend(choice)?;
+    let options = SynthOptions::default();
+    let scan_dir = out.join("scan");
+    println!(
+        "1. synthesising the default scan ({} scene, {} views x {} lights) into {}",
+        options.scene.name(),
+        options.views,
+        options.lights_per_view,
+        scan_dir.display()
+    );
+    let s = synthesise(&options, &scan_dir, quiet)?;
+    // Held-out views: the same object from other viewpoints, not fitted.
+    let held_out = SynthOptions {
+        views: 6,
+        lights_per_view: 1,
+        camera_turn: 0.61,
+        seed: 99,
+        ..options.clone()
+    };
+    let held_dir = out.join("heldout");
+    synthesise(&held_out, &held_dir, quiet)?;
+    println!(
+        "   {} images in {:.1} s (+ {} held-out views)",
+        s.images, s.total_seconds, held_out.views
+    );
+
+    println!("2. fitting on {}", backend.name());
+    let t = Instant::now();
+    let scan =
+        Scan::load(&scan_dir, ScanLoadOptions::default()).context("loading the synthetic scan")?;
+    let fit_options = FitOptions::default();
+    let (mut outcome, prepared) = fit_scan(
         &scan,
-        &ResampleOptions::default(),
-        &out.join("inspect"),
-        0,
+        backend.as_ref(),
+        &fit_options,
+        t.elapsed().as_secs_f64(),
         quiet,
     )?;
-    print!("{summary}");
-    println!("3. resampled values against the ground truth f_gt cos_i");
-    let prepared = prepare(&scan, &ResampleOptions::default(), true)?;
-    let truth = GroundTruth::load(&out.join("ground_truth"))?;
-    let acc = resampling_accuracy(
+    let fit_dir = out.join("fit");
+    write_fit(
+        &fit_dir,
+        &scan,
+        &prepared,
+        &mut outcome,
+        &fit_options,
+        quiet,
+    )?;
+    print_fit(&outcome);
+
+    println!("3. against the ground truth");
+    let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
+    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
+        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
+        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
+        .collect();
+    let e = evaluate(
+        &outcome.materials,
+        &outcome.maps.weights,
+        &truth.materials,
+        &truth.weights,
+        &cells,
+    );
+    let names = ["diffuse", "shiny", "metal"];
+    for (m, name) in names.iter().enumerate().take(truth.materials.len()) {
+        println!(
+            "   {name:<8} basis BRDF error {:>7}   per-texel BRDF error in its region {:.3}%",
+            e.per_basis[m].map_or("unmatched".to_string(), |v| format!("{:.3}%", 100.0 * v)),
+            100.0 * e.per_region[m]
+        );
+    }
+    println!(
+        "   overall per-texel BRDF error {:.3}% over {} texels",
+        100.0 * e.overall,
+        e.texels
+    );
+    println!(
+        "   cluster assignment accuracy {:.2}% of {} texels outside the blend bands",
+        100.0 * e.assignment_accuracy,
+        e.pure_texels
+    );
+    let accuracy = resampling_accuracy(
         &scan,
         &prepared.atlas,
         &prepared.lumitexels,
@@ -184,18 +479,32 @@ fn demo(out: &Path, quiet: bool) -> Result<()> {
         &prepared.bvh,
     );
     println!(
-        "   away from edges: {} samples, median relative error {:.3}%, 99th percentile {:.3}%",
-        acc.clean.count,
-        100.0 * acc.clean.median,
-        100.0 * acc.clean.p99
+        "   resampled samples vs f_gt cos_i: median {:.3}%, 99th percentile {:.3}% ({} samples at silhouettes/shadow edges aside)",
+        100.0 * accuracy.clean.median,
+        100.0 * accuracy.clean.p99,
+        accuracy.edge.count
+    );
+
+    println!("4. re-rendering the held-out views");
+    let held = Scan::load(&held_dir, ScanLoadOptions::default())?;
+    let render_dir = out.join("heldout_render");
+    render_fit(&fit_dir, &held, &render_dir, 4, quiet)?;
+    let mut err = RelativeRms::default();
+    for (k, entry) in held.images.iter().enumerate() {
+        let photo = held.load_photo(k)?;
+        let rendered = lumifit::scan::read_exr_rgb(&render_dir.join(&entry.name))?;
+        err.merge(&image_error(&rendered.rgb, &photo.rgb));
+    }
+    println!(
+        "   relative RMS error over {} held-out images: {:.3}%",
+        held.images.len(),
+        100.0 * err.value()
     );
     println!(
-        "   at silhouettes and shadow edges: {} samples, median {:.3}%, 99th percentile {:.3}%",
-        acc.edge.count,
-        100.0 * acc.edge.median,
-        100.0 * acc.edge.p99
+        "done in {:.1} s; pictures in {}",
+        total.elapsed().as_secs_f64(),
+        fit_dir.join("previews").display()
     );
-    println!("(fitting lands with the next issue; the demo stops after resampling)");
     Ok(())
 }
 
@@ -248,4 +557,94 @@ fn bench(options: &SynthOptions, repeat: usize, quiet: bool) -> Result<()> {
         rayon::current_num_threads()
     );
     Ok(())
+}
+
+fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Result<()> {
+    let backend = backend(choice)?;
+    let dir = tempfile::tempdir().context("creating a temporary folder")?;
+    let s = synthesise(options, dir.path(), quiet)?;
+    println!(
+        "synth     {} scene, {} images of {}x{}, atlas {}: {:.2} s",
+        options.scene.name(),
+        s.images,
+        options.width,
+        options.height,
+        options.atlas,
+        s.total_seconds
+    );
+    let t = Instant::now();
+    let scan = Scan::load(dir.path(), ScanLoadOptions::default())?;
+    let fit_options = FitOptions::default();
+    let (mut outcome, prepared) = fit_scan(
+        &scan,
+        backend.as_ref(),
+        &fit_options,
+        t.elapsed().as_secs_f64(),
+        quiet,
+    )?;
+    let out = dir.path().join("fit");
+    write_fit(&out, &scan, &prepared, &mut outcome, &fit_options, quiet)?;
+    print_fit(&outcome);
+    println!(
+        "lm        {} normal-equation passes, {} reassignment passes, {} lumitexels, {} samples",
+        outcome.report.lm_evaluations,
+        outcome.report.reassignment_passes,
+        outcome.report.counts.texels_fitted,
+        outcome.report.counts.samples
+    );
+    println!("peak RSS  {:.0} MiB", peak_rss_mib());
+    Ok(())
+}
+
+fn bench_fit_samples(n: usize, lobes: usize, noise: f64, choice: BackendChoice) -> Result<()> {
+    let backend = backend(choice)?;
+    let truth = if lobes == 1 {
+        peers_one_lobe()
+    } else {
+        peers_two_lobes()
+    };
+    let t = Instant::now();
+    let rows = lumifit::samples::synthetic_samples(&truth, n, noise, 1);
+    let set = lumifit::samples::SampleSet::from_rows(&rows);
+    println!(
+        "generated {n} samples ({lobes} lobes, noise {noise}) in {:.2} s",
+        t.elapsed().as_secs_f64()
+    );
+    let fit = fit_samples(backend.as_ref(), &set, lobes, 3, &Default::default());
+    let at_truth = lumifit::samples::cost_of(backend.as_ref(), &set, &truth);
+    println!(
+        "fit-samples on {}: {:.3} s, {} passes, cost {:.6e} (at the true parameters {:.6e}), iterations {:?}",
+        backend.name(),
+        fit.seconds,
+        fit.evaluations,
+        fit.cost,
+        at_truth,
+        fit.lm.map(|s| s.iterations)
+    );
+    println!(
+        "          {:.1} M sample-evaluations/s (samples x passes / time)",
+        (n * fit.evaluations) as f64 / fit.seconds / 1e6
+    );
+    Ok(())
+}
+
+/// The peers' materials (shared/peers/gen_samples.py).
+fn peers_one_lobe() -> lumifit::lafortune::Lafortune {
+    serde_json::from_str(r#"{"rho_d": [0.55, 0.30, 0.18], "lobes": [{"cxy": [-1.04, -1.05, -1.06], "cz": [1.03, 1.04, 1.05], "n": [35.0, 42.0, 50.0]}]}"#).expect("valid")
+}
+
+fn peers_two_lobes() -> lumifit::lafortune::Lafortune {
+    serde_json::from_str(r#"{"rho_d": [0.20, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.20, 0.25, 0.30], "n": [3.0, 2.6, 3.7]}]}"#).expect("valid")
+}
+
+/// Peak resident memory of this process (Linux), MiB.
+fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
 }

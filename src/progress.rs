@@ -19,3 +19,18 @@ pub fn bar(quiet: bool, len: u64, stage: &str) -> ProgressBar {
     bar.set_message(stage.to_string());
     bar
 }
+
+/// A spinner for stages whose length is unknown; `set_message` tells what it does.
+pub fn spinner(quiet: bool, stage: &str) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {prefix:>12} {msg} {elapsed_precise}")
+            .expect("static template"),
+    );
+    bar.set_prefix(stage.to_string());
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    bar
+}

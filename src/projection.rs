@@ -6,6 +6,16 @@
 //! exactly with Lawson and Hanson's active-set method: it terminates after finitely
 //! many steps at the point satisfying the KKT conditions, each step an exact Cholesky
 //! solve on the passive set.
+//!
+//! A texel's few samples often miss its highlight, and then many blends fit them equally
+//! well (a diffuse–metal blend seen only off the metal's highlight says little about how
+//! much metal it holds). Two weak priors pick among them: materials blend as area
+//! fractions, so the weights should sum to about one, and a tie goes to the texel's
+//! nearest cluster (the one-hot weight `e_c`):
+//! `min |A w - b|²/m + λ_1 (1ᵀw - 1)² + λ_c |w - e_c|²` with `m` the number of equations,
+//! `λ_1 = SUM_TO_ONE · bᵀb/m` and `λ_c = RIDGE · bᵀb/m`. That is still a linear NNLS
+//! (its normal equations gain `λ_1 11ᵀ + λ_c I` and `λ_1 1 + λ_c e_c`), solved exactly
+//! the same way.
 
 use rayon::prelude::*;
 
@@ -121,8 +131,10 @@ pub struct Projection {
     /// Per lumitexel: the seed's error (mean over samples, summed over channels) of its
     /// projected BRDF; 0 without samples.
     pub error: Vec<f64>,
-    /// Texels that had too few samples and took their cluster's BRDF instead.
+    /// Texels that had too few samples to project (see [`fill_sparse`]).
     pub fallback: usize,
+    /// Which texels those are.
+    pub sparse: Vec<u32>,
     /// Texels without samples (all weights zero).
     pub empty: usize,
 }
@@ -131,10 +143,20 @@ impl Projection {
     pub fn total_error(&self) -> f64 {
         self.error.iter().sum()
     }
+    /// Summed error over some lumitexels.
+    pub fn error_of(&self, texels: &[u32]) -> f64 {
+        texels.iter().map(|&t| self.error[t as usize]).sum()
+    }
     pub fn of(&self, texel: usize) -> &[f32] {
         &self.weights[texel * self.k..(texel + 1) * self.k]
     }
 }
+
+/// Strength of the ridge towards the nearest cluster, relative to the texel's mean
+/// squared sample (see the module documentation).
+pub const RIDGE: f64 = 1e-3;
+/// Strength of the sum-to-one prior, relative to the texel's mean squared sample.
+pub const SUM_TO_ONE: f64 = 1e-2;
 
 /// Project all lumitexels onto `basis`. Texels with fewer than `min_samples` samples take
 /// weight 1 on their nearest basis BRDF (by the seed's error).
@@ -152,11 +174,29 @@ pub fn project(
     let mut weights = vec![0.0f32; n * k];
     let mut error = vec![0.0f64; n];
     let systems = backend.projection(data, &full, basis);
+    let nearest_errors = backend.texel_errors(data, &full, basis);
     let solved: Vec<(Vec<f64>, f64)> = (0..full.len())
         .into_par_iter()
         .map(|i| {
             let (gram, atb, btb) = systems.texel(i);
-            let w = nnls(gram, atb, k);
+            let row = &nearest_errors[i * k..(i + 1) * k];
+            let nearest = (0..k)
+                .min_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0);
+            let m = 3.0 * data.samples_of(full[i] as usize) as f64;
+            let lambda = RIDGE * btb / m;
+            let lambda_sum = SUM_TO_ONE * btb / m;
+            let mut g = gram.to_vec();
+            let mut h = atb.to_vec();
+            for a in 0..k {
+                h[a] = h[a] / m + lambda_sum;
+                for b in 0..k {
+                    g[a * k + b] = g[a * k + b] / m + lambda_sum;
+                }
+                g[a * k + a] += lambda;
+            }
+            h[nearest] += lambda;
+            let w = nnls(&g, &h, k);
             // |Aw - b|² = bᵀb - 2 wᵀAᵀb + wᵀAᵀAw, as the mean over the texel's samples.
             let mut sq = btb;
             for a in 0..k {
@@ -176,6 +216,7 @@ pub fn project(
         error[t] = solved[i].1 / data.samples_of(t) as f64;
     }
     if !few.is_empty() {
+        // Provisional: the nearest cluster; fill_sparse can do better with neighbours.
         let errs = backend.texel_errors(data, &few, basis);
         for (i, &t) in few.iter().enumerate() {
             let row = &errs[i * k..(i + 1) * k];
@@ -192,7 +233,85 @@ pub fn project(
         error,
         fallback: few.len(),
         empty: n - full.len() - few.len(),
+        sparse: few,
     }
+}
+
+/// Texels too sparse to project take the mean weights of their neighbours
+/// (`neighbours(t)`, e.g. the atlas window around t) that are well sampled, or were filled
+/// in an earlier pass: the fill grows inwards from the well-sampled texels, so a sparse
+/// region (the inside of a torus) takes the blend around it. Texels no pass reaches keep
+/// their nearest cluster. Errors are recomputed for the new weights. Returns how many
+/// texels were filled.
+pub fn fill_sparse(
+    projection: &mut Projection,
+    backend: &dyn Backend,
+    data: &Lumitexels,
+    basis: &[ClusterParams],
+    neighbours: impl Fn(u32) -> Vec<u32>,
+) -> usize {
+    const MAX_PASSES: usize = 64;
+    let k = projection.k;
+    let mut known: Vec<bool> = (0..data.texel_count())
+        .map(|t| data.samples_of(t) > 0)
+        .collect();
+    for &t in &projection.sparse {
+        known[t as usize] = false;
+    }
+    let mut pending: Vec<u32> = projection.sparse.clone();
+    let mut filled: Vec<(u32, Vec<f32>)> = Vec::new();
+    for _ in 0..MAX_PASSES {
+        let mut this_pass = Vec::new();
+        let mut rest = Vec::new();
+        for &t in &pending {
+            let mut mean = vec![0.0f32; k];
+            let mut count = 0;
+            for u in neighbours(t) {
+                if known[u as usize] {
+                    for (m, w) in mean.iter_mut().zip(projection.of(u as usize)) {
+                        *m += w;
+                    }
+                    count += 1;
+                }
+            }
+            if count > 0 {
+                this_pass.push((
+                    t,
+                    mean.into_iter()
+                        .map(|m| m / count as f32)
+                        .collect::<Vec<f32>>(),
+                ));
+            } else {
+                rest.push(t);
+            }
+        }
+        if this_pass.is_empty() {
+            break;
+        }
+        // Commit after the pass, so the result does not depend on the visiting order.
+        for (t, w) in &this_pass {
+            let t = *t as usize;
+            projection.weights[t * k..(t + 1) * k].copy_from_slice(w);
+            known[t] = true;
+        }
+        filled.extend(this_pass);
+        pending = rest;
+    }
+    let texels: Vec<u32> = filled.iter().map(|f| f.0).collect();
+    let systems = backend.projection(data, &texels, basis);
+    for (i, (t, w)) in filled.iter().enumerate() {
+        let (gram, atb, btb) = systems.texel(i);
+        let mut sq = btb;
+        for a in 0..k {
+            sq -= 2.0 * w[a] as f64 * atb[a];
+            for b in 0..k {
+                sq += w[a] as f64 * gram[a * k + b] * w[b] as f64;
+            }
+        }
+        let t = *t as usize;
+        projection.error[t] = sq.max(0.0) / data.samples_of(t) as f64;
+    }
+    filled.len()
 }
 
 #[cfg(test)]

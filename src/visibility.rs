@@ -6,6 +6,12 @@
 //! the segment to the camera centre is clear, and the segment to the light is clear.
 //! Segments start and stop `ray_epsilon × bounding-box diagonal` short of their ends so
 //! that the surface the point lies on does not occlude itself.
+//!
+//! Then the edge guard: a pixel that straddles a silhouette, an occlusion boundary or a
+//! shadow boundary mixes two radiances, and so does the bilinear read around it. The
+//! camera rays `edge_guard` pixels left, right, above and below the projection must hit
+//! the surface near the point (else `depth_edge`), and those hits must be lit (else
+//! `shadow_edge`).
 
 use glam::{Vec2, Vec3, Vec3A};
 use obvhs::{cwbvh::CwBvh, ray::Ray, triangle::Triangle, BvhBuildParams};
@@ -23,6 +29,9 @@ pub struct VisibilityOptions {
     pub min_cos_light: f32,
     /// Ray offset relative to the bounding-box diagonal; default 1e-4.
     pub ray_epsilon: f32,
+    /// Distance in pixels of the edge guard's four probe rays; default 1.5 (the reach of
+    /// a bilinear read plus half a pixel). 0 turns the guard off.
+    pub edge_guard: f32,
 }
 
 impl Default for VisibilityOptions {
@@ -31,6 +40,7 @@ impl Default for VisibilityOptions {
             min_cos_view: 0.1,
             min_cos_light: 0.1,
             ray_epsilon: 1e-4,
+            edge_guard: 1.5,
         }
     }
 }
@@ -48,10 +58,15 @@ pub enum Rejection {
     Shadowed = 6,
     /// The photograph has a NaN, infinite or negative value where the sample reads.
     BadPixel = 7,
+    /// A neighbouring pixel sees background or another surface (silhouette, occlusion boundary).
+    DepthEdge = 8,
+    /// A neighbouring pixel sees the surface in shadow.
+    ShadowEdge = 9,
 }
 
 impl Rejection {
-    pub const ALL: [Rejection; 8] = [
+    /// In the order the rules are applied (bad pixels are found when the photograph is read).
+    pub const ALL: [Rejection; 10] = [
         Rejection::GrazingView,
         Rejection::BehindCamera,
         Rejection::OutsideImage,
@@ -59,6 +74,8 @@ impl Rejection {
         Rejection::GrazingLight,
         Rejection::Occluded,
         Rejection::Shadowed,
+        Rejection::DepthEdge,
+        Rejection::ShadowEdge,
         Rejection::BadPixel,
     ];
 
@@ -72,13 +89,15 @@ impl Rejection {
             Rejection::Occluded => "occluded",
             Rejection::Shadowed => "shadowed",
             Rejection::BadPixel => "bad_pixel",
+            Rejection::DepthEdge => "depth_edge",
+            Rejection::ShadowEdge => "shadow_edge",
         }
     }
 }
 
 /// Counts of rejected pairs, indexed by [`Rejection`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct RejectionCounts(pub [u64; 8]);
+pub struct RejectionCounts(pub [u64; 10]);
 
 impl RejectionCounts {
     pub fn add(&mut self, r: Rejection) {
@@ -265,6 +284,25 @@ pub fn classify(
     if !bvh.segment_clear(p, light.position, eps) {
         return Err(Rejection::Shadowed);
     }
+    if options.edge_guard > 0.0 {
+        let d = options.edge_guard;
+        let probes = [
+            Vec2::new(-d, 0.0),
+            Vec2::new(d, 0.0),
+            Vec2::new(0.0, -d),
+            Vec2::new(0.0, d),
+        ];
+        footprint_check(
+            bvh,
+            eps,
+            camera,
+            light,
+            p,
+            pixel,
+            cos_o.max(options.min_cos_view),
+            &probes,
+        )?;
+    }
     Ok(Visible {
         pixel,
         w_i,
@@ -273,4 +311,37 @@ pub fn classify(
         cos_i,
         cos_o,
     })
+}
+
+/// The edge guard: camera rays through `pixel + probe` must hit the surface within the
+/// reach of a footprint of that size around `p` (stretched by `1 / cos_o` on the surface,
+/// with a margin of 3 for curvature), and the hits must be lit.
+#[allow(clippy::too_many_arguments)]
+pub fn footprint_check(
+    bvh: &MeshBvh,
+    eps: f32,
+    camera: &Camera,
+    light: &Light,
+    p: Vec3,
+    pixel: Vec2,
+    cos_o: f32,
+    probes: &[Vec2],
+) -> Result<(), Rejection> {
+    let footprint = camera.centre.distance(p) / camera.fx.min(camera.fy);
+    let longest = probes.iter().map(|o| o.length()).fold(0.0, f32::max);
+    let reach = 3.0 * longest * footprint / cos_o;
+    for &offset in probes {
+        let dir = camera.ray_direction(pixel + offset);
+        let Some(hit) = bvh.closest_hit(camera.centre, dir, 0.0, f32::INFINITY) else {
+            return Err(Rejection::DepthEdge);
+        };
+        let q = camera.centre + dir * hit.t;
+        if q.distance(p) > reach {
+            return Err(Rejection::DepthEdge);
+        }
+        if !bvh.segment_clear(q, light.position, eps) {
+            return Err(Rejection::ShadowEdge);
+        }
+    }
+    Ok(())
 }

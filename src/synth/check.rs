@@ -107,11 +107,6 @@ pub fn resampling_accuracy(
     truth: &GroundTruth,
     bvh: &MeshBvh,
 ) -> ResamplingAccuracy {
-    let renderer = Renderer {
-        mesh: &scan.mesh,
-        bvh,
-        appearance: &truth.layout,
-    };
     let per_texel: Vec<(Vec<f64>, Vec<f64>)> = (0..atlas.texels.len())
         .into_par_iter()
         .map(|t| {
@@ -138,13 +133,7 @@ pub fn resampling_accuracy(
                 let entry = &scan.images[lumitexels.image[s] as usize];
                 let camera = &scan.cameras[entry.camera];
                 let light = &scan.lights[entry.light];
-                if near_edge(
-                    &renderer,
-                    camera,
-                    light,
-                    texel.position,
-                    lumitexels.cos_o[s],
-                ) {
+                if near_edge(bvh, camera, light, texel.position, lumitexels.cos_o[s]) {
                     edge.push(rel);
                 } else {
                     clean.push(rel);
@@ -164,10 +153,10 @@ pub fn resampling_accuracy(
     }
 }
 
-/// Whether the pixels a sample integrates (±1.5 px around its projection) see a
-/// silhouette, an occlusion boundary or a shadow boundary, by the renderer's own rays.
+/// Whether the pixels a sample integrates (±1.5 px around its projection, probed on a
+/// 5×5 grid) see a silhouette, an occlusion boundary or a shadow boundary.
 pub fn near_edge(
-    renderer: &Renderer<MaterialLayout>,
+    bvh: &MeshBvh,
     camera: &crate::scan::Camera,
     light: &crate::scan::Light,
     p: glam::Vec3,
@@ -176,25 +165,14 @@ pub fn near_edge(
     let Some(pixel) = camera.project(p) else {
         return true;
     };
-    let Some(centre) = renderer.trace(camera, light, pixel) else {
-        return true;
-    };
-    let footprint = camera.centre.distance(p) / camera.fx;
-    let reach = 4.0 * footprint / cos_o.max(0.1);
     const OFFSETS: [f32; 5] = [-1.5, -0.75, 0.0, 0.75, 1.5];
-    for dy in OFFSETS {
-        for dx in OFFSETS {
-            match renderer.trace(camera, light, pixel + Vec2::new(dx, dy)) {
-                None => return true,
-                Some(h) => {
-                    if h.position.distance(p) > reach || h.shadowed != centre.shadowed {
-                        return true;
-                    }
-                }
-            }
-        }
-    }
-    false
+    let probes: Vec<Vec2> = OFFSETS
+        .iter()
+        .flat_map(|&y| OFFSETS.iter().map(move |&x| Vec2::new(x, y)))
+        .collect();
+    let eps = crate::render::RENDER_EPSILON * bvh.diagonal;
+    crate::visibility::footprint_check(bvh, eps, camera, light, p, pixel, cos_o.max(0.1), &probes)
+        .is_err()
 }
 
 /// How visibility decisions compare with the renderer's for pairs that reach the ray tests.
@@ -240,7 +218,8 @@ pub fn visibility_agreement(
             let mut a = VisibilityAgreement::default();
             for texel in &atlas.texels {
                 let ours = match classify(bvh, options, texel, camera, light, |_| false) {
-                    Ok(_) => None,
+                    // The edge guard runs after both ray tests: those pairs were visible and lit.
+                    Ok(_) | Err(Rejection::DepthEdge | Rejection::ShadowEdge) => None,
                     Err(r @ (Rejection::Occluded | Rejection::Shadowed)) => Some(r),
                     Err(_) => continue,
                 };

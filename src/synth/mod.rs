@@ -55,6 +55,10 @@ pub struct SynthOptions {
     /// Random seed (jitter, noise, light pairing).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Rotation of the camera spiral in turns: another value gives other viewpoints of
+    /// the same object (held-out views).
+    #[arg(long, default_value_t = 0.13)]
+    pub camera_turn: f32,
 }
 
 impl Default for SynthOptions {
@@ -70,6 +74,7 @@ impl Default for SynthOptions {
             spp: 4,
             noise: 0.0,
             seed: 1,
+            camera_turn: 0.13,
         }
     }
 }
@@ -152,7 +157,7 @@ impl SynthScene {
         let half_fov = (radius / camera_distance).asin() * 1.1;
         let f = 0.5 * options.width.min(options.height) as f64 / (half_fov as f64).tan();
         let mut cameras = BTreeMap::new();
-        let cam_dirs = scenes::fibonacci_sphere(options.views, 0.13);
+        let cam_dirs = scenes::fibonacci_sphere(options.views, options.camera_turn);
         for (v, d) in cam_dirs.iter().enumerate() {
             cameras.insert(
                 format!("cam{v:02}"),

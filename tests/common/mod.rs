@@ -17,6 +17,7 @@ pub fn tiny_options() -> SynthOptions {
         spp: 1,
         noise: 0.0,
         seed: 7,
+        camera_turn: 0.13,
     }
 }
 

@@ -1,0 +1,261 @@
+//! Fitting end to end: fit-samples on known materials, and `fit` on synthetic scans
+//! against their ground truth.
+
+mod common;
+
+use common::write_scan;
+use lumifit::backend::cpu::CpuBackend;
+use lumifit::evaluate::{brdf_distance, evaluate};
+use lumifit::fit::{fit_scan, render_fit, write_fit, FitOptions};
+use lumifit::lafortune::Lafortune;
+use lumifit::samples::{
+    cost_of, fit_samples, read_samples_csv, synthetic_samples, write_samples_csv, SampleSet,
+    SamplesError,
+};
+use lumifit::scan::{Scan, ScanLoadOptions};
+use lumifit::synth::check::GroundTruth;
+use lumifit::synth::{SceneKind, SynthOptions};
+
+fn one_lobe() -> Lafortune {
+    serde_json::from_str(r#"{"rho_d": [0.55, 0.30, 0.18], "lobes": [{"cxy": [-1.04, -1.05, -1.06], "cz": [1.03, 1.04, 1.05], "n": [35.0, 42.0, 50.0]}]}"#).unwrap()
+}
+
+fn two_lobes() -> Lafortune {
+    serde_json::from_str(r#"{"rho_d": [0.20, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.20, 0.25, 0.30], "n": [3.0, 2.6, 3.7]}]}"#).unwrap()
+}
+
+#[test]
+fn fit_samples_recovers_known_one_and_two_lobe_materials() {
+    for (truth, lobes) in [(one_lobe(), 1), (two_lobes(), 2)] {
+        let set = SampleSet::from_rows(&synthetic_samples(&truth, 100_000, 0.0, 5));
+        let fit = fit_samples(&CpuBackend, &set, lobes, 3, &Default::default());
+        let d = brdf_distance(&fit.material, &truth);
+        println!(
+            "{lobes} lobe(s): BRDF relative RMS {d:.3e}, cost {:.3e}, iterations {:?}",
+            fit.cost,
+            fit.lm.map(|s| s.iterations)
+        );
+        assert!(
+            d <= 1e-4,
+            "{lobes} lobes: relative RMS {d:e}\n{:?}",
+            fit.material
+        );
+    }
+}
+
+#[test]
+fn fit_samples_with_noise_reaches_the_cost_at_the_true_parameters() {
+    let truth = two_lobes();
+    let set = SampleSet::from_rows(&synthetic_samples(&truth, 100_000, 0.02, 6));
+    let fit = fit_samples(&CpuBackend, &set, 2, 3, &Default::default());
+    let at_truth = cost_of(&CpuBackend, &set, &truth);
+    println!("cost {:.6e}, at truth {at_truth:.6e}", fit.cost);
+    assert!(
+        fit.cost <= 1.005 * at_truth,
+        "cost {} vs {at_truth}",
+        fit.cost
+    );
+}
+
+#[test]
+fn samples_csv_round_trips_and_bad_rows_are_counted_or_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.csv");
+    let rows = synthetic_samples(&one_lobe(), 50, 0.0, 1);
+    write_samples_csv(&path, &rows).unwrap();
+    let set = read_samples_csv(&path).unwrap();
+    assert_eq!(set.rows, 50);
+    assert!(
+        (set.lumitexels.r[7][1] as f64 - rows[7].2[1]).abs() < 1e-6 * rows[7].2[1].abs().max(1e-3)
+    );
+
+    // NaN values and directions below the horizon: skipped and counted.
+    let mut text = std::fs::read_to_string(&path).unwrap();
+    text.push_str(
+        "0.1,0.2,0.97,0.0,0.1,0.99,NaN,0.1,0.1\n0.1,0.2,-0.97,0.0,0.1,0.99,0.1,0.1,0.1\n\n",
+    );
+    std::fs::write(&path, &text).unwrap();
+    let set = read_samples_csv(&path).unwrap();
+    assert_eq!(
+        (set.rows, set.skipped_non_finite, set.skipped_below_horizon),
+        (50, 1, 1)
+    );
+
+    // Wrong columns: an error naming the file and both headers.
+    std::fs::write(
+        &path,
+        "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,red,green,blue\n0,0,1,0,0,1,1,1,1\n",
+    )
+    .unwrap();
+    let e = read_samples_csv(&path).unwrap_err();
+    assert!(matches!(e, SamplesError::Header { .. }));
+    assert!(
+        e.to_string().contains("s.csv") && e.to_string().contains("red,green,blue"),
+        "{e}"
+    );
+
+    // A short row: the line is named.
+    std::fs::write(
+        &path,
+        "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,r,g,b\n0,0,1,0,0,1,1,1,1\n0,0,1,0,0,1,1,1\n",
+    )
+    .unwrap();
+    let e = read_samples_csv(&path).unwrap_err();
+    assert!(
+        e.to_string().contains("s.csv:3") && e.to_string().contains("8 fields"),
+        "{e}"
+    );
+
+    // Nothing usable.
+    std::fs::write(
+        &path,
+        "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,r,g,b\n0,0,1,0,0,1,nan,1,1\n",
+    )
+    .unwrap();
+    assert!(matches!(
+        read_samples_csv(&path).unwrap_err(),
+        SamplesError::Empty { .. }
+    ));
+}
+
+/// Default images, fewer views: 16 views x 2 lights.
+fn scene(scene: SceneKind, noise: f32) -> SynthOptions {
+    SynthOptions {
+        scene,
+        views: 16,
+        noise,
+        ..SynthOptions::default()
+    }
+}
+
+struct Fitted {
+    evaluation: lumifit::evaluate::Evaluation,
+    clusters: usize,
+    dir: tempfile::TempDir,
+}
+
+fn fit_synthetic(options: &SynthOptions) -> Fitted {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("scan");
+    write_scan(options, &scan_dir);
+    let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+    let fit_options = FitOptions::default();
+    let (mut outcome, prepared) = fit_scan(&scan, &CpuBackend, &fit_options, 0.0, true).unwrap();
+    write_fit(
+        &dir.path().join("fit"),
+        &scan,
+        &prepared,
+        &mut outcome,
+        &fit_options,
+        true,
+    )
+    .unwrap();
+    let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
+    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
+        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
+        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
+        .collect();
+    let evaluation = evaluate(
+        &outcome.materials,
+        &outcome.maps.weights,
+        &truth.materials,
+        &truth.weights,
+        &cells,
+    );
+    println!(
+        "{:?} noise {}: {} clusters, basis {:?}, overall {:.3}%, regions {:?}, assignment {:.3}%",
+        options.scene,
+        options.noise,
+        outcome.materials.len(),
+        evaluation.per_basis,
+        100.0 * evaluation.overall,
+        evaluation.per_region,
+        100.0 * evaluation.assignment_accuracy
+    );
+    Fitted {
+        evaluation,
+        clusters: outcome.materials.len(),
+        dir,
+    }
+}
+
+#[test]
+fn fit_recovers_the_bumpy_scene_noise_free() {
+    let f = fit_synthetic(&scene(SceneKind::Bumpy, 0.0));
+    assert_eq!(
+        f.clusters, 3,
+        "three materials, three clusters by the default criterion"
+    );
+    for (m, e) in f.evaluation.per_basis.iter().enumerate() {
+        assert!(
+            e.expect("every material matched") <= 0.02,
+            "material {m}: {e:?}"
+        );
+    }
+    assert!(f.evaluation.assignment_accuracy >= 0.98);
+    assert!(f.evaluation.overall <= 0.03);
+
+    // SPEC outputs.
+    let fit = f.dir.path().join("fit");
+    let materials: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fit.join("materials.json")).unwrap())
+            .unwrap();
+    assert_eq!(materials["model"], "lafortune");
+    assert_eq!(materials["clusters"].as_array().unwrap().len(), 3);
+    assert!(
+        materials["clusters"][0]["lobes"][0]["n"]
+            .as_array()
+            .unwrap()
+            .len()
+            == 3
+    );
+    assert_eq!(
+        lumifit::export::exr_channel_names(&fit.join("weights.exr")).unwrap(),
+        ["w0", "w1", "w2"]
+    );
+    assert_eq!(
+        lumifit::export::exr_channel_names(&fit.join("normals.exr")).unwrap(),
+        ["X", "Y", "Z"]
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fit.join("report.json")).unwrap()).unwrap();
+    for key in [
+        "backend",
+        "counts",
+        "seconds",
+        "clusters",
+        "cluster_counts_tried",
+    ] {
+        assert!(!report[key].is_null(), "report.json lacks {key}");
+    }
+    for png in ["clusters.png", "albedo.png", "error.png", "normals.png"] {
+        assert!(fit.join("previews").join(png).is_file(), "{png}");
+    }
+
+    // `render` reproduces the photographs it was fitted to.
+    let scan = Scan::load(&f.dir.path().join("scan"), ScanLoadOptions::default()).unwrap();
+    let out = f.dir.path().join("render");
+    render_fit(&fit, &scan, &out, 4, true).unwrap();
+    let mut err = lumifit::evaluate::RelativeRms::default();
+    for (k, entry) in scan.images.iter().enumerate().step_by(7) {
+        let rendered = lumifit::scan::read_exr_rgb(&out.join(&entry.name)).unwrap();
+        err.merge(&lumifit::evaluate::image_error(
+            &rendered.rgb,
+            &scan.load_photo(k).unwrap().rgb,
+        ));
+    }
+    println!("re-render relative RMS {:.3}%", 100.0 * err.value());
+    assert!(err.value() < 0.03, "{}", err.value());
+}
+
+#[test]
+fn fit_of_the_bumpy_scene_with_two_percent_noise() {
+    let f = fit_synthetic(&scene(SceneKind::Bumpy, 0.02));
+    assert!(f.evaluation.overall <= 0.05, "{}", f.evaluation.overall);
+}
+
+#[test]
+fn fit_of_the_self_shadowing_torus() {
+    let f = fit_synthetic(&scene(SceneKind::Torus, 0.0));
+    assert!(f.evaluation.overall <= 0.05, "{}", f.evaluation.overall);
+}
