@@ -707,6 +707,28 @@ fn refine_globally(
     )
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_emptied_cluster_is_reseeded_with_the_worst_texels_of_the_largest_error() {
+        // Cluster 1 lost every texel; cluster 0 holds the largest error.
+        let mut assignment = vec![0u32; 200];
+        assignment[150..].fill(2);
+        let errors: Vec<f64> = (0..200)
+            .map(|i| if i < 150 { i as f64 } else { 0.5 })
+            .collect();
+        assert_eq!(reseed_empty(&mut assignment, &errors, 3), 1);
+        let moved: Vec<usize> = (0..200).filter(|&i| assignment[i] == 1).collect();
+        // 2% of cluster 0's 150 texels, its worst: 149, 148, 147.
+        assert_eq!(moved, vec![147, 148, 149]);
+        assert!(assignment.iter().filter(|&&c| c == 0).count() == 147);
+        // Nothing to do when no cluster is empty.
+        assert_eq!(reseed_empty(&mut assignment, &errors, 3), 0);
+    }
+}
+
 /// A cluster's parameters as a material for `materials.json`.
 pub fn to_material(p: &ClusterParams) -> Lafortune {
     Lafortune::from_channels(p)

@@ -259,3 +259,66 @@ fn fit_of_the_self_shadowing_torus() {
     let f = fit_synthetic(&scene(SceneKind::Torus, 0.0));
     assert!(f.evaluation.overall <= 0.05, "{}", f.evaluation.overall);
 }
+
+#[test]
+fn texels_without_samples_get_zero_weights_and_the_fit_goes_on() {
+    // Three views only: much of the surface is never seen.
+    let dir = tempfile::tempdir().unwrap();
+    let options = SynthOptions {
+        views: 3,
+        lights_per_view: 4,
+        width: 160,
+        height: 120,
+        atlas: 64,
+        ..SynthOptions::default()
+    };
+    write_scan(&options, dir.path());
+    let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
+    let (outcome, prepared) =
+        fit_scan(&scan, &CpuBackend, &FitOptions::default(), 0.0, true).unwrap();
+    let lt = &prepared.lumitexels;
+    let unseen: Vec<usize> = (0..lt.texel_count())
+        .filter(|&t| lt.samples_of(t) == 0)
+        .collect();
+    assert!(
+        unseen.len() > lt.texel_count() / 3,
+        "{} of {}",
+        unseen.len(),
+        lt.texel_count()
+    );
+    assert_eq!(outcome.report.counts.texels_without_samples, unseen.len());
+    let k = outcome.maps.clusters;
+    for &t in &unseen {
+        let cell = prepared.atlas.cell(&prepared.atlas.texels[t]);
+        assert!(outcome.maps.weights[cell * k..(cell + 1) * k]
+            .iter()
+            .all(|&w| w == 0.0));
+    }
+    // Seen texels have weights.
+    let seen = (0..lt.texel_count())
+        .find(|&t| lt.samples_of(t) >= 4)
+        .unwrap();
+    let cell = prepared.atlas.cell(&prepared.atlas.texels[seen]);
+    assert!(outcome.maps.weights[cell * k..(cell + 1) * k]
+        .iter()
+        .any(|&w| w > 0.0));
+}
+
+#[test]
+fn a_scan_where_no_texel_has_enough_samples_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    write_scan(&common::tiny_options(), dir.path());
+    let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
+    let options = FitOptions {
+        min_fit_samples: 1000,
+        ..FitOptions::default()
+    };
+    let e = fit_scan(&scan, &CpuBackend, &options, 0.0, true)
+        .err()
+        .expect("an error");
+    let m = e.to_string();
+    assert!(
+        m.contains("scan.json") && m.contains("at least 1000 samples"),
+        "{m}"
+    );
+}
