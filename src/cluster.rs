@@ -728,8 +728,3 @@ mod tests {
         assert_eq!(reseed_empty(&mut assignment, &errors, 3), 0);
     }
 }
-
-/// A cluster's parameters as a material for `materials.json`.
-pub fn to_material(p: &ClusterParams) -> Lafortune {
-    Lafortune::from_channels(p)
-}

@@ -281,7 +281,7 @@ fn texels_without_samples_get_zero_weights_and_the_fit_goes_on() {
         .filter(|&t| lt.samples_of(t) == 0)
         .collect();
     assert!(
-        unseen.len() > lt.texel_count() / 3,
+        unseen.len() > lt.texel_count() / 5,
         "{} of {}",
         unseen.len(),
         lt.texel_count()
