@@ -14,7 +14,7 @@
 //! number of lumitexels): the spread of the parameters each lumitexel pulls towards.
 
 use crate::backend::{Backend, ClusterJob, ClusterParams, NormalEquations};
-use crate::lafortune::{ChannelParams, Lafortune, MAX_PARAMS};
+use crate::lafortune::{ChannelParams, MAX_PARAMS};
 use crate::lm::{self, cholesky_solve, LmOptions, Summary};
 use crate::resample::Lumitexels;
 
