@@ -185,6 +185,26 @@ pub fn evaluate(
     }
 }
 
+/// Evaluate a finished fit against a synthetic scan's ground truth, over the covered
+/// texels that have samples.
+pub fn against_ground_truth(
+    outcome: &crate::fit::FitOutcome,
+    prepared: &crate::pipeline::Prepared,
+    truth: &crate::synth::check::GroundTruth,
+) -> Evaluation {
+    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
+        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
+        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
+        .collect();
+    evaluate(
+        &outcome.materials,
+        &outcome.maps.weights,
+        &truth.materials,
+        &truth.weights,
+        &cells,
+    )
+}
+
 /// Relative RMS between a rendering and a photograph over all pixels.
 pub fn image_error(rendered: &[[f32; 3]], photo: &[[f32; 3]]) -> RelativeRms {
     let mut r = RelativeRms::default();

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use lumifit::backend::{cpu::CpuBackend, Backend};
 use lumifit::cluster::ClusterOptions;
-use lumifit::evaluate::{evaluate, image_error, RelativeRms};
+use lumifit::evaluate::{against_ground_truth, image_error, RelativeRms};
 use lumifit::fit::{fit_scan, render_fit, write_fit, FitOptions};
 use lumifit::inspect::inspect;
 use lumifit::pipeline::prepare;
@@ -389,6 +389,23 @@ fn print_fit(outcome: &lumifit::fit::FitOutcome) {
     );
 }
 
+/// Load a scan, fit it with the default options, write the fit and print its summary.
+fn fit_and_write(
+    scan_dir: &Path,
+    backend: &dyn Backend,
+    out: &Path,
+    quiet: bool,
+) -> Result<(Scan, lumifit::fit::FitOutcome, lumifit::pipeline::Prepared)> {
+    let t = Instant::now();
+    let scan = Scan::load(scan_dir, ScanLoadOptions::default()).context("loading the scan")?;
+    let options = FitOptions::default();
+    let (mut outcome, prepared) =
+        fit_scan(&scan, backend, &options, t.elapsed().as_secs_f64(), quiet)?;
+    write_fit(out, &scan, &prepared, &mut outcome, &options, quiet)?;
+    print_fit(&outcome);
+    Ok((scan, outcome, prepared))
+}
+
 fn demo(out: &Path, choice: BackendChoice, quiet: bool) -> Result<()> {
     let total = Instant::now();
     let backend = backend(choice)?;
@@ -418,41 +435,12 @@ fn demo(out: &Path, choice: BackendChoice, quiet: bool) -> Result<()> {
     );
 
     println!("2. fitting on {}", backend.name());
-    let t = Instant::now();
-    let scan =
-        Scan::load(&scan_dir, ScanLoadOptions::default()).context("loading the synthetic scan")?;
-    let fit_options = FitOptions::default();
-    let (mut outcome, prepared) = fit_scan(
-        &scan,
-        backend.as_ref(),
-        &fit_options,
-        t.elapsed().as_secs_f64(),
-        quiet,
-    )?;
     let fit_dir = out.join("fit");
-    write_fit(
-        &fit_dir,
-        &scan,
-        &prepared,
-        &mut outcome,
-        &fit_options,
-        quiet,
-    )?;
-    print_fit(&outcome);
+    let (scan, outcome, prepared) = fit_and_write(&scan_dir, backend.as_ref(), &fit_dir, quiet)?;
 
     println!("3. against the ground truth");
     let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
-    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
-        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
-        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
-        .collect();
-    let e = evaluate(
-        &outcome.materials,
-        &outcome.maps.weights,
-        &truth.materials,
-        &truth.weights,
-        &cells,
-    );
+    let e = against_ground_truth(&outcome, &prepared, &truth);
     let names = ["diffuse", "shiny", "metal"];
     for (m, name) in names.iter().enumerate().take(truth.materials.len()) {
         println!(
@@ -572,19 +560,8 @@ fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Resu
         options.atlas,
         s.total_seconds
     );
-    let t = Instant::now();
-    let scan = Scan::load(dir.path(), ScanLoadOptions::default())?;
-    let fit_options = FitOptions::default();
-    let (mut outcome, prepared) = fit_scan(
-        &scan,
-        backend.as_ref(),
-        &fit_options,
-        t.elapsed().as_secs_f64(),
-        quiet,
-    )?;
-    let out = dir.path().join("fit");
-    write_fit(&out, &scan, &prepared, &mut outcome, &fit_options, quiet)?;
-    print_fit(&outcome);
+    let (_, outcome, _) =
+        fit_and_write(dir.path(), backend.as_ref(), &dir.path().join("fit"), quiet)?;
     println!(
         "lm        {} normal-equation passes, {} reassignment passes, {} lumitexels, {} samples",
         outcome.report.lm_evaluations,

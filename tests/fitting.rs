@@ -5,7 +5,7 @@ mod common;
 
 use common::write_scan;
 use lumifit::backend::cpu::CpuBackend;
-use lumifit::evaluate::{brdf_distance, evaluate};
+use lumifit::evaluate::{against_ground_truth, brdf_distance};
 use lumifit::fit::{fit_scan, render_fit, write_fit, FitOptions};
 use lumifit::lafortune::Lafortune;
 use lumifit::samples::{
@@ -151,17 +151,7 @@ fn fit_synthetic(options: &SynthOptions) -> Fitted {
     )
     .unwrap();
     let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
-    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
-        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
-        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
-        .collect();
-    let evaluation = evaluate(
-        &outcome.materials,
-        &outcome.maps.weights,
-        &truth.materials,
-        &truth.weights,
-        &cells,
-    );
+    let evaluation = against_ground_truth(&outcome, &prepared, &truth);
     println!(
         "{:?} noise {}: {} clusters, basis {:?}, overall {:.3}%, regions {:?}, assignment {:.3}%",
         options.scene,
