@@ -179,7 +179,7 @@ pub struct FitReport {
     pub lumifit: &'static str,
     pub scan: PathBuf,
     pub backend: String,
-    pub adapter: Option<String>,
+    pub adapter: Option<serde_json::Value>,
     pub counts: Counts,
     pub seconds: Stages,
     pub clusters: Vec<ClusterReport>,
@@ -332,7 +332,7 @@ pub fn fit_scan(
         lumifit: env!("CARGO_PKG_VERSION"),
         scan: scan.json_path.clone(),
         backend: backend.name(),
-        adapter: None,
+        adapter: backend.adapter(),
         counts: Counts {
             texels_covered: atlas.texels.len(),
             texels_with_samples: with_samples,

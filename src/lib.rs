@@ -14,6 +14,7 @@ pub mod cluster;
 pub mod evaluate;
 pub mod export;
 pub mod fit;
+pub mod gpu;
 pub mod inspect;
 pub mod lafortune;
 pub mod lm;

@@ -9,6 +9,7 @@ use lumifit::backend::{cpu::CpuBackend, Backend};
 use lumifit::cluster::ClusterOptions;
 use lumifit::evaluate::{against_ground_truth, image_error, RelativeRms};
 use lumifit::fit::{fit_scan, render_fit, write_fit, FitOptions};
+use lumifit::gpu::{GpuBackend, GpuContext};
 use lumifit::inspect::inspect;
 use lumifit::pipeline::prepare;
 use lumifit::resample::ResampleOptions;
@@ -28,6 +29,9 @@ struct Cli {
     /// No progress bars.
     #[arg(long, global = true)]
     quiet: bool,
+    /// GPU adapter to use: part of its name (also LUMIFIT_ADAPTER).
+    #[arg(long, global = true)]
+    adapter: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -141,14 +145,13 @@ enum BackendChoice {
     Gpu,
 }
 
-/// The backend asked for. The GPU backend is not part of this build yet: `auto` uses the
-/// CPU, `gpu` is an error.
-fn backend(choice: BackendChoice) -> Result<Box<dyn Backend>> {
+/// The backend asked for. `gpu` needs an adapter (lavapipe counts) and fails without
+/// one. `auto` stays on the CPU for now: on lavapipe the GPU backend is still several
+/// times slower than the CPU reference (see README), so it is used only when asked for.
+fn backend(choice: BackendChoice, adapter: Option<&str>) -> Result<Box<dyn Backend>> {
     match choice {
         BackendChoice::Cpu | BackendChoice::Auto => Ok(Box::new(CpuBackend)),
-        BackendChoice::Gpu => anyhow::bail!(
-            "the GPU backend is not available in this build of lumifit; use --backend cpu"
-        ),
+        BackendChoice::Gpu => Ok(Box::new(GpuBackend::new(GpuContext::new(adapter)?))),
     }
 }
 
@@ -223,8 +226,16 @@ impl VisibilityArgs {
     }
 }
 
+/// `--adapter`, set once in main.
+static ADAPTER: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
+
+fn adapter_choice() -> Option<&'static str> {
+    ADAPTER.get().and_then(|a| a.as_deref())
+}
+
 fn main() {
     let cli = Cli::parse();
+    let _ = ADAPTER.set(cli.adapter.clone());
     if let Err(e) = run(cli) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
@@ -266,7 +277,7 @@ fn run(cli: Cli) -> Result<()> {
             visibility,
         } => {
             let options = fit.options(&visibility)?;
-            let backend = backend(fit.backend)?;
+            let backend = backend(fit.backend, adapter_choice())?;
             let t = Instant::now();
             let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
             let load_seconds = t.elapsed().as_secs_f64();
@@ -299,7 +310,7 @@ fn run(cli: Cli) -> Result<()> {
             if !(1..=lumifit::lafortune::MAX_LOBES).contains(&lobes) {
                 anyhow::bail!("--lobes must be 1, 2 or 3");
             }
-            let backend = backend(choice)?;
+            let backend = backend(choice, adapter_choice())?;
             let set = read_samples_csv(&csv)?;
             if set.skipped_non_finite + set.skipped_below_horizon > 0 {
                 eprintln!(
@@ -408,7 +419,7 @@ fn fit_and_write(
 
 fn demo(out: &Path, choice: BackendChoice, quiet: bool) -> Result<()> {
     let total = Instant::now();
-    let backend = backend(choice)?;
+    let backend = backend(choice, adapter_choice())?;
     let options = SynthOptions::default();
     let scan_dir = out.join("scan");
     println!(
@@ -548,7 +559,7 @@ fn bench(options: &SynthOptions, repeat: usize, quiet: bool) -> Result<()> {
 }
 
 fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Result<()> {
-    let backend = backend(choice)?;
+    let backend = backend(choice, adapter_choice())?;
     let dir = tempfile::tempdir().context("creating a temporary folder")?;
     let s = synthesise(options, dir.path(), quiet)?;
     println!(
@@ -574,7 +585,7 @@ fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Resu
 }
 
 fn bench_fit_samples(n: usize, lobes: usize, noise: f64, choice: BackendChoice) -> Result<()> {
-    let backend = backend(choice)?;
+    let backend = backend(choice, adapter_choice())?;
     let truth = if lobes == 1 {
         peers_one_lobe()
     } else {

@@ -87,6 +87,11 @@ pub trait Backend: Sync {
     /// Short description for reports ("cpu (2 threads)", the adapter's name, ...).
     fn name(&self) -> String;
 
+    /// The GPU adapter's name, driver and limits, for `report.json`; None on the CPU.
+    fn adapter(&self) -> Option<serde_json::Value> {
+        None
+    }
+
     /// For every cluster of the job, the normal equations of each channel.
     fn lm_normal_equations(&self, data: &Lumitexels, job: &ClusterJob)
         -> Vec<[NormalEquations; 3]>;

@@ -1,0 +1,262 @@
+//! The GPU backend against the CPU reference, on lavapipe or a real GPU. Not skipped:
+//! without an adapter these tests fail and say how to install one.
+
+use lumifit::backend::{cpu, Backend, ClusterJob, ClusterParams};
+use lumifit::gpu::{GpuBackend, GpuContext};
+use lumifit::lafortune::{ChannelParams, MAX_PARAMS};
+use lumifit::resample::Lumitexels;
+use rand::{Rng, SeedableRng};
+use std::sync::OnceLock;
+
+fn gpu() -> &'static GpuBackend {
+    static GPU: OnceLock<GpuBackend> = OnceLock::new();
+    GPU.get_or_init(|| {
+        let ctx = GpuContext::new(None).unwrap_or_else(|e| {
+            panic!("GPU tests need a Vulkan adapter: {e}. On Debian: apt-get install mesa-vulkan-drivers (lavapipe)")
+        });
+        println!("adapter: {:?}", ctx.adapter);
+        GpuBackend::new(ctx)
+    })
+}
+
+/// Random lumitexels: `texels` texels with 0..max samples each, geometry in the
+/// upper hemisphere and values of a plausible BRDF with noise.
+fn random_lumitexels(texels: usize, max: usize, seed: u64) -> Lumitexels {
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let mut lt = Lumitexels {
+        offsets: vec![0],
+        ..Default::default()
+    };
+    for _ in 0..texels {
+        let n = rng.random_range(0..=max);
+        for _ in 0..n {
+            let dir = |rng: &mut rand_pcg::Pcg64Mcg| {
+                let z: f32 = rng.random_range(0.1..1.0);
+                let phi: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+                let s = (1.0 - z * z).sqrt();
+                [s * phi.cos(), s * phi.sin(), z]
+            };
+            let (wi, wo) = (dir(&mut rng), dir(&mut rng));
+            lt.image.push(0);
+            lt.w_i.push(wi);
+            lt.w_o.push(wo);
+            lt.cos_i.push(wi[2]);
+            lt.cos_o.push(wo[2]);
+            lt.cos_io
+                .push(wi[0] * wo[0] + wi[1] * wo[1] + wi[2] * wo[2]);
+            lt.r.push([0, 1, 2].map(|_| rng.random_range(0.0..0.5f32)));
+        }
+        lt.offsets.push(lt.r.len() as u32);
+    }
+    lt
+}
+
+fn random_params(rng: &mut impl Rng, lobes: usize) -> ClusterParams {
+    [0, 1, 2].map(|_| {
+        let mut p = [0.0; MAX_PARAMS];
+        p[0] = rng.random_range(0.05..0.8);
+        for k in 0..lobes {
+            let c: f64 = rng.random_range(0.8..1.05);
+            p[1 + 3 * k] = -c;
+            p[2 + 3 * k] = c * rng.random_range(0.9..1.05);
+            p[3 + 3 * k] = rng.random_range(2.0..60.0);
+        }
+        ChannelParams { lobes, p }
+    })
+}
+
+/// Relative Frobenius difference, and where the largest element difference is.
+fn rel_diff(a: &[f64], b: &[f64]) -> (f64, usize, f64) {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| y * y).sum();
+    let (at, worst) = a
+        .iter()
+        .zip(b)
+        .enumerate()
+        .fold((0, 0.0), |acc, (i, (x, y))| {
+            if (x - y).abs() > acc.1 {
+                (i, (x - y).abs())
+            } else {
+                acc
+            }
+        });
+    ((num / den.max(1e-300)).sqrt(), at, worst)
+}
+
+#[test]
+fn lm_normal_equations_match_the_cpu_reference() {
+    let data = random_lumitexels(3000, 40, 1);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(2);
+    for lobes in 1..=3 {
+        let params: Vec<ClusterParams> = (0..4).map(|_| random_params(&mut rng, lobes)).collect();
+        let texels: Vec<u32> = (0..3000).collect();
+        let cluster: Vec<u32> = (0..3000).map(|t| (t * 7 % 4) as u32).collect();
+        let job = ClusterJob {
+            texels: &texels,
+            cluster: &cluster,
+            params: &params,
+        };
+        let want = cpu::lm_normal_equations(&data, &job);
+        let got = gpu().lm_normal_equations(&data, &job);
+        for k in 0..4 {
+            for c in 0..3 {
+                let (w, g) = (&want[k][c], &got[k][c]);
+                assert_eq!(w.samples, g.samples);
+                let cost = (g.cost - w.cost).abs() / w.cost;
+                let flat = |ne: &lumifit::backend::NormalEquations| {
+                    ne.jtj.iter().flatten().copied().collect::<Vec<f64>>()
+                };
+                let (jtj, at, worst) = rel_diff(&flat(g), &flat(w));
+                let (jtr, _, _) = rel_diff(&g.jtr, &w.jtr);
+                println!("lobes {lobes} cluster {k} channel {c}: cost {cost:.2e} jtj {jtj:.2e} jtr {jtr:.2e}");
+                assert!(
+                    cost < 1e-5,
+                    "cost differs by {cost:e} (lobes {lobes}, cluster {k}, channel {c})"
+                );
+                assert!(
+                    jtj < 1e-4,
+                    "JᵀJ differs by {jtj:e}, worst at entry {at} by {worst:e}"
+                );
+                assert!(jtr < 1e-4, "Jᵀr differs by {jtr:e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn lm_normal_equations_are_identical_from_run_to_run() {
+    let data = random_lumitexels(500, 30, 3);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(4);
+    let params = vec![random_params(&mut rng, 2)];
+    let texels: Vec<u32> = (0..500).collect();
+    let job = ClusterJob {
+        texels: &texels,
+        cluster: &vec![0; 500],
+        params: &params,
+    };
+    let a = gpu().lm_normal_equations(&data, &job);
+    let b = gpu().lm_normal_equations(&data, &job);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn texel_errors_and_projection_match_the_cpu_reference() {
+    let data = random_lumitexels(2000, 30, 5);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(6);
+    let basis: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, 1)).collect();
+    let texels: Vec<u32> = (0..2000).rev().collect();
+    let want = cpu::texel_errors(&data, &texels, &basis);
+    let got = gpu().texel_errors(&data, &texels, &basis);
+    for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+        assert!(
+            (w - g).abs() <= 1e-5 * w.abs() + 1e-9,
+            "texel_errors entry {i}: cpu {w} gpu {g}"
+        );
+    }
+    let want = cpu::projection(&data, &texels, &basis);
+    let got = gpu().projection(&data, &texels, &basis);
+    let (gram, at, worst) = rel_diff(&got.gram, &want.gram);
+    let (atb, _, _) = rel_diff(&got.atb, &want.atb);
+    let (btb, _, _) = rel_diff(&got.btb, &want.btb);
+    println!("projection: gram {gram:.2e} atb {atb:.2e} btb {btb:.2e}");
+    assert!(
+        gram < 1e-5 && atb < 1e-5 && btb < 1e-5,
+        "gram {gram:e} (worst at {at} by {worst:e}) atb {atb:e} btb {btb:e}"
+    );
+}
+
+#[test]
+fn one_lumitexel_of_a_million_samples_matches_the_cpu_reference() {
+    // fit-samples makes one lumitexel of all samples: long sums must stay accurate.
+    let truth: lumifit::lafortune::Lafortune = serde_json::from_str(
+        r#"{"rho_d": [0.2, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.2, 0.25, 0.3], "n": [3.0, 2.6, 3.7]}]}"#,
+    )
+    .unwrap();
+    let set = lumifit::samples::SampleSet::from_rows(&lumifit::samples::synthetic_samples(
+        &truth, 1_000_000, 0.02, 1,
+    ));
+    let params = [truth.channel(0), truth.channel(1), truth.channel(2)];
+    let want = cpu::texel_errors(&set.lumitexels, &[0], &[params])[0];
+    let got = gpu().texel_errors(&set.lumitexels, &[0], &[params])[0];
+    assert!(
+        (got - want).abs() < 1e-4 * want,
+        "texel_errors: cpu {want:e} gpu {got:e}"
+    );
+    let job = ClusterJob {
+        texels: &[0],
+        cluster: &[0],
+        params: &[params],
+    };
+    let (w, g) = (
+        cpu::lm_normal_equations(&set.lumitexels, &job),
+        gpu().lm_normal_equations(&set.lumitexels, &job),
+    );
+    let cost = |ne: &[lumifit::backend::NormalEquations; 3]| ne.iter().map(|n| n.cost).sum::<f64>();
+    assert!(
+        (cost(&g[0]) - cost(&w[0])).abs() < 1e-5 * cost(&w[0]),
+        "cost: cpu {:e} gpu {:e}",
+        cost(&w[0]),
+        cost(&g[0])
+    );
+}
+
+#[test]
+fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
+    use lumifit::fit::{fit_scan, FitOptions};
+    use lumifit::scan::{Scan, ScanLoadOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let options = lumifit::synth::SynthOptions {
+        views: 8,
+        width: 320,
+        height: 240,
+        atlas: 96,
+        ..Default::default()
+    };
+    lumifit::synth::generate(&options, dir.path(), |_, _| {}).unwrap();
+    let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
+    let fit = FitOptions::default();
+    let (on_cpu, prepared) =
+        fit_scan(&scan, &lumifit::backend::cpu::CpuBackend, &fit, 0.0, true).unwrap();
+    let (on_gpu, _) = fit_scan(&scan, gpu(), &fit, 0.0, true).unwrap();
+    assert_eq!(
+        on_gpu.materials.len(),
+        on_cpu.materials.len(),
+        "same number of clusters"
+    );
+    // The GPU fit judged against the CPU fit as the reference, per texel (BRDF error).
+    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
+        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
+        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
+        .collect();
+    let k = on_cpu.maps.clusters;
+    let cpu_weights: Vec<Vec<f32>> = (0..k)
+        .map(|c| {
+            (0..on_cpu.maps.weights.len() / k)
+                .map(|i| on_cpu.maps.weights[i * k + c])
+                .collect()
+        })
+        .collect();
+    let e = lumifit::evaluate::evaluate(
+        &on_gpu.materials,
+        &on_gpu.maps.weights,
+        &on_cpu.materials,
+        &cpu_weights,
+        &cells,
+    );
+    println!(
+        "GPU vs CPU fit: per-texel BRDF difference {:.4}%, basis {:?}",
+        100.0 * e.overall,
+        e.per_basis
+    );
+    assert!(
+        e.overall <= 0.005,
+        "per-texel BRDFs differ by {:.3}%",
+        100.0 * e.overall
+    );
+    assert!(
+        e.assignment_accuracy >= 0.99,
+        "clusters differ: {}",
+        e.assignment_accuracy
+    );
+    assert!(on_gpu.report.adapter.is_some());
+}
