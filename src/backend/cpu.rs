@@ -55,15 +55,6 @@ fn accumulate_texel(
     }
 }
 
-/// Mirror the upper triangle.
-fn symmetrise(ne: &mut NormalEquations) {
-    for i in 0..MAX_PARAMS {
-        for j in 0..i {
-            ne.jtj[i][j] = ne.jtj[j][i];
-        }
-    }
-}
-
 /// CPU reference of the `lm_normal_equations` kernel.
 pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEquations; 3]> {
     let clusters = job.params.len();
@@ -94,7 +85,7 @@ pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEq
     }
     for t in &mut total {
         for ne in t.iter_mut() {
-            symmetrise(ne);
+            ne.symmetrise();
         }
     }
     total

@@ -38,6 +38,15 @@ impl Default for NormalEquations {
 }
 
 impl NormalEquations {
+    /// Fill the lower triangle of `jtj` from the upper one (kernels sum only i ≤ j).
+    pub fn symmetrise(&mut self) {
+        for i in 0..MAX_PARAMS {
+            for j in 0..i {
+                self.jtj[i][j] = self.jtj[j][i];
+            }
+        }
+    }
+
     pub fn add(&mut self, other: &NormalEquations) {
         self.cost += other.cost;
         self.samples += other.samples;

@@ -650,14 +650,8 @@ impl Backend for GpuBackend {
                 }
             }
         }
-        for t in &mut totals {
-            for ne in t.iter_mut() {
-                for i in 0..MAX_PARAMS {
-                    for j in 0..i {
-                        ne.jtj[i][j] = ne.jtj[j][i];
-                    }
-                }
-            }
+        for ne in totals.iter_mut().flatten() {
+            ne.symmetrise();
         }
         totals
     }
