@@ -484,6 +484,40 @@ impl GpuBackend {
         out
     }
 
+    /// Run a per-item kernel (texel_errors, projection) on one chunk: its bindings are the
+    /// uniforms, the chunk, a per-batch list, the parameters and one output; returns the
+    /// output as f32.
+    #[allow(clippy::too_many_arguments)]
+    fn run_batch(
+        &self,
+        kernel: &Kernel,
+        chunk: &Chunk,
+        uniforms: GpuUniforms,
+        list: &[u8],
+        params: &wgpu::Buffer,
+        items: usize,
+        out_words: usize,
+    ) -> Vec<f32> {
+        let uniforms = self.uniform(uniforms);
+        let list = self.storage("list", list);
+        let out = self.output("out", out_words);
+        let mut encoder = self.encoder();
+        self.dispatch(
+            kernel,
+            &[
+                &uniforms,
+                &chunk.samples,
+                &chunk.offsets,
+                &list,
+                params,
+                &out,
+            ],
+            items,
+            &mut encoder,
+        );
+        self.read_back(encoder, &out, out_words)
+    }
+
     fn encoder(&self) -> wgpu::CommandEncoder {
         self.ctx
             .device
@@ -697,29 +731,20 @@ impl Backend for GpuBackend {
                 .chunks(max_segments)
                 .zip(owner.chunks(max_segments))
             {
-                let uniforms = self.uniform(GpuUniforms {
-                    a: lobes,
-                    b: segs.len() as u32,
-                    c: k as u32,
-                    pad: 0,
-                });
-                let seg_buf = self.storage("segments", bytemuck::cast_slice(segs));
-                let errors = self.output("errors", segs.len() * k);
-                let mut encoder = self.encoder();
-                self.dispatch(
+                let values = self.run_batch(
                     &self.kernels[lobes as usize].texel_errors,
-                    &[
-                        &uniforms,
-                        &chunk.samples,
-                        &chunk.offsets,
-                        &seg_buf,
-                        &params,
-                        &errors,
-                    ],
+                    chunk,
+                    GpuUniforms {
+                        a: lobes,
+                        b: segs.len() as u32,
+                        c: k as u32,
+                        pad: 0,
+                    },
+                    bytemuck::cast_slice(segs),
+                    &params,
                     segs.len() * k,
-                    &mut encoder,
+                    segs.len() * k,
                 );
-                let values = self.read_back(encoder, &errors, segs.len() * k);
                 for (i, &j) in own.iter().enumerate() {
                     for m in 0..k {
                         out[j * k + m] += values[i * k + m] as f64;
@@ -794,29 +819,20 @@ impl Backend for GpuBackend {
         for (c, chunk) in up.chunks.iter().enumerate() {
             let (job_index, local) = Self::chunk_entries(up, texels, c);
             for (idx, loc) in job_index.chunks(max_entries).zip(local.chunks(max_entries)) {
-                let uniforms = self.uniform(GpuUniforms {
-                    a: lobes,
-                    b: loc.len() as u32,
-                    c: k as u32,
-                    pad: 0,
-                });
-                let entries = self.storage("entries", bytemuck::cast_slice(loc));
-                let systems = self.output("systems", loc.len() * stride);
-                let mut encoder = self.encoder();
-                self.dispatch(
+                let values = self.run_batch(
                     &self.kernels[lobes as usize].projection,
-                    &[
-                        &uniforms,
-                        &chunk.samples,
-                        &chunk.offsets,
-                        &entries,
-                        &params,
-                        &systems,
-                    ],
+                    chunk,
+                    GpuUniforms {
+                        a: lobes,
+                        b: loc.len() as u32,
+                        c: k as u32,
+                        pad: 0,
+                    },
+                    bytemuck::cast_slice(loc),
+                    &params,
                     loc.len(),
-                    &mut encoder,
+                    loc.len() * stride,
                 );
-                let values = self.read_back(encoder, &systems, loc.len() * stride);
                 for (i, &j) in idx.iter().enumerate() {
                     let v = &values[i * stride..(i + 1) * stride];
                     for m in 0..k * k {
