@@ -2,7 +2,7 @@
 // source). Mirrors src/lafortune.rs: model_and_gradient and model.
 
 const MAX_PARAMS: u32 = 10u;
-// Lobes per BRDF, fixed per pipeline so the loops unroll and the arrays stay in registers.
+// Lobes per BRDF, fixed per pipeline: the branches on it fold away when it is compiled.
 override LOBES: u32 = 1u;
 const INV_PI: f32 = 0.318309886183790671;
 
@@ -12,63 +12,128 @@ struct SampleGeometry {
     cos_io: f32,
 }
 
-// f_r cos_i of one channel and its gradient; p = [rho_d, cxy_1, cz_1, n_1, ...].
-// A lobe whose base is not positive is clamped to zero, and so is its gradient.
-fn model_and_gradient(p: ptr<function, array<f32, 10>>, g: SampleGeometry, grad: ptr<function, array<f32, 10>>) -> f32 {
+// One channel's parameters [rho_d, cxy_1, cz_1, n_1, cxy_2, ...] packed in vectors, and
+// a gradient in the same packing: a = p[0..4], b = p[4..8], c = p[8..10] (then zeros).
+// On SIMD CPU drivers (llvmpipe) vector components are registers, while a private array
+// indexed by a loop variable lives in memory.
+struct Params {
+    a: vec4<f32>,
+    b: vec4<f32>,
+    c: vec4<f32>,
+}
+
+// Parameter set `index` (BRDF * 3 + channel) of the stage's `params` binding: every stage
+// declares `params` as 10 floats per (BRDF, channel).
+fn load_params(index: u32) -> Params {
+    let o = index * MAX_PARAMS;
+    return Params(
+        vec4<f32>(params[o], params[o + 1u], params[o + 2u], params[o + 3u]),
+        vec4<f32>(params[o + 4u], params[o + 5u], params[o + 6u], params[o + 7u]),
+        vec4<f32>(params[o + 8u], params[o + 9u], 0.0, 0.0),
+    );
+}
+
+// One lobe's value max(0, base)^n and its gradient (d/dcxy, d/dcz, d/dn) times cos_i.
+struct Lobe {
+    value: f32,
+    grad: vec3<f32>,
+}
+
+fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, cos_i: f32) -> Lobe {
+    let base = cxy * tangential + cz * normal;
+    if (base > 0.0) {
+        // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
+        let ln_base = log(base);
+        let lobe = exp(n * ln_base);
+        let dlobe_dbase = n * lobe / base;
+        return Lobe(lobe, cos_i * vec3<f32>(dlobe_dbase * tangential, dlobe_dbase * normal, lobe * ln_base));
+    }
+    // The clamp's subgradient.
+    return Lobe(0.0, vec3<f32>(0.0));
+}
+
+fn lobe_value(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32) -> f32 {
+    let base = cxy * tangential + cz * normal;
+    return select(0.0, exp(n * log(base)), base > 0.0);
+}
+
+// f_r cos_i of one channel and its gradient.
+struct ModelGradient {
+    value: f32,
+    grad: Params,
+}
+
+fn model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let normal = g.cos_i * g.cos_o;
-    var f = (*p)[0] * INV_PI;
-    (*grad)[0] = g.cos_i * INV_PI;
-    for (var k = 0u; k < LOBES; k++) {
-        let cxy = (*p)[1u + 3u * k];
-        let cz = (*p)[2u + 3u * k];
-        let n = (*p)[3u + 3u * k];
-        let base = cxy * tangential + cz * normal;
-        if (base > 0.0) {
-            let ln_base = log(base);
-            let lobe = exp(n * ln_base);
-            let dlobe_dbase = n * lobe / base;
-            f += lobe;
-            (*grad)[1u + 3u * k] = g.cos_i * dlobe_dbase * tangential;
-            (*grad)[2u + 3u * k] = g.cos_i * dlobe_dbase * normal;
-            (*grad)[3u + 3u * k] = g.cos_i * lobe * ln_base;
-        } else {
-            (*grad)[1u + 3u * k] = 0.0;
-            (*grad)[2u + 3u * k] = 0.0;
-            (*grad)[3u + 3u * k] = 0.0;
-        }
+    var f = p.a.x * INV_PI;
+    var grad = Params(vec4<f32>(g.cos_i * INV_PI, 0.0, 0.0, 0.0), vec4<f32>(0.0), vec4<f32>(0.0));
+    if (LOBES >= 1u) {
+        let l1 = lobe_and_gradient(p.a.y, p.a.z, p.a.w, tangential, normal, g.cos_i);
+        f += l1.value;
+        grad.a = vec4<f32>(grad.a.x, l1.grad);
     }
-    return f * g.cos_i;
+    if (LOBES >= 2u) {
+        let l2 = lobe_and_gradient(p.b.x, p.b.y, p.b.z, tangential, normal, g.cos_i);
+        f += l2.value;
+        grad.b = vec4<f32>(l2.grad, 0.0);
+    }
+    if (LOBES >= 3u) {
+        let l3 = lobe_and_gradient(p.b.w, p.c.x, p.c.y, tangential, normal, g.cos_i);
+        f += l3.value;
+        grad.b.w = l3.grad.x;
+        grad.c = vec4<f32>(l3.grad.yz, 0.0, 0.0);
+    }
+    return ModelGradient(f * g.cos_i, grad);
 }
 
 // f_r cos_i of one channel.
-fn model(p: ptr<function, array<f32, 10>>, g: SampleGeometry) -> f32 {
+fn model(p: Params, g: SampleGeometry) -> f32 {
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let normal = g.cos_i * g.cos_o;
-    var f = (*p)[0] * INV_PI;
-    for (var k = 0u; k < LOBES; k++) {
-        let base = (*p)[1u + 3u * k] * tangential + (*p)[2u + 3u * k] * normal;
-        if (base > 0.0) {
-            f += exp((*p)[3u + 3u * k] * log(base));
-        }
+    var f = p.a.x * INV_PI;
+    if (LOBES >= 1u) {
+        f += lobe_value(p.a.y, p.a.z, p.a.w, tangential, normal);
+    }
+    if (LOBES >= 2u) {
+        f += lobe_value(p.b.x, p.b.y, p.b.z, tangential, normal);
+    }
+    if (LOBES >= 3u) {
+        f += lobe_value(p.b.w, p.c.x, p.c.y, tangential, normal);
     }
     return f * g.cos_i;
 }
 
-// One sample as uploaded: the local geometry and r per channel (src/gpu/layout.rs).
+// Samples live in an rgba32float texture, two texels per sample and SAMPLES_PER_ROW
+// samples per row (GpuSample in src/gpu): texture fetches are vectorised on SIMD CPU
+// drivers, where a storage-buffer load with a per-invocation index is a scalar loop.
+// Every stage declares the texture as `samples` (and its BRDFs as `params`).
+const SAMPLES_PER_ROW: u32 = 4096u;
+
 struct Sample {
     cos_i: f32,
     cos_o: f32,
     cos_io: f32,
+    // 1 / (samples of the sample's lumitexel): the seed's per-lumitexel mean.
+    weight: f32,
     r: f32,
     g: f32,
     b: f32,
+    pad: f32,
+}
+
+fn fetch_sample(s: u32) -> Sample {
+    let x = (s % SAMPLES_PER_ROW) * 2u;
+    let y = s / SAMPLES_PER_ROW;
+    let geometry = textureLoad(samples, vec2<u32>(x, y), 0);
+    let value = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
+    return Sample(geometry.x, geometry.y, geometry.z, geometry.w, value.x, value.y, value.z, 0.0);
+}
+
+fn sample_geometry(s: Sample) -> SampleGeometry {
+    return SampleGeometry(s.cos_i, s.cos_o, s.cos_io);
 }
 
 fn sample_value(s: Sample, channel: u32) -> f32 {
-    switch channel {
-        case 0u: { return s.r; }
-        case 1u: { return s.g; }
-        default: { return s.b; }
-    }
+    return select(select(s.b, s.g, channel == 1u), s.r, channel == 0u);
 }

@@ -1,7 +1,7 @@
 // projection: per lumitexel the normal equations of its non-negative projection onto the
 // basis BRDFs: AᵀA (k×k), Aᵀb and bᵀb over the stacked samples of all channels. One
-// thread per entry; the small NNLS is solved on the CPU. Mirrors src/backend/cpu.rs
-// projection.
+// thread per lumitexel; the small NNLS is solved on the CPU. Mirrors
+// src/backend/cpu.rs projection.
 
 const MAX_BASIS: u32 = 16u;
 
@@ -12,13 +12,18 @@ struct Uniforms {
     pad: u32,
 }
 
+// A lumitexel's samples in the chunk's texture.
+struct Segment {
+    start: u32,
+    count: u32,
+}
+
 @group(0) @binding(0) var<uniform> u: Uniforms;
-@group(0) @binding(1) var<storage, read> samples: array<Sample>;
-@group(0) @binding(2) var<storage, read> offsets: array<u32>;
-@group(0) @binding(3) var<storage, read> entries: array<u32>;
-@group(0) @binding(4) var<storage, read> params: array<f32>;
+@group(0) @binding(1) var samples: texture_2d<f32>;
+@group(0) @binding(2) var<storage, read> params: array<f32>;
+@group(0) @binding(3) var<storage, read> entries: array<Segment>;
 // Per entry: k*k Gram (row-major, full), then k values of Aᵀb, then bᵀb.
-@group(0) @binding(5) var<storage, read_write> systems: array<f32>;
+@group(0) @binding(4) var<storage, read_write> systems: array<f32>;
 
 @compute @workgroup_size(64)
 fn projection(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -32,17 +37,13 @@ fn projection(@builtin(global_invocation_id) gid: vec3<u32>) {
     var atb: array<f32, 16>;
     var btb = 0.0;
     var column: array<f32, 16>;
-    for (var channel = 0u; channel < 3u; channel++) {
-        for (var s = offsets[texel]; s < offsets[texel + 1u]; s++) {
-            let smp = samples[s];
-            let g = SampleGeometry(smp.cos_i, smp.cos_o, smp.cos_io);
+    for (var s = texel.start; s < texel.start + texel.count; s++) {
+        let smp = fetch_sample(s);
+        let g = sample_geometry(smp);
+        for (var channel = 0u; channel < 3u; channel++) {
             let b = sample_value(smp, channel);
             for (var m = 0u; m < k; m++) {
-                var p: array<f32, 10>;
-                for (var i = 0u; i < MAX_PARAMS; i++) {
-                    p[i] = params[(m * 3u + channel) * MAX_PARAMS + i];
-                }
-                column[m] = model(&p, g);
+                column[m] = model(load_params(m * 3u + channel), g);
             }
             for (var m = 0u; m < k; m++) {
                 atb[m] += column[m] * b;

@@ -10,6 +10,7 @@
 
 pub mod atlas;
 pub mod backend;
+pub mod bench;
 pub mod cluster;
 pub mod evaluate;
 pub mod export;

@@ -125,6 +125,26 @@ enum BenchCommand {
         #[arg(long, value_enum, default_value = "auto")]
         backend: BackendChoice,
     },
+    /// Samples per second of lm_normal_equations and texel_errors on each backend.
+    Kernels {
+        /// Sample counts to run (comma-separated).
+        #[arg(long, value_delimiter = ',', default_values_t = [100_000usize, 1_000_000, 10_000_000])]
+        samples: Vec<usize>,
+        #[arg(long, default_value_t = 2)]
+        lobes: usize,
+        /// Clusters of lm_normal_equations and candidates of texel_errors.
+        #[arg(long, default_value_t = 4)]
+        clusters: usize,
+        /// Samples per lumitexel.
+        #[arg(long, default_value_t = 30)]
+        per_texel: usize,
+        /// Timed calls after the first (the best is reported).
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
+        /// Backends to compare (comma-separated).
+        #[arg(long, value_delimiter = ',', value_enum, default_values = ["cpu", "gpu"])]
+        backends: Vec<BackendChoice>,
+    },
     /// fit-samples on generated samples of the peers' two-lobe material.
     FitSamples {
         #[arg(long, default_value_t = 1_000_000)]
@@ -364,6 +384,14 @@ fn run(cli: Cli) -> Result<()> {
                 noise,
                 backend: choice,
             } => bench_fit_samples(n, lobes, noise, choice)?,
+            BenchCommand::Kernels {
+                samples,
+                lobes,
+                clusters,
+                per_texel,
+                repeat,
+                backends,
+            } => bench_kernels(&samples, lobes, clusters, per_texel, repeat, &backends)?,
         },
     }
     Ok(())
@@ -586,11 +614,7 @@ fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Resu
 
 fn bench_fit_samples(n: usize, lobes: usize, noise: f64, choice: BackendChoice) -> Result<()> {
     let backend = backend(choice, adapter_choice())?;
-    let truth = if lobes == 1 {
-        peers_one_lobe()
-    } else {
-        peers_two_lobes()
-    };
+    let truth = lumifit::samples::peers_material(lobes);
     let t = Instant::now();
     let rows = lumifit::samples::synthetic_samples(&truth, n, noise, 1);
     let set = lumifit::samples::SampleSet::from_rows(&rows);
@@ -616,13 +640,68 @@ fn bench_fit_samples(n: usize, lobes: usize, noise: f64, choice: BackendChoice) 
     Ok(())
 }
 
-/// The peers' materials (shared/peers/gen_samples.py).
-fn peers_one_lobe() -> lumifit::lafortune::Lafortune {
-    serde_json::from_str(r#"{"rho_d": [0.55, 0.30, 0.18], "lobes": [{"cxy": [-1.04, -1.05, -1.06], "cz": [1.03, 1.04, 1.05], "n": [35.0, 42.0, 50.0]}]}"#).expect("valid")
-}
-
-fn peers_two_lobes() -> lumifit::lafortune::Lafortune {
-    serde_json::from_str(r#"{"rho_d": [0.20, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.20, 0.25, 0.30], "n": [3.0, 2.6, 3.7]}]}"#).expect("valid")
+fn bench_kernels(
+    samples: &[usize],
+    lobes: usize,
+    clusters: usize,
+    per_texel: usize,
+    repeat: usize,
+    choices: &[BackendChoice],
+) -> Result<()> {
+    if !(1..=lumifit::lafortune::MAX_LOBES).contains(&lobes) || clusters == 0 || per_texel == 0 {
+        anyhow::bail!("--lobes must be 1-3, --clusters and --per-texel at least 1");
+    }
+    let backends = choices
+        .iter()
+        .map(|&c| backend(c, adapter_choice()))
+        .collect::<Result<Vec<_>>>()?;
+    let materials = lumifit::samples::peers_variants(lobes, clusters);
+    let params = lumifit::bench::perturbed(&materials);
+    println!(
+        "kernels: {lobes} lobes, {clusters} clusters/candidates, {per_texel} samples per lumitexel"
+    );
+    for &n in samples {
+        let t = Instant::now();
+        let data = lumifit::samples::synthetic_lumitexels(
+            &materials,
+            n.div_ceil(per_texel),
+            per_texel,
+            0.02,
+            7,
+        );
+        println!(
+            "{:>10} samples ({} lumitexels, generated in {:.1} s)",
+            data.sample_count(),
+            data.texel_count(),
+            t.elapsed().as_secs_f64()
+        );
+        let mut rates: Vec<[f64; 2]> = Vec::new();
+        for b in &backends {
+            let figures = lumifit::bench::kernel_throughput(b.as_ref(), &data, &params, repeat);
+            for f in &figures {
+                println!(
+                    "  {:<20} {:<40} {:>8.4} s  {:>8.2} M samples/s  (first call {:.3} s)",
+                    f.kernel,
+                    f.backend,
+                    f.seconds,
+                    f.samples_per_second / 1e6,
+                    f.first_call_seconds
+                );
+            }
+            rates.push([figures[0].samples_per_second, figures[1].samples_per_second]);
+        }
+        for (i, b) in backends.iter().enumerate().skip(1) {
+            println!(
+                "  {} vs {}: lm_normal_equations {:.2}x, texel_errors {:.2}x",
+                b.name(),
+                backends[0].name(),
+                rates[i][0] / rates[0][0],
+                rates[i][1] / rates[0][1]
+            );
+        }
+    }
+    println!("peak RSS  {:.0} MiB", peak_rss_mib());
+    Ok(())
 }
 
 /// Peak resident memory of this process (Linux), MiB.

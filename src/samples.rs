@@ -271,3 +271,84 @@ pub fn cost_of(backend: &dyn Backend, set: &SampleSet, material: &Lafortune) -> 
     ];
     backend.texel_errors(&set.lumitexels, &[0], &[params])[0]
 }
+
+/// Lumitexels for benchmarks and scale tests: `texels` texels of `per_texel` samples each,
+/// drawn like [`synthetic_samples`] from `materials` (texel `t` shows material
+/// `t % materials.len()`).
+pub fn synthetic_lumitexels(
+    materials: &[Lafortune],
+    texels: usize,
+    per_texel: usize,
+    noise: f64,
+    seed: u64,
+) -> Lumitexels {
+    let mut lt = Lumitexels {
+        offsets: Vec::with_capacity(texels + 1),
+        ..Default::default()
+    };
+    let n = texels * per_texel;
+    lt.image = vec![0; n];
+    lt.w_i.reserve(n);
+    lt.w_o.reserve(n);
+    lt.cos_i.reserve(n);
+    lt.cos_o.reserve(n);
+    lt.cos_io.reserve(n);
+    lt.r.reserve(n);
+    lt.offsets.push(0);
+    // One draw per material, reused with a per-texel rotation of the sample order, keeps
+    // generation fast at 1e7 samples while texels still differ.
+    let pools: Vec<_> = materials
+        .iter()
+        .enumerate()
+        .map(|(m, mat)| synthetic_samples(mat, per_texel.max(1) * 64, noise, seed + m as u64))
+        .collect();
+    for t in 0..texels {
+        let pool = &pools[t % pools.len()];
+        let shift = (t / pools.len()) * 7919;
+        for k in 0..per_texel {
+            let (wi, wo, rgb) = pool[(shift + k) % pool.len()];
+            let g = SampleGeometry::from_local(wi, wo);
+            lt.w_i.push(wi.map(|v| v as f32));
+            lt.w_o.push(wo.map(|v| v as f32));
+            lt.cos_i.push(g.cos_i as f32);
+            lt.cos_o.push(g.cos_o as f32);
+            lt.cos_io.push(g.cos_io as f32);
+            lt.r.push(rgb.map(|v| v as f32));
+        }
+        lt.offsets.push(lt.cos_i.len() as u32);
+    }
+    lt
+}
+
+/// The peers' materials (shared/peers/gen_samples.py): one lobe, or two for `lobes >= 2`
+/// (a third lobe, when asked for, is a weak broad one).
+pub fn peers_material(lobes: usize) -> Lafortune {
+    let json = match lobes {
+        0 | 1 => {
+            r#"{"rho_d": [0.55, 0.30, 0.18], "lobes": [{"cxy": [-1.04, -1.05, -1.06], "cz": [1.03, 1.04, 1.05], "n": [35.0, 42.0, 50.0]}]}"#
+        }
+        2 => {
+            r#"{"rho_d": [0.20, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.20, 0.25, 0.30], "n": [3.0, 2.6, 3.7]}]}"#
+        }
+        _ => {
+            r#"{"rho_d": [0.20, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.20, 0.25, 0.30], "n": [3.0, 2.6, 3.7]}, {"cxy": [0.2, 0.2, 0.2], "cz": [0.3, 0.3, 0.3], "n": [1.5, 1.5, 1.5]}]}"#
+        }
+    };
+    serde_json::from_str(json).expect("valid material")
+}
+
+/// `count` distinct materials of `lobes` lobes: the peers' one with scaled albedo and
+/// exponents.
+pub fn peers_variants(lobes: usize, count: usize) -> Vec<Lafortune> {
+    (0..count)
+        .map(|m| {
+            let mut mat = peers_material(lobes);
+            let f = 1.0 + 0.25 * m as f64;
+            mat.rho_d = mat.rho_d.map(|v| v / f);
+            for lobe in &mut mat.lobes {
+                lobe.n = lobe.n.map(|v| v * f);
+            }
+            mat
+        })
+        .collect()
+}

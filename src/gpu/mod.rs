@@ -2,11 +2,16 @@
 //! WGSL compute kernels, one file per stage in `shaders/`, each mirroring the CPU
 //! reference function of the same name in `src/backend/cpu.rs`.
 //!
-//! Lumitexels are uploaded once per data set (a compact 24-byte sample: `cos_i`, `cos_o`,
-//! `cos_io` and RGB) and reused by every call; they are split into chunks at texel
-//! boundaries so no binding exceeds `max_storage_buffer_binding_size`, and dispatches use
-//! a second grid dimension beyond 65535 workgroups. Only the small per-cluster sums come
-//! back from `lm_normal_equations`.
+//! Samples live in `rgba32float` textures, 32 bytes per sample (`cos_i`, `cos_o`,
+//! `cos_io`, the lumitexel's weight, RGB): on llvmpipe (lavapipe) a texture fetch is a
+//! vector gather, while a storage-buffer load with a per-invocation index is a scalar loop
+//! over the SIMD lanes with a bounds check each, several times slower. The lumitexels are
+//! uploaded once per data set and reused by `texel_errors` and `projection`; each LM job
+//! (which texels, in which cluster) gets its samples regrouped by cluster once and reused
+//! by every iteration, so a tile is a contiguous run. Textures are split into chunks at
+//! lumitexel boundaries within the adapter's texture limits, dispatches use a second grid
+//! dimension beyond 65535 workgroups, and only the small per-cluster sums come back from
+//! `lm_normal_equations`.
 
 pub mod shaders;
 
@@ -18,44 +23,50 @@ use crate::backend::{Backend, ClusterJob, ClusterParams, NormalEquations, Projec
 use crate::lafortune::MAX_PARAMS;
 use crate::resample::Lumitexels;
 
-/// One sample as the kernels read it (`Sample` in shaders/lafortune.wgsl).
+/// One sample as the kernels read it (`Sample` in shaders/lafortune.wgsl): two
+/// `rgba32float` texels.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct GpuSample {
     pub cos_i: f32,
     pub cos_o: f32,
     pub cos_io: f32,
+    /// 1 / (samples of its lumitexel).
+    pub weight: f32,
     pub r: f32,
     pub g: f32,
     pub b: f32,
+    pub pad: f32,
 }
+
+/// Samples per texture row (`SAMPLES_PER_ROW` in shaders/lafortune.wgsl): 8192 texels,
+/// the smallest `max_texture_dimension_2d` wgpu allows.
+pub const SAMPLES_PER_ROW: usize = 4096;
 
 /// A run of samples of one cluster (`Tile` in shaders/lm_normal_equations.wgsl).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct GpuTile {
     pub cluster: u32,
-    pub entry: u32,
-    pub skip: u32,
-    pub count: u32,
-}
-
-/// A run of at most [`SEGMENT_SAMPLES`] samples of one texel (`Segment` in
-/// shaders/texel_errors.wgsl).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct GpuSegment {
-    pub texel: u32,
     pub start: u32,
     pub count: u32,
     pub pad: u32,
 }
 
+/// A run of consecutive samples of one lumitexel (`Segment` in shaders/texel_errors.wgsl
+/// and shaders/projection.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct GpuSegment {
+    pub start: u32,
+    pub count: u32,
+}
+
 /// llvmpipe (lavapipe) ends any shader loop after 65535 iterations, counted over the
 /// whole invocation: every kernel bounds its loops well below that.
 pub const LOOP_LIMIT: usize = 65535;
-/// Samples per segment of `texel_errors` (3 channels × 2048 × 3 lobes stays under the limit).
-const SEGMENT_SAMPLES: u32 = 2048;
+/// Samples per segment of `texel_errors` (one loop iteration each).
+const SEGMENT_SAMPLES: u32 = 16384;
 
 /// Every kernel's uniforms: four u32 (names differ per stage).
 #[repr(C)]
@@ -71,6 +82,11 @@ pub struct GpuUniforms {
 const SUMS: usize = 1 + MAX_PARAMS + MAX_PARAMS * (MAX_PARAMS + 1) / 2;
 /// Samples per tile of `lm_normal_equations` (one thread per tile and channel).
 const TILE_SAMPLES: u32 = 256;
+/// Samples `tile_sums` takes per loop iteration: tiles are multiples of it.
+const SAMPLE_STEP: usize = 4;
+/// Tiles per `lm_normal_equations` batch: `reduce_tiles` loops over a cluster's tiles,
+/// which must stay under [`LOOP_LIMIT`].
+const MAX_BATCH_TILES: usize = 32768;
 /// Most basis BRDFs the projection kernel holds (MAX_BASIS in projection.wgsl).
 pub const MAX_BASIS: usize = 16;
 const WORKGROUP: u32 = 64;
@@ -79,6 +95,12 @@ const WORKGROUP: u32 = 64;
 pub enum GpuError {
     #[error("no GPU adapter{filter}: install a Vulkan driver (Debian: apt-get install mesa-vulkan-drivers) or use --backend cpu", filter = .0.as_ref().map(|f| format!(" matching \"{f}\"")).unwrap_or_default())]
     NoAdapter(Option<String>),
+    #[error("GPU adapter {adapter} allows textures of only {found} texels a side; lumifit needs {needed} (use --backend cpu)")]
+    TextureTooSmall {
+        adapter: String,
+        found: u32,
+        needed: u32,
+    },
     #[error("cannot open the GPU device {adapter}: {source}")]
     RequestDevice {
         adapter: String,
@@ -98,6 +120,7 @@ pub struct AdapterReport {
     pub max_storage_buffer_binding_size: u64,
     pub max_buffer_size: u64,
     pub max_compute_workgroups_per_dimension: u32,
+    pub max_texture_dimension_2d: u32,
 }
 
 /// The one GPU context of a run: adapter, device and queue, created once and passed in.
@@ -142,6 +165,14 @@ impl GpuContext {
             .ok_or(GpuError::NoAdapter(filter))?;
         let info = adapter.get_info();
         let limits = adapter.limits();
+        let needed = 2 * SAMPLES_PER_ROW as u32;
+        if limits.max_texture_dimension_2d < needed {
+            return Err(GpuError::TextureTooSmall {
+                adapter: info.name,
+                found: limits.max_texture_dimension_2d,
+                needed,
+            });
+        }
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("lumifit"),
             required_features: wgpu::Features::empty(),
@@ -166,6 +197,7 @@ impl GpuContext {
                 max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
                 max_buffer_size: limits.max_buffer_size,
                 max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+                max_texture_dimension_2d: limits.max_texture_dimension_2d,
             },
             limits,
         })
@@ -175,45 +207,59 @@ impl GpuContext {
 struct Kernel {
     pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
+    /// Binding numbers, in the order `dispatch` gets its resources.
+    bindings: Vec<u32>,
 }
 
-/// Explicit layout: binding 0 uniform, then storage buffers (read-only unless listed).
+/// What one binding of a kernel is.
+#[derive(Clone, Copy)]
+enum Slot {
+    Uniform,
+    Samples,
+    Read,
+    Write,
+}
+
+/// A kernel with an explicit bind group layout of (binding, slot) pairs.
 fn kernel(
     device: &wgpu::Device,
     module: &wgpu::ShaderModule,
     entry: &str,
-    storage: usize,
-    writable: &[u32],
+    slots: &[(u32, Slot)],
     lobes: usize,
 ) -> Kernel {
-    let mut entries = vec![wgpu::BindGroupLayoutEntry {
-        binding: 0,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Uniform,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }];
-    for b in 1..=storage as u32 {
-        entries.push(wgpu::BindGroupLayoutEntry {
-            binding: b,
+    let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
+        .iter()
+        .map(|&(binding, slot)| wgpu::BindGroupLayoutEntry {
+            binding,
             visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Storage {
-                    read_only: !writable.contains(&b),
+            ty: match slot {
+                Slot::Uniform => wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
                 },
-                has_dynamic_offset: false,
-                min_binding_size: None,
+                Slot::Samples => wgpu::BindingType::Texture {
+                    sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                    view_dimension: wgpu::TextureViewDimension::D2,
+                    multisampled: false,
+                },
+                Slot::Read | Slot::Write => wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Storage {
+                        read_only: matches!(slot, Slot::Read),
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
             },
             count: None,
-        });
-    }
+        })
+        .collect();
     let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some(entry),
         entries: &entries,
     });
+    let bindings = slots.iter().map(|s| s.0).collect();
     let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some(entry),
         bind_group_layouts: &[Some(&layout)],
@@ -230,22 +276,51 @@ fn kernel(
         },
         cache: None,
     });
-    Kernel { pipeline, layout }
+    Kernel {
+        pipeline,
+        layout,
+        bindings,
+    }
 }
 
-/// A slice of the lumitexels on the GPU: texels from `first` on, their samples, and
-/// chunk-local offsets.
+/// Samples in an `rgba32float` texture ([`SAMPLES_PER_ROW`] per row).
+struct SampleTexture {
+    view: wgpu::TextureView,
+    _texture: wgpu::Texture,
+}
+
+/// A slice of the data set's samples on the GPU: samples `base..base + len`. Chunks cut
+/// through lumitexels where they must; every kernel sums a lumitexel's pieces.
 struct Chunk {
-    first: usize,
-    samples: wgpu::Buffer,
-    offsets: wgpu::Buffer,
+    base: usize,
+    len: usize,
+    samples: SampleTexture,
 }
 
 struct Uploaded {
     key: (usize, usize, usize, u64),
     chunks: Vec<Chunk>,
-    /// Per texel: its chunk.
-    chunk_of: Vec<u32>,
+}
+
+/// One texture of an LM job's samples, grouped by cluster, and its tiles in batches.
+struct JobChunk {
+    samples: SampleTexture,
+    batches: Vec<JobBatch>,
+}
+
+struct JobBatch {
+    tiles: wgpu::Buffer,
+    tile_count: usize,
+    /// Per cluster, its first tile in the batch (and one past the last).
+    cluster_tiles: wgpu::Buffer,
+}
+
+/// An LM job (texels and their clusters) as uploaded, reused while the job stays the same.
+struct UploadedJob {
+    key: (u64, usize, usize),
+    chunks: Vec<JobChunk>,
+    /// Per cluster, the samples that enter its sums.
+    samples: Vec<u64>,
 }
 
 /// The kernels for one lobe count (the `LOBES` override of the shaders).
@@ -262,6 +337,7 @@ pub struct GpuBackend {
     /// Index = lobes (0..=MAX_LOBES).
     kernels: Vec<Kernels>,
     uploaded: Mutex<Option<Uploaded>>,
+    job: Mutex<Option<UploadedJob>>,
 }
 
 fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
@@ -273,6 +349,28 @@ fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
             .wrapping_mul(1099511628211);
     }
     (data.r.as_ptr() as usize, n, data.offsets.len(), h)
+}
+
+fn job_key(data_key: u64, job: &ClusterJob) -> (u64, usize, usize) {
+    // The whole assignment is hashed: a job differs from the last one after any reassignment.
+    let mut h = data_key;
+    for (&t, &c) in job.texels.iter().zip(job.cluster) {
+        h = (h ^ (t as u64) ^ ((c as u64) << 32)).wrapping_mul(1099511628211);
+    }
+    (h, job.texels.len(), job.params.len())
+}
+
+fn gpu_sample(data: &Lumitexels, s: usize, weight: f32) -> GpuSample {
+    GpuSample {
+        cos_i: data.cos_i[s],
+        cos_o: data.cos_o[s],
+        cos_io: data.cos_io[s],
+        weight,
+        r: data.r[s][0],
+        g: data.r[s][1],
+        b: data.r[s][2],
+        pad: 0.0,
+    }
 }
 
 impl GpuBackend {
@@ -292,17 +390,26 @@ impl GpuBackend {
         let lm = module("lm_normal_equations");
         let errors = module("texel_errors");
         let projection = module("projection");
+        use Slot::*;
+        let per_item = [(0, Uniform), (1, Samples), (2, Read), (3, Read), (4, Write)];
         let kernels = (0..=crate::lafortune::MAX_LOBES)
             .map(|lobes| Kernels {
-                tile_sums: kernel(device, &lm, "tile_sums", 8, &[6, 8], lobes),
-                reduce_tiles: kernel(device, &lm, "reduce_tiles", 8, &[6, 8], lobes),
-                texel_errors: kernel(device, &errors, "texel_errors", 5, &[5], lobes),
-                projection: kernel(device, &projection, "projection", 5, &[5], lobes),
+                tile_sums: kernel(device, &lm, "tile_sums", &per_item, lobes),
+                reduce_tiles: kernel(
+                    device,
+                    &lm,
+                    "reduce_tiles",
+                    &[(0, Uniform), (4, Write), (5, Read), (6, Write)],
+                    lobes,
+                ),
+                texel_errors: kernel(device, &errors, "texel_errors", &per_item, lobes),
+                projection: kernel(device, &projection, "projection", &per_item, lobes),
             })
             .collect();
         GpuBackend {
             kernels,
             uploaded: Mutex::new(None),
+            job: Mutex::new(None),
             ctx,
         }
     }
@@ -344,13 +451,59 @@ impl GpuBackend {
         })
     }
 
-    /// Largest number of f32 one binding may hold.
+    /// Largest number of f32 one storage binding may hold.
     fn max_words(&self) -> usize {
         self.ctx
             .limits
             .max_storage_buffer_binding_size
             .min(self.ctx.limits.max_buffer_size) as usize
             / 4
+    }
+
+    /// Most samples one texture holds: rows up to the adapter's limit, and 1 GiB.
+    fn max_chunk_samples(&self) -> usize {
+        let rows = (self.ctx.limits.max_texture_dimension_2d as usize).min(8192);
+        rows * SAMPLES_PER_ROW
+    }
+
+    /// A texture holding `samples` (padded to whole rows).
+    fn sample_texture(&self, mut samples: Vec<GpuSample>) -> SampleTexture {
+        let rows = samples.len().div_ceil(SAMPLES_PER_ROW).max(1);
+        samples.resize(rows * SAMPLES_PER_ROW, GpuSample::zeroed());
+        let size = wgpu::Extent3d {
+            width: 2 * SAMPLES_PER_ROW as u32,
+            height: rows as u32,
+            depth_or_array_layers: 1,
+        };
+        let texture = self.ctx.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("samples"),
+            size,
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        self.ctx.queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture: &texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            bytemuck::cast_slice(&samples),
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some((SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32),
+                rows_per_image: Some(rows as u32),
+            },
+            size,
+        );
+        SampleTexture {
+            view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
+            _texture: texture,
+        }
     }
 
     /// Upload the lumitexels once; later calls with the same data reuse them.
@@ -360,53 +513,115 @@ impl GpuBackend {
         if guard.as_ref().is_some_and(|u| u.key == key) {
             return guard;
         }
-        let per_chunk = (self.max_words() * 4 / std::mem::size_of::<GpuSample>()).max(1);
-        let texels = data.texel_count();
+        *guard = None;
+        let mut weight = vec![0f32; data.sample_count()];
+        for t in 0..data.texel_count() {
+            let range = data.range(t);
+            let w = 1.0 / range.len().max(1) as f32;
+            weight[range].fill(w);
+        }
+        let per_chunk = self.max_chunk_samples();
+        let chunks = (0..data.sample_count())
+            .step_by(per_chunk)
+            .map(|base| {
+                let len = per_chunk.min(data.sample_count() - base);
+                let samples = (base..base + len)
+                    .map(|s| gpu_sample(data, s, weight[s]))
+                    .collect();
+                Chunk {
+                    base,
+                    len,
+                    samples: self.sample_texture(samples),
+                }
+            })
+            .collect();
+        *guard = Some(Uploaded { key, chunks });
+        guard
+    }
+
+    /// Regroup the job's samples by cluster and cut them into tiles, once per job.
+    fn ensure_job(
+        &self,
+        data: &Lumitexels,
+        job: &ClusterJob,
+    ) -> std::sync::MutexGuard<'_, Option<UploadedJob>> {
+        let key = job_key(data_key(data).3, job);
+        let mut guard = self.job.lock().expect("not poisoned");
+        if guard.as_ref().is_some_and(|j| j.key == key) {
+            return guard;
+        }
+        *guard = None;
+        let clusters = job.params.len();
+        let mut order: Vec<usize> = (0..job.texels.len()).collect();
+        order.sort_by_key(|&i| job.cluster[i]);
+        // The job's samples in cluster order, and each cluster's run of them.
+        let mut samples: Vec<GpuSample> = Vec::new();
+        let mut runs = vec![(0usize, 0usize); clusters];
+        let mut counts = vec![0u64; clusters];
+        for (n, &i) in order.iter().enumerate() {
+            let cluster = job.cluster[i] as usize;
+            let range = data.range(job.texels[i] as usize);
+            let weight = 1.0 / range.len().max(1) as f32;
+            let run = &mut runs[cluster];
+            if run.1 == 0 {
+                run.0 = samples.len();
+            }
+            counts[cluster] += range.len() as u64;
+            samples.extend(range.map(|s| gpu_sample(data, s, weight)));
+            // Each run is padded to a multiple of SAMPLE_STEP with zero samples (weight 0,
+            // cos_i 0: they add exactly 0), so tile_sums needs no remainder loop.
+            if order.get(n + 1).is_none_or(|&j| job.cluster[j] as usize != cluster) {
+                samples.resize(samples.len().next_multiple_of(SAMPLE_STEP), GpuSample::zeroed());
+            }
+            runs[cluster].1 = samples.len() - runs[cluster].0;
+        }
+        let per_chunk = self.max_chunk_samples();
         let mut chunks = Vec::new();
-        let mut chunk_of = vec![0u32; texels];
-        let mut first = 0;
-        while first < texels || (texels == 0 && chunks.is_empty()) {
-            let base = data.offsets[first] as usize;
-            let mut end = first;
-            while end < texels && data.offsets[end + 1] as usize - base <= per_chunk {
-                end += 1;
+        for base in (0..samples.len()).step_by(per_chunk) {
+            let end = (base + per_chunk).min(samples.len());
+            // Tiles of each cluster's run within this chunk, in cluster order.
+            let mut tiles = Vec::new();
+            for (cluster, &(start, len)) in runs.iter().enumerate() {
+                let (from, to) = (start.max(base), (start + len).min(end));
+                let mut s = from;
+                while s < to {
+                    let count = (to - s).min(TILE_SAMPLES as usize);
+                    tiles.push(GpuTile {
+                        cluster: cluster as u32,
+                        start: (s - base) as u32,
+                        count: count as u32,
+                        pad: 0,
+                    });
+                    s += count;
+                }
             }
-            // A single texel larger than a chunk still gets its own chunk (and will fail
-            // loudly in wgpu): lumitexels are far smaller than 128 MiB.
-            if end == first && texels > 0 {
-                end = first + 1;
-            }
-            let samples: Vec<GpuSample> = (base..data.offsets[end] as usize)
-                .map(|s| GpuSample {
-                    cos_i: data.cos_i[s],
-                    cos_o: data.cos_o[s],
-                    cos_io: data.cos_io[s],
-                    r: data.r[s][0],
-                    g: data.r[s][1],
-                    b: data.r[s][2],
+            let batches = tiles
+                .chunks(MAX_BATCH_TILES)
+                .map(|batch| {
+                    let mut cluster_tiles = vec![0u32; clusters + 1];
+                    for t in batch {
+                        cluster_tiles[t.cluster as usize + 1] += 1;
+                    }
+                    for k in 0..clusters {
+                        cluster_tiles[k + 1] += cluster_tiles[k];
+                    }
+                    JobBatch {
+                        tiles: self.storage("tiles", bytemuck::cast_slice(batch)),
+                        tile_count: batch.len(),
+                        cluster_tiles: self
+                            .storage("cluster tiles", bytemuck::cast_slice(&cluster_tiles)),
+                    }
                 })
                 .collect();
-            let offsets: Vec<u32> = data.offsets[first..=end]
-                .iter()
-                .map(|o| o - base as u32)
-                .collect();
-            for c in &mut chunk_of[first..end] {
-                *c = chunks.len() as u32;
-            }
-            chunks.push(Chunk {
-                first,
-                samples: self.storage("samples", bytemuck::cast_slice(&samples)),
-                offsets: self.storage("offsets", bytemuck::cast_slice(&offsets)),
+            chunks.push(JobChunk {
+                samples: self.sample_texture(samples[base..end].to_vec()),
+                batches,
             });
-            if texels == 0 {
-                break;
-            }
-            first = end;
         }
-        *guard = Some(Uploaded {
+        *guard = Some(UploadedJob {
             key,
             chunks,
-            chunk_of,
+            samples: counts,
         });
         guard
     }
@@ -414,16 +629,16 @@ impl GpuBackend {
     fn dispatch(
         &self,
         kernel: &Kernel,
-        buffers: &[&wgpu::Buffer],
+        bindings: &[wgpu::BindingResource],
         items: usize,
         encoder: &mut wgpu::CommandEncoder,
     ) {
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
+        let entries: Vec<wgpu::BindGroupEntry> = bindings
             .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
+            .zip(&kernel.bindings)
+            .map(|(b, &binding)| wgpu::BindGroupEntry {
+                binding,
+                resource: b.clone(),
             })
             .collect();
         let group = self
@@ -485,16 +700,16 @@ impl GpuBackend {
     }
 
     /// Run a per-item kernel (texel_errors, projection) on one chunk: its bindings are the
-    /// uniforms, the chunk, a per-batch list, the parameters and one output; returns the
-    /// output as f32.
+    /// uniforms, the chunk's samples, the parameters, a per-batch list and one output;
+    /// returns the output as f32.
     #[allow(clippy::too_many_arguments)]
     fn run_batch(
         &self,
         kernel: &Kernel,
         chunk: &Chunk,
         uniforms: GpuUniforms,
-        list: &[u8],
         params: &wgpu::Buffer,
+        list: &[u8],
         items: usize,
         out_words: usize,
     ) -> Vec<f32> {
@@ -505,12 +720,11 @@ impl GpuBackend {
         self.dispatch(
             kernel,
             &[
-                &uniforms,
-                &chunk.samples,
-                &chunk.offsets,
-                &list,
-                params,
-                &out,
+                uniforms.as_entire_binding(),
+                wgpu::BindingResource::TextureView(&chunk.samples.view),
+                params.as_entire_binding(),
+                list.as_entire_binding(),
+                out.as_entire_binding(),
             ],
             items,
             &mut encoder,
@@ -524,15 +738,35 @@ impl GpuBackend {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
 
-    /// Entries of `texels` (job order) that lie in chunk `c`, with chunk-local indices.
-    fn chunk_entries(up: &Uploaded, texels: &[u32], c: usize) -> (Vec<usize>, Vec<u32>) {
-        let first = up.chunks[c].first as u32;
-        texels
-            .iter()
-            .enumerate()
-            .filter(|(_, &t)| up.chunk_of[t as usize] as usize == c)
-            .map(|(i, &t)| (i, t - first))
-            .unzip()
+    /// Per chunk, the pieces of the listed texels' sample ranges that lie in it, each as
+    /// (index into `texels`, chunk-local start, count), split at most `max_piece` samples.
+    fn pieces(
+        up: &Uploaded,
+        data: &Lumitexels,
+        texels: &[u32],
+        max_piece: usize,
+    ) -> Vec<Vec<(usize, GpuSegment)>> {
+        let mut out = vec![Vec::new(); up.chunks.len()];
+        for (i, &t) in texels.iter().enumerate() {
+            let range = data.range(t as usize);
+            let mut s = range.start;
+            while s < range.end {
+                let c = up.chunks.partition_point(|ch| ch.base + ch.len <= s);
+                let chunk = &up.chunks[c];
+                let count = (range.end - s)
+                    .min(chunk.base + chunk.len - s)
+                    .min(max_piece);
+                out[c].push((
+                    i,
+                    GpuSegment {
+                        start: (s - chunk.base) as u32,
+                        count: count as u32,
+                    },
+                ));
+                s += count;
+            }
+        }
+        out
     }
 }
 
@@ -558,111 +792,48 @@ impl Backend for GpuBackend {
         job: &ClusterJob,
     ) -> Vec<[NormalEquations; 3]> {
         let clusters = job.params.len();
-        let lobes = job.params.first().map_or(0, |p| p[0].lobes) as u32;
+        let lobes = job.params.first().map_or(0, |p| p[0].lobes);
         let mut totals = vec![[NormalEquations::default(); 3]; clusters];
-        let guard = self.ensure_uploaded(data);
-        let up = guard.as_ref().expect("uploaded");
+        let guard = self.ensure_job(data, job);
+        let uploaded = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(job.params)));
-        let max_tiles = (self.max_words() / (3 * SUMS)).max(1);
-        for (c, chunk) in up.chunks.iter().enumerate() {
-            let (job_index, local) = Self::chunk_entries(up, job.texels, c);
-            if job_index.is_empty() {
-                continue;
-            }
-            // Entries grouped by cluster (stable), then tiles walking each cluster's samples.
-            let mut order: Vec<usize> = (0..job_index.len()).collect();
-            order.sort_by_key(|&i| job.cluster[job_index[i]]);
-            let entries: Vec<u32> = order.iter().map(|&i| local[i]).collect();
-            let cluster_of: Vec<u32> = order.iter().map(|&i| job.cluster[job_index[i]]).collect();
-            let counts: Vec<u32> = entries
-                .iter()
-                .map(|&t| {
-                    let t = chunk.first + t as usize;
-                    data.offsets[t + 1] - data.offsets[t]
-                })
-                .collect();
-            let mut tiles: Vec<GpuTile> = Vec::new();
-            let mut e = 0;
-            while e < entries.len() {
-                let cluster = cluster_of[e];
-                let (mut skip, mut filled) = (0u32, 0u32);
-                let mut tile = GpuTile {
-                    cluster,
-                    entry: e as u32,
-                    skip: 0,
-                    count: 0,
-                };
-                while e < entries.len() && cluster_of[e] == cluster {
-                    let left = counts[e] - skip;
-                    let take = left.min(TILE_SAMPLES - filled);
-                    tile.count += take;
-                    filled += take;
-                    skip += take;
-                    if skip == counts[e] {
-                        e += 1;
-                        skip = 0;
-                    }
-                    if filled == TILE_SAMPLES {
-                        if tile.count > 0 {
-                            tiles.push(tile);
-                        }
-                        tile = GpuTile {
-                            cluster,
-                            entry: e as u32,
-                            skip,
-                            count: 0,
-                        };
-                        filled = 0;
-                    }
-                }
-                if tile.count > 0 {
-                    tiles.push(tile);
-                }
-            }
-            let entries_buf = self.storage("entries", bytemuck::cast_slice(&entries));
-            for batch in tiles.chunks(max_tiles) {
-                let mut cluster_tiles = vec![0u32; clusters + 1];
-                for t in batch {
-                    cluster_tiles[t.cluster as usize + 1] += 1;
-                }
-                for k in 0..clusters {
-                    cluster_tiles[k + 1] += cluster_tiles[k];
-                }
+        let kernels = &self.kernels[lobes];
+        let words = clusters * 3 * SUMS;
+        for chunk in &uploaded.chunks {
+            for batch in &chunk.batches {
                 let uniforms = self.uniform(GpuUniforms {
-                    a: lobes,
-                    b: batch.len() as u32,
+                    a: lobes as u32,
+                    b: batch.tile_count as u32,
                     c: clusters as u32,
                     pad: 0,
                 });
-                let tiles_buf = self.storage("tiles", bytemuck::cast_slice(batch));
-                let partials = self.output("partials", batch.len() * 3 * SUMS);
-                let ranges = self.storage("cluster tiles", bytemuck::cast_slice(&cluster_tiles));
-                let sums = self.output("sums", clusters * 3 * SUMS);
-                let buffers = [
-                    &uniforms,
-                    &chunk.samples,
-                    &chunk.offsets,
-                    &entries_buf,
-                    &tiles_buf,
-                    &params,
-                    &partials,
-                    &ranges,
-                    &sums,
-                ];
+                let partials = self.output("partials", batch.tile_count * 3 * SUMS);
+                let sums = self.output("sums", words);
                 let mut encoder = self.encoder();
                 self.dispatch(
-                    &self.kernels[lobes as usize].tile_sums,
-                    &buffers,
-                    batch.len() * 3,
+                    &kernels.tile_sums,
+                    &[
+                        uniforms.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&chunk.samples.view),
+                        params.as_entire_binding(),
+                        batch.tiles.as_entire_binding(),
+                        partials.as_entire_binding(),
+                    ],
+                    batch.tile_count * 3,
                     &mut encoder,
                 );
                 self.dispatch(
-                    &self.kernels[lobes as usize].reduce_tiles,
-                    &buffers,
-                    clusters * 3 * SUMS,
+                    &kernels.reduce_tiles,
+                    &[
+                        uniforms.as_entire_binding(),
+                        partials.as_entire_binding(),
+                        batch.cluster_tiles.as_entire_binding(),
+                        sums.as_entire_binding(),
+                    ],
+                    words,
                     &mut encoder,
                 );
-                let values = self.read_back(encoder, &sums, clusters * 3 * SUMS);
+                let values = self.read_back(encoder, &sums, words);
                 for k in 0..clusters {
                     for ch in 0..3 {
                         let v = &values[(k * 3 + ch) * SUMS..(k * 3 + ch + 1) * SUMS];
@@ -678,14 +849,12 @@ impl Backend for GpuBackend {
                     }
                 }
             }
-            for (i, &k) in cluster_of.iter().enumerate() {
-                for ch in 0..3 {
-                    totals[k as usize][ch].samples += counts[i] as u64;
-                }
-            }
         }
-        for ne in totals.iter_mut().flatten() {
-            ne.symmetrise();
+        for (k, t) in totals.iter_mut().enumerate() {
+            for ne in t.iter_mut() {
+                ne.samples = uploaded.samples[k];
+                ne.symmetrise();
+            }
         }
         totals
     }
@@ -701,51 +870,30 @@ impl Backend for GpuBackend {
         if k == 0 || texels.is_empty() {
             return out;
         }
-        let lobes = candidates[0][0].lobes as u32;
+        let lobes = candidates[0][0].lobes;
         let guard = self.ensure_uploaded(data);
         let up = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(candidates)));
         let max_segments = (self.max_words() / k).max(1);
-        for (c, chunk) in up.chunks.iter().enumerate() {
-            let (job_index, local) = Self::chunk_entries(up, texels, c);
-            // Segments of at most SEGMENT_SAMPLES samples, in job order.
-            let mut segments = Vec::new();
-            let mut owner = Vec::new();
-            for (&j, &t) in job_index.iter().zip(&local) {
-                let global = chunk.first + t as usize;
-                let n = data.offsets[global + 1] - data.offsets[global];
-                let mut start = 0;
-                while start < n {
-                    let count = (n - start).min(SEGMENT_SAMPLES);
-                    segments.push(GpuSegment {
-                        texel: t,
-                        start,
-                        count,
-                        pad: 0,
-                    });
-                    owner.push(j);
-                    start += count;
-                }
-            }
-            for (segs, own) in segments
-                .chunks(max_segments)
-                .zip(owner.chunks(max_segments))
-            {
+        let per_chunk = Self::pieces(up, data, texels, SEGMENT_SAMPLES as usize);
+        for (chunk, pieces) in up.chunks.iter().zip(&per_chunk) {
+            for batch in pieces.chunks(max_segments) {
+                let segments: Vec<GpuSegment> = batch.iter().map(|p| p.1).collect();
                 let values = self.run_batch(
-                    &self.kernels[lobes as usize].texel_errors,
+                    &self.kernels[lobes].texel_errors,
                     chunk,
                     GpuUniforms {
-                        a: lobes,
-                        b: segs.len() as u32,
+                        a: lobes as u32,
+                        b: segments.len() as u32,
                         c: k as u32,
                         pad: 0,
                     },
-                    bytemuck::cast_slice(segs),
                     &params,
-                    segs.len() * k,
-                    segs.len() * k,
+                    bytemuck::cast_slice(&segments),
+                    segments.len() * k,
+                    segments.len() * k,
                 );
-                for (i, &j) in own.iter().enumerate() {
+                for (i, &(j, _)) in batch.iter().enumerate() {
                     for m in 0..k {
                         out[j * k + m] += values[i * k + m] as f64;
                     }
@@ -774,33 +922,6 @@ impl Backend for GpuBackend {
             // The kernel holds at most MAX_BASIS columns; more go to the CPU reference.
             return crate::backend::cpu::projection(data, texels, basis);
         }
-        // Loop iterations of one texel in the kernel (see LOOP_LIMIT): texels beyond it go to
-        // the CPU reference.
-        let lobes_n = basis.first().map_or(0, |b| b[0].lobes);
-        let work =
-            |t: u32| 3 * data.samples_of(t as usize) * (k * (k + 1) / 2 + k * (lobes_n + 1) + k);
-        if texels.iter().any(|&t| work(t) >= LOOP_LIMIT) {
-            let (heavy, light): (Vec<usize>, Vec<usize>) =
-                (0..texels.len()).partition(|&i| work(texels[i]) >= LOOP_LIMIT);
-            let pick = |idx: &[usize]| idx.iter().map(|&i| texels[i]).collect::<Vec<u32>>();
-            let on_gpu = self.projection(data, &pick(&light), basis);
-            let on_cpu = crate::backend::cpu::projection(data, &pick(&heavy), basis);
-            let mut sys = ProjectionSystems {
-                k,
-                gram: vec![0.0; texels.len() * k * k],
-                atb: vec![0.0; texels.len() * k],
-                btb: vec![0.0; texels.len()],
-            };
-            for (part, idx) in [(&on_gpu, &light), (&on_cpu, &heavy)] {
-                for (a, &i) in idx.iter().enumerate() {
-                    sys.gram[i * k * k..(i + 1) * k * k]
-                        .copy_from_slice(&part.gram[a * k * k..(a + 1) * k * k]);
-                    sys.atb[i * k..(i + 1) * k].copy_from_slice(&part.atb[a * k..(a + 1) * k]);
-                    sys.btb[i] = part.btb[a];
-                }
-            }
-            return sys;
-        }
         let stride = k * k + k + 1;
         let mut sys = ProjectionSystems {
             k,
@@ -811,37 +932,42 @@ impl Backend for GpuBackend {
         if k == 0 || texels.is_empty() {
             return sys;
         }
-        let lobes = basis[0][0].lobes as u32;
+        let lobes = basis[0][0].lobes;
         let guard = self.ensure_uploaded(data);
         let up = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(basis)));
         let max_entries = (self.max_words() / stride).max(1);
-        for (c, chunk) in up.chunks.iter().enumerate() {
-            let (job_index, local) = Self::chunk_entries(up, texels, c);
-            for (idx, loc) in job_index.chunks(max_entries).zip(local.chunks(max_entries)) {
+        // Loop iterations per sample in the kernel: pieces stay under LOOP_LIMIT.
+        let per_sample = 1 + 3 * (1 + 2 * k + k * (k + 1) / 2);
+        let max_piece = (LOOP_LIMIT / 2 / per_sample).max(1);
+        let per_chunk = Self::pieces(up, data, texels, max_piece);
+        for (chunk, pieces) in up.chunks.iter().zip(&per_chunk) {
+            for batch in pieces.chunks(max_entries) {
+                let segments: Vec<GpuSegment> = batch.iter().map(|p| p.1).collect();
                 let values = self.run_batch(
-                    &self.kernels[lobes as usize].projection,
+                    &self.kernels[lobes].projection,
                     chunk,
                     GpuUniforms {
-                        a: lobes,
-                        b: loc.len() as u32,
+                        a: lobes as u32,
+                        b: segments.len() as u32,
                         c: k as u32,
                         pad: 0,
                     },
-                    bytemuck::cast_slice(loc),
                     &params,
-                    loc.len(),
-                    loc.len() * stride,
+                    bytemuck::cast_slice(&segments),
+                    segments.len(),
+                    segments.len() * stride,
                 );
-                for (i, &j) in idx.iter().enumerate() {
+                // A lumitexel's pieces add up (the sums are over its samples).
+                for (i, &(j, _)) in batch.iter().enumerate() {
                     let v = &values[i * stride..(i + 1) * stride];
                     for m in 0..k * k {
-                        sys.gram[j * k * k + m] = v[m] as f64;
+                        sys.gram[j * k * k + m] += v[m] as f64;
                     }
                     for m in 0..k {
-                        sys.atb[j * k + m] = v[k * k + m] as f64;
+                        sys.atb[j * k + m] += v[k * k + m] as f64;
                     }
-                    sys.btb[j] = v[k * k + k] as f64;
+                    sys.btb[j] += v[k * k + k] as f64;
                 }
             }
         }
