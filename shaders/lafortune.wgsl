@@ -41,20 +41,21 @@ struct Lobe {
 
 fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, cos_i: f32) -> Lobe {
     let base = cxy * tangential + cz * normal;
-    if (base > 0.0) {
-        // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
-        let ln_base = log(base);
-        let lobe = exp(n * ln_base);
-        let dlobe_dbase = n * lobe / base;
-        return Lobe(lobe, cos_i * vec3<f32>(dlobe_dbase * tangential, dlobe_dbase * normal, lobe * ln_base));
-    }
-    // The clamp's subgradient.
-    return Lobe(0.0, vec3<f32>(0.0));
+    // Branch-free: on SIMD CPU drivers a branch costs both sides plus masked writes.
+    // Where base <= 0 the lobe and its gradient (the clamp's subgradient) are 0.
+    let positive = base > 0.0;
+    let safe_base = select(1.0, base, positive);
+    // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
+    let ln_base = log(safe_base);
+    let lobe = select(0.0, exp(n * ln_base), positive);
+    let dlobe_dbase = n * lobe / safe_base;
+    return Lobe(lobe, cos_i * vec3<f32>(dlobe_dbase * tangential, dlobe_dbase * normal, lobe * ln_base));
 }
 
 fn lobe_value(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32) -> f32 {
     let base = cxy * tangential + cz * normal;
-    return select(0.0, exp(n * log(base)), base > 0.0);
+    let positive = base > 0.0;
+    return select(0.0, exp(n * log(select(1.0, base, positive))), positive);
 }
 
 // f_r cos_i of one channel and its gradient.

@@ -3,8 +3,8 @@
 // lumitexel). Mirrors src/backend/cpu.rs lm_normal_equations.
 //
 // The samples are the job's: grouped by cluster, each cluster's a contiguous run cut into
-// tiles. Pass 1 (tile_sums): one thread per (tile, channel) sums a tile's samples in
-// order. Pass 2 (reduce_tiles): one thread per (cluster, channel, value) sums its
+// tiles. Pass 1 (tile_sums): one thread per tile sums its samples in order, for each
+// channel. Pass 2 (reduce_tiles): one thread per (cluster, channel, value) sums its
 // cluster's tile partials in order. No atomics: results are identical from run to run.
 //
 // JᵀJ is accumulated in blocks of the packed gradient (Params a, b, c), so every
@@ -12,6 +12,8 @@
 
 // Values per (cluster, channel): cost, Jᵀr (10), JᵀJ upper triangle (55).
 const SUMS: u32 = 66u;
+// Samples per loop iteration of tile_sums (SAMPLE_STEP in src/gpu).
+const SAMPLE_STEP: u32 = 8u;
 
 struct Uniforms {
     lobes: u32,
@@ -38,86 +40,120 @@ struct Tile {
 
 // One sample's (or a few samples') contribution: cost, Jᵀr and the upper triangle of JᵀJ
 // in blocks of the packed gradient. aa, bb, cc are upper triangles row by row (row i of
-// aa is aa_i, starting at the diagonal); ab, ac, bc are full blocks, column j = x * y[j].
+// aa is aa_i, starting at the diagonal); ab_j, ac_j, bc_j are columns j of full blocks,
+// x * y[j]. Only vectors (no matrices, no arrays), so the whole struct stays in registers.
 struct Sums {
     cost: f32,
-    jtr: Params,
+    jtr_a: vec4<f32>,
+    jtr_b: vec4<f32>,
+    jtr_c: vec2<f32>,
     aa0: vec4<f32>,
     aa1: vec3<f32>,
     aa2: vec2<f32>,
     aa3: f32,
-    ab: mat4x4<f32>,
-    ac: mat2x4<f32>,
-    bb0: vec4<f32>,
-    bb1: vec3<f32>,
-    bb2: vec2<f32>,
-    bb3: f32,
-    bc: mat2x4<f32>,
+    ab0: vec4<f32>,
+    ab1: vec4<f32>,
+    ab2: vec4<f32>,
+    ab3: vec4<f32>,
+    ac0: vec4<f32>,
+    ac1: vec4<f32>,
+    bb0: vec3<f32>,
+    bb1: vec2<f32>,
+    bb2: f32,
+    // Column 7 (b.w, the third lobe's cxy) of the b×b block, rows 4..7.
+    bw: vec4<f32>,
+    bc0: vec4<f32>,
+    bc1: vec4<f32>,
     cc0: vec2<f32>,
     cc1: f32,
 }
 
 fn zero_sums() -> Sums {
     let z4 = vec4<f32>(0.0);
-    return Sums(0.0, Params(z4, z4, z4), z4, vec3<f32>(0.0), vec2<f32>(0.0), 0.0, mat4x4<f32>(),
-        mat2x4<f32>(), z4, vec3<f32>(0.0), vec2<f32>(0.0), 0.0, mat2x4<f32>(), vec2<f32>(0.0), 0.0);
+    let z3 = vec3<f32>(0.0);
+    let z2 = vec2<f32>(0.0);
+    return Sums(0.0, z4, z4, z2, z4, z3, z2, 0.0, z4, z4, z4, z4, z4, z4, z3, z2, 0.0, z4, z4, z4, z2, 0.0);
 }
 
-// The weighted sums of one sample at parameters p; blocks the lobe count does not use
-// stay zero (the branches fold away).
-fn sample_sums(p: Params, smp: Sample, channel: u32) -> Sums {
+// q plus one sample's weighted sums at parameters p (fused multiply-adds); blocks the
+// lobe count does not use stay zero (the branches fold away).
+fn add_sample(q: Sums, p: Params, smp: Sample, channel: u32) -> Sums {
     let mg = model_and_gradient(p, sample_geometry(smp));
     let e = mg.value - sample_value(smp, channel);
     let a = mg.grad.a;
     let b = mg.grad.b;
     let c = mg.grad.c.xy;
+    let we = smp.weight * e;
     let wa = smp.weight * a;
-    var out = zero_sums();
-    out.cost = smp.weight * e * e;
-    out.jtr.a = wa * e;
-    out.aa0 = wa.x * a;
-    out.aa1 = wa.y * a.yzw;
-    out.aa2 = wa.z * a.zw;
-    out.aa3 = wa.w * a.w;
+    var out = q;
+    out.cost = fma(we, e, q.cost);
+    out.jtr_a = fma(a, vec4<f32>(we), q.jtr_a);
+    out.aa0 = fma(vec4<f32>(wa.x), a, q.aa0);
+    out.aa1 = fma(vec3<f32>(wa.y), a.yzw, q.aa1);
+    out.aa2 = fma(vec2<f32>(wa.z), a.zw, q.aa2);
+    out.aa3 = fma(wa.w, a.w, q.aa3);
     if (LOBES >= 2u) {
         let wb = smp.weight * b;
-        out.jtr.b = wb * e;
-        out.ab = mat4x4<f32>(wa * b.x, wa * b.y, wa * b.z, wa * b.w);
-        out.bb0 = wb.x * b;
-        out.bb1 = wb.y * b.yzw;
-        out.bb2 = wb.z * b.zw;
-        out.bb3 = wb.w * b.w;
+        out.jtr_b = fma(b, vec4<f32>(we), q.jtr_b);
+        out.ab0 = fma(wa, vec4<f32>(b.x), q.ab0);
+        out.ab1 = fma(wa, vec4<f32>(b.y), q.ab1);
+        out.ab2 = fma(wa, vec4<f32>(b.z), q.ab2);
+        out.bb0 = fma(vec3<f32>(wb.x), b.xyz, q.bb0);
+        out.bb1 = fma(vec2<f32>(wb.y), b.yz, q.bb1);
+        out.bb2 = fma(wb.z, b.z, q.bb2);
+        // b.w is zero below three lobes: its products are not formed.
         if (LOBES >= 3u) {
+            out.ab3 = fma(wa, vec4<f32>(b.w), q.ab3);
+            out.bw = fma(wb, vec4<f32>(b.w), q.bw);
             let wc = smp.weight * c;
-            out.jtr.c = vec4<f32>(wc * e, 0.0, 0.0);
-            out.ac = mat2x4<f32>(wa * c.x, wa * c.y);
-            out.bc = mat2x4<f32>(wb * c.x, wb * c.y);
-            out.cc0 = wc.x * c;
-            out.cc1 = wc.y * c.y;
+            out.jtr_c = fma(c, vec2<f32>(we), q.jtr_c);
+            out.ac0 = fma(wa, vec4<f32>(c.x), q.ac0);
+            out.ac1 = fma(wa, vec4<f32>(c.y), q.ac1);
+            out.bc0 = fma(wb, vec4<f32>(c.x), q.bc0);
+            out.bc1 = fma(wb, vec4<f32>(c.y), q.bc1);
+            out.cc0 = fma(vec2<f32>(wc.x), c, q.cc0);
+            out.cc1 = fma(wc.y, c.y, q.cc1);
         }
     }
     return out;
 }
 
+// The sums of the SAMPLE_STEP samples from s, written out (a loop would mask every write).
+fn step_sums(p: Params, s: u32, channel: u32) -> Sums {
+    var q = add_sample(zero_sums(), p, fetch_sample(s), channel);
+    q = add_sample(q, p, fetch_sample(s + 1u), channel);
+    q = add_sample(q, p, fetch_sample(s + 2u), channel);
+    q = add_sample(q, p, fetch_sample(s + 3u), channel);
+    q = add_sample(q, p, fetch_sample(s + 4u), channel);
+    q = add_sample(q, p, fetch_sample(s + 5u), channel);
+    q = add_sample(q, p, fetch_sample(s + 6u), channel);
+    return add_sample(q, p, fetch_sample(s + 7u), channel);
+}
+
 fn add_sums(x: Sums, y: Sums) -> Sums {
     var out = x;
     out.cost += y.cost;
-    out.jtr.a += y.jtr.a;
+    out.jtr_a += y.jtr_a;
     out.aa0 += y.aa0;
     out.aa1 += y.aa1;
     out.aa2 += y.aa2;
     out.aa3 += y.aa3;
     if (LOBES >= 2u) {
-        out.jtr.b += y.jtr.b;
-        out.ab += y.ab;
+        out.jtr_b += y.jtr_b;
+        out.ab0 += y.ab0;
+        out.ab1 += y.ab1;
+        out.ab2 += y.ab2;
         out.bb0 += y.bb0;
         out.bb1 += y.bb1;
         out.bb2 += y.bb2;
-        out.bb3 += y.bb3;
         if (LOBES >= 3u) {
-            out.jtr.c += y.jtr.c;
-            out.ac += y.ac;
-            out.bc += y.bc;
+            out.ab3 += y.ab3;
+            out.bw += y.bw;
+            out.jtr_c += y.jtr_c;
+            out.ac0 += y.ac0;
+            out.ac1 += y.ac1;
+            out.bc0 += y.bc0;
+            out.bc1 += y.bc1;
             out.cc0 += y.cc0;
             out.cc1 += y.cc1;
         }
@@ -140,26 +176,28 @@ fn put_row(base: u32, i: u32, j0: u32, v: vec4<f32>, n: u32) {
 fn put_sums(base: u32, t: Sums) {
     partials[base] = t.cost;
     for (var i = 0u; i < 4u; i++) {
-        partials[base + 1u + i] = t.jtr.a[i];
-        partials[base + 5u + i] = t.jtr.b[i];
+        partials[base + 1u + i] = t.jtr_a[i];
+        partials[base + 5u + i] = t.jtr_b[i];
     }
-    partials[base + 9u] = t.jtr.c.x;
-    partials[base + 10u] = t.jtr.c.y;
+    partials[base + 9u] = t.jtr_c.x;
+    partials[base + 10u] = t.jtr_c.y;
     put_row(base, 0u, 0u, t.aa0, 4u);
     put_row(base, 1u, 1u, vec4<f32>(t.aa1, 0.0), 3u);
     put_row(base, 2u, 2u, vec4<f32>(t.aa2, 0.0, 0.0), 2u);
     put_row(base, 3u, 3u, vec4<f32>(t.aa3), 1u);
+    // Row i of the a×b block is (ab0[i], ab1[i], ab2[i], ab3[i]); likewise a×c, b×c.
+    let ab = transpose(mat4x4<f32>(t.ab0, t.ab1, t.ab2, t.ab3));
+    let ac = transpose(mat2x4<f32>(t.ac0, t.ac1));
+    let bc = transpose(mat2x4<f32>(t.bc0, t.bc1));
     for (var i = 0u; i < 4u; i++) {
-        put_row(base, i, 4u, transpose(t.ab)[i], 4u);
-        put_row(base, i, 8u, vec4<f32>(transpose(t.ac)[i], 0.0, 0.0), 2u);
+        put_row(base, i, 4u, ab[i], 4u);
+        put_row(base, i, 8u, vec4<f32>(ac[i], 0.0, 0.0), 2u);
+        put_row(base, 4u + i, 8u, vec4<f32>(bc[i], 0.0, 0.0), 2u);
     }
-    put_row(base, 4u, 4u, t.bb0, 4u);
-    put_row(base, 5u, 5u, vec4<f32>(t.bb1, 0.0), 3u);
-    put_row(base, 6u, 6u, vec4<f32>(t.bb2, 0.0, 0.0), 2u);
-    put_row(base, 7u, 7u, vec4<f32>(t.bb3), 1u);
-    for (var i = 0u; i < 4u; i++) {
-        put_row(base, 4u + i, 8u, vec4<f32>(transpose(t.bc)[i], 0.0, 0.0), 2u);
-    }
+    put_row(base, 4u, 4u, vec4<f32>(t.bb0, t.bw.x), 4u);
+    put_row(base, 5u, 5u, vec4<f32>(t.bb1, t.bw.y, 0.0), 3u);
+    put_row(base, 6u, 6u, vec4<f32>(t.bb2, t.bw.z, 0.0, 0.0), 2u);
+    put_row(base, 7u, 7u, vec4<f32>(t.bw.w), 1u);
     put_row(base, 8u, 8u, vec4<f32>(t.cc0, 0.0, 0.0), 2u);
     put_row(base, 9u, 9u, vec4<f32>(t.cc1), 1u);
 }
@@ -175,15 +213,10 @@ fn tile_sums(@builtin(global_invocation_id) gid: vec3<u32>) {
     let tile = tiles[tile_index];
     let p = load_params(tile.cluster * 3u + channel);
     var acc = zero_sums();
-    // Tiles are whole multiples of 4 samples (the job is padded with zero samples, which
-    // add exactly 0). Four samples are summed before they touch the accumulators: on SIMD
-    // CPU drivers every accumulator update inside a loop is a masked read-modify-write.
-    for (var s = tile.start; s < tile.start + tile.count; s += 4u) {
-        let q01 = add_sums(sample_sums(p, fetch_sample(s), channel), sample_sums(p, fetch_sample(s + 1u), channel));
-        let q23 = add_sums(sample_sums(p, fetch_sample(s + 2u), channel), sample_sums(p, fetch_sample(s + 3u), channel));
-        acc = add_sums(acc, add_sums(q01, q23));
+    for (var s = tile.start; s < tile.start + tile.count; s += SAMPLE_STEP) {
+        acc = add_sums(acc, step_sums(p, s, channel));
     }
-    put_sums((tile_index * 3u + channel) * SUMS, acc);
+    put_sums(item * SUMS, acc);
 }
 
 @compute @workgroup_size(64)

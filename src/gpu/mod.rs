@@ -81,9 +81,9 @@ pub struct GpuUniforms {
 /// Values per (cluster, channel) in `lm_normal_equations`: cost, Jᵀr, JᵀJ upper triangle.
 const SUMS: usize = 1 + MAX_PARAMS + MAX_PARAMS * (MAX_PARAMS + 1) / 2;
 /// Samples per tile of `lm_normal_equations` (one thread per tile and channel).
-const TILE_SAMPLES: u32 = 256;
+const TILE_SAMPLES: u32 = 1024;
 /// Samples `tile_sums` takes per loop iteration: tiles are multiples of it.
-const SAMPLE_STEP: usize = 4;
+const SAMPLE_STEP: usize = 8;
 /// Tiles per `lm_normal_equations` batch: `reduce_tiles` loops over a cluster's tiles,
 /// which must stay under [`LOOP_LIMIT`].
 const MAX_BATCH_TILES: usize = 32768;
