@@ -228,9 +228,15 @@ fn reduce_tiles(@builtin(global_invocation_id) gid: vec3<u32>) {
     let value = item % SUMS;
     let channel = (item / SUMS) % 3u;
     let cluster = item / (3u * SUMS);
+    // Compensated (Kahan) sum: thousands of tile partials would otherwise lose digits the
+    // LM step control needs.
     var total = 0.0;
+    var compensation = 0.0;
     for (var t = cluster_tiles[cluster]; t < cluster_tiles[cluster + 1u]; t++) {
-        total += partials[(t * 3u + channel) * SUMS + value];
+        let y = partials[(t * 3u + channel) * SUMS + value] - compensation;
+        let next = total + y;
+        compensation = (next - total) - y;
+        total = next;
     }
     sums[item] = total;
 }

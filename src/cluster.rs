@@ -45,6 +45,10 @@ pub fn fit_clusters(
     starts: &[Vec<ClusterParams>],
     options: &LmOptions,
 ) -> ClusterFit {
+    let options = &LmOptions {
+        cost_precision: options.cost_precision.max(backend.cost_precision()),
+        ..*options
+    };
     // Virtual clusters: one per (cluster, start).
     let mut owner = Vec::new();
     let mut initial = Vec::new();

@@ -12,6 +12,7 @@ pub mod atlas;
 pub mod backend;
 pub mod bench;
 pub mod cluster;
+pub mod compare;
 pub mod evaluate;
 pub mod export;
 pub mod fit;

@@ -39,6 +39,11 @@ pub struct LmOptions {
     pub max_diagonal: f64,
     /// Accept a step when actual / predicted decrease exceeds this. Default 1e-3.
     pub min_relative_decrease: f64,
+    /// Relative precision of the evaluated cost: stop when a step's predicted decrease is
+    /// at most `cost_precision * cost`, since evaluating it could not tell a gain from
+    /// rounding. Default 0 (off: the CPU backend sums in f64); fits raise it to
+    /// [`crate::backend::Backend::cost_precision`] (f32 GPU sums).
+    pub cost_precision: f64,
 }
 
 impl Default for LmOptions {
@@ -54,6 +59,7 @@ impl Default for LmOptions {
             min_diagonal: 1e-12,
             max_diagonal: 1e32,
             min_relative_decrease: 1e-3,
+            cost_precision: 0.0,
         }
     }
 }
@@ -69,6 +75,8 @@ pub enum StopReason {
     CostChangeBelowFunctionTolerance,
     /// The cost is exactly zero.
     CostZero,
+    /// The step's predicted decrease is at most `cost_precision * cost`.
+    PredictedDecreaseBelowCostPrecision,
     /// Rejected steps shrank the radius below `min_trust_region_radius`.
     TrustRegionBelowMinimum,
     /// `max_iterations` reached.
@@ -288,7 +296,13 @@ fn propose(options: &LmOptions, s: &mut State) {
                 quad += delta[i] * s.ne.jtj[i][j] * delta[j];
             }
         }
-        s.candidate = Some((cand, -(2.0 * lin + quad)));
+        let predicted = -(2.0 * lin + quad);
+        if predicted <= options.cost_precision * s.ne.cost {
+            s.summary.stop = StopReason::PredictedDecreaseBelowCostPrecision;
+            s.done = true;
+            return;
+        }
+        s.candidate = Some((cand, predicted));
         return;
     }
 }

@@ -71,6 +71,24 @@ enum Command {
         #[command(flatten)]
         visibility: VisibilityArgs,
     },
+    /// Fit a scan on the CPU and on the GPU and print, per stage, the largest and mean
+    /// differences of their answers and the speed ratio.
+    Compare {
+        scan: PathBuf,
+        /// Number of basis BRDFs; by default chosen by the projected-error criterion.
+        #[arg(long)]
+        clusters: Option<usize>,
+        /// Lobes per basis BRDF (1-3).
+        #[arg(long, default_value_t = 1)]
+        lobes: usize,
+        /// Timed calls per kernel (the best is reported).
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
+        #[command(flatten)]
+        load: LoadArgs,
+        #[command(flatten)]
+        visibility: VisibilityArgs,
+    },
     /// Render a fit for every image entry of a scan (its cameras and lights) into EXRs.
     Render {
         fit: PathBuf,
@@ -166,12 +184,19 @@ enum BackendChoice {
 }
 
 /// The backend asked for. `gpu` needs an adapter (lavapipe counts) and fails without
-/// one. `auto` stays on the CPU for now: on lavapipe the GPU backend is still several
-/// times slower than the CPU reference (see README), so it is used only when asked for.
+/// one; `auto` takes a GPU adapter when one exists and otherwise the CPU, with a
+/// one-line warning.
 fn backend(choice: BackendChoice, adapter: Option<&str>) -> Result<Box<dyn Backend>> {
     match choice {
-        BackendChoice::Cpu | BackendChoice::Auto => Ok(Box::new(CpuBackend)),
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend)),
         BackendChoice::Gpu => Ok(Box::new(GpuBackend::new(GpuContext::new(adapter)?))),
+        BackendChoice::Auto => match GpuContext::new(adapter) {
+            Ok(ctx) => Ok(Box::new(GpuBackend::new(ctx))),
+            Err(e) => {
+                eprintln!("warning: {e}; using the CPU backend");
+                Ok(Box::new(CpuBackend))
+            }
+        },
     }
 }
 
@@ -309,6 +334,48 @@ fn run(cli: Cli) -> Result<()> {
             print_fit(&outcome);
             println!("wrote {} files into {}", written.len(), out.display());
         }
+        Command::Compare {
+            scan,
+            clusters,
+            lobes,
+            repeat,
+            load,
+            visibility,
+        } => {
+            let options = FitArgs {
+                clusters,
+                lobes,
+                backend: BackendChoice::Cpu,
+            }
+            .options(&visibility)?;
+            let gpu = GpuBackend::new(GpuContext::new(adapter_choice())?);
+            let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
+            let rows =
+                lumifit::compare::compare(&scan, &CpuBackend, &gpu, &options, repeat, cli.quiet)
+                    .context("comparing the backends")?;
+            println!(
+                "{} against cpu ({} threads)",
+                gpu.name(),
+                rayon::current_num_threads()
+            );
+            println!(
+                "{:<22} {:<42} {:>11} {:>11}  {:>9} {:>9} {:>7}  worst at",
+                "stage", "difference of", "max", "mean", "cpu s", "gpu s", "speedup"
+            );
+            for r in &rows {
+                println!(
+                    "{:<22} {:<42} {:>11.3e} {:>11.3e}  {:>9.4} {:>9.4} {:>6.2}x  {}",
+                    r.stage,
+                    r.measure,
+                    r.max_difference,
+                    r.mean_difference,
+                    r.reference_seconds,
+                    r.other_seconds,
+                    r.speedup(),
+                    r.worst
+                );
+            }
+        }
         Command::Render {
             fit,
             scan,
@@ -359,6 +426,8 @@ fn run(cli: Cli) -> Result<()> {
                     "iterations": fit.lm.map(|s| s.iterations),
                     "lm": fit.lm,
                     "evaluations": fit.evaluations,
+                    "start_samples": fit.start_samples,
+                    "start_evaluations": fit.start_evaluations,
                     "seconds": fit.seconds,
                 }),
             )?;
@@ -625,17 +694,18 @@ fn bench_fit_samples(n: usize, lobes: usize, noise: f64, choice: BackendChoice) 
     let fit = fit_samples(backend.as_ref(), &set, lobes, 3, &Default::default());
     let at_truth = lumifit::samples::cost_of(backend.as_ref(), &set, &truth);
     println!(
-        "fit-samples on {}: {:.3} s, {} passes, cost {:.6e} (at the true parameters {:.6e}), iterations {:?}",
+        "fit-samples on {}: {:.3} s, cost {:.6e} (at the true parameters {:.6e})",
         backend.name(),
         fit.seconds,
-        fit.evaluations,
         fit.cost,
         at_truth,
-        fit.lm.map(|s| s.iterations)
     );
     println!(
-        "          {:.1} M sample-evaluations/s (samples x passes / time)",
-        (n * fit.evaluations) as f64 / fit.seconds / 1e6
+        "          3 starts on {} samples: {} passes; best start on all {n}: {} passes, iterations {:?}",
+        fit.start_samples,
+        fit.start_evaluations,
+        fit.evaluations,
+        fit.lm.map(|s| s.iterations)
     );
     Ok(())
 }

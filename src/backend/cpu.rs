@@ -7,8 +7,12 @@ use super::{Backend, ClusterJob, ClusterParams, NormalEquations, ProjectionSyste
 use crate::lafortune::{model, model_and_gradient, SampleGeometry, MAX_PARAMS};
 use crate::resample::Lumitexels;
 
-/// Texels per parallel work item.
+/// Texels per parallel work item of `projection`.
 const CHUNK: usize = 256;
+/// Samples per parallel work item of `lm_normal_equations` and `texel_errors`: items are
+/// fixed by the data (so sums are deterministic), and a large lumitexel (a sample set of a
+/// million samples is one) is split across items so every core takes part.
+const ITEM_SAMPLES: usize = 16384;
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CpuBackend;
@@ -22,20 +26,51 @@ fn geometry(data: &Lumitexels, s: usize) -> SampleGeometry {
     }
 }
 
-/// Accumulate one texel's samples into `ne` (three channels) at `params`.
-fn accumulate_texel(
+/// A run of samples of entry `entry` of a texel list.
+#[derive(Clone, Debug)]
+struct Piece {
+    entry: usize,
+    samples: std::ops::Range<usize>,
+}
+
+/// The samples of `texels` (in order) as work items of about ITEM_SAMPLES samples each.
+fn work_items(data: &Lumitexels, texels: &[u32]) -> Vec<Vec<Piece>> {
+    let mut items = Vec::new();
+    let mut item: Vec<Piece> = Vec::new();
+    let mut filled = 0;
+    for (entry, &t) in texels.iter().enumerate() {
+        let range = data.range(t as usize);
+        let mut s = range.start;
+        while s < range.end {
+            let take = (range.end - s).min(ITEM_SAMPLES - filled);
+            item.push(Piece {
+                entry,
+                samples: s..s + take,
+            });
+            filled += take;
+            s += take;
+            if filled == ITEM_SAMPLES {
+                items.push(std::mem::take(&mut item));
+                filled = 0;
+            }
+        }
+    }
+    if !item.is_empty() {
+        items.push(item);
+    }
+    items
+}
+
+/// Accumulate samples of one texel (each of weight `weight`) into `ne` (three channels).
+fn accumulate_samples(
     data: &Lumitexels,
-    texel: usize,
+    samples: std::ops::Range<usize>,
+    weight: f64,
     params: &ClusterParams,
     ne: &mut [NormalEquations; 3],
 ) {
-    let range = data.range(texel);
-    if range.is_empty() {
-        return;
-    }
-    let weight = 1.0 / range.len() as f64;
     let mut grad = [0.0; MAX_PARAMS];
-    for s in range {
+    for s in samples {
         let g = geometry(data, s);
         for c in 0..3 {
             let p = &params[c];
@@ -58,18 +93,20 @@ fn accumulate_texel(
 /// CPU reference of the `lm_normal_equations` kernel.
 pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEquations; 3]> {
     let clusters = job.params.len();
-    let partials: Vec<Vec<[NormalEquations; 3]>> = job
-        .texels
-        .par_chunks(CHUNK)
-        .zip(job.cluster.par_chunks(CHUNK))
-        .map(|(texels, owner)| {
+    let partials: Vec<Vec<[NormalEquations; 3]>> = work_items(data, job.texels)
+        .par_iter()
+        .map(|item| {
             let mut local = vec![[NormalEquations::default(); 3]; clusters];
-            for (&t, &c) in texels.iter().zip(owner) {
-                accumulate_texel(
+            for piece in item {
+                let t = job.texels[piece.entry] as usize;
+                let c = job.cluster[piece.entry] as usize;
+                let weight = 1.0 / data.samples_of(t) as f64;
+                accumulate_samples(
                     data,
-                    t as usize,
-                    &job.params[c as usize],
-                    &mut local[c as usize],
+                    piece.samples.clone(),
+                    weight,
+                    &job.params[c],
+                    &mut local[c],
                 );
             }
             local
@@ -95,28 +132,49 @@ pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEq
 pub fn texel_errors(data: &Lumitexels, texels: &[u32], candidates: &[ClusterParams]) -> Vec<f64> {
     let k = candidates.len();
     let mut out = vec![0.0; texels.len() * k];
-    out.par_chunks_mut(k.max(1) * CHUNK)
-        .zip(texels.par_chunks(CHUNK))
-        .for_each(|(rows, texels)| {
-            for (row, &t) in rows.chunks_mut(k.max(1)).zip(texels) {
-                let range = data.range(t as usize);
-                if range.is_empty() {
-                    continue;
-                }
-                let inv = 1.0 / range.len() as f64;
+    if k == 0 {
+        return out;
+    }
+    // Per item, per piece: the channel-summed squared errors against every candidate.
+    let items = work_items(data, texels);
+    let partials: Vec<Vec<f64>> = items
+        .par_iter()
+        .map(|item| {
+            let mut sums = vec![0.0; item.len() * k];
+            for (piece, row) in item.iter().zip(sums.chunks_mut(k)) {
                 for (slot, cand) in row.iter_mut().zip(candidates) {
                     let mut sum = 0.0;
-                    for s in range.clone() {
+                    for s in piece.samples.clone() {
                         let g = geometry(data, s);
                         for c in 0..3 {
                             let e = model(&cand[c], &g) - data.r[s][c] as f64;
                             sum += e * e;
                         }
                     }
-                    *slot = sum * inv;
+                    *slot = sum;
                 }
             }
-        });
+            sums
+        })
+        .collect();
+    for (item, sums) in items.iter().zip(&partials) {
+        for (piece, row) in item.iter().zip(sums.chunks(k)) {
+            for (o, v) in out[piece.entry * k..(piece.entry + 1) * k]
+                .iter_mut()
+                .zip(row)
+            {
+                *o += v;
+            }
+        }
+    }
+    for (j, &t) in texels.iter().enumerate() {
+        let n = data.samples_of(t as usize);
+        if n > 0 {
+            for v in &mut out[j * k..(j + 1) * k] {
+                *v /= n as f64;
+            }
+        }
+    }
     out
 }
 

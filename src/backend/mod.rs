@@ -101,6 +101,11 @@ pub trait Backend: Sync {
         None
     }
 
+    /// Relative precision of the costs it returns (see [`crate::lm::LmOptions::cost_precision`]).
+    fn cost_precision(&self) -> f64 {
+        0.0
+    }
+
     /// For every cluster of the job, the normal equations of each channel.
     fn lm_normal_equations(&self, data: &Lumitexels, job: &ClusterJob)
         -> Vec<[NormalEquations; 3]>;

@@ -570,8 +570,14 @@ impl GpuBackend {
             samples.extend(range.map(|s| gpu_sample(data, s, weight)));
             // Each run is padded to a multiple of SAMPLE_STEP with zero samples (weight 0,
             // cos_i 0: they add exactly 0), so tile_sums needs no remainder loop.
-            if order.get(n + 1).is_none_or(|&j| job.cluster[j] as usize != cluster) {
-                samples.resize(samples.len().next_multiple_of(SAMPLE_STEP), GpuSample::zeroed());
+            if order
+                .get(n + 1)
+                .is_none_or(|&j| job.cluster[j] as usize != cluster)
+            {
+                samples.resize(
+                    samples.len().next_multiple_of(SAMPLE_STEP),
+                    GpuSample::zeroed(),
+                );
             }
             runs[cluster].1 = samples.len() - runs[cluster].0;
         }
@@ -784,6 +790,12 @@ impl Backend for GpuBackend {
 
     fn adapter(&self) -> Option<serde_json::Value> {
         serde_json::to_value(&self.ctx.adapter).ok()
+    }
+
+    fn cost_precision(&self) -> f64 {
+        // f32 sums over tiles of 1024 samples, tiles summed with compensation, read back
+        // as f32: a few f32 ulps, with margin.
+        3e-7
     }
 
     fn lm_normal_equations(
