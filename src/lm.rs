@@ -427,6 +427,43 @@ mod tests {
     }
 
     #[test]
+    fn a_coarse_cost_precision_stops_early_and_says_so() {
+        let mut truth = ChannelParams {
+            lobes: 1,
+            p: [0.0; MAX_PARAMS],
+        };
+        truth.p[..4].copy_from_slice(&[0.4, -1.02, 0.98, 30.0]);
+        // Noisy targets: the minimum cost is not zero, so near it the predicted decrease
+        // becomes small against the cost.
+        let data: Vec<_> = dataset(&truth)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (g, v))| (g, v * (1.0 + 0.05 * (i as f64 * 1.7).sin())))
+            .collect();
+        let mut start = truth;
+        start.p[..4].copy_from_slice(&[0.2, -1.0, 1.0, 10.0]);
+        let run = |precision: f64| {
+            let options = LmOptions {
+                cost_precision: precision,
+                ..Default::default()
+            };
+            solve(&options, &[start], |ps, _| {
+                ps.iter().map(|p| sums(p, &data)).collect()
+            })
+            .1[0]
+        };
+        let exact = run(0.0);
+        let coarse = run(1e-3);
+        assert_eq!(
+            coarse.stop,
+            StopReason::PredictedDecreaseBelowCostPrecision,
+            "{coarse:?}"
+        );
+        assert!(coarse.iterations < exact.iterations, "{coarse:?} {exact:?}");
+        assert!(coarse.final_cost < 1e-2 * coarse.initial_cost, "{coarse:?}");
+    }
+
+    #[test]
     fn box_constraints_hold_and_non_finite_costs_are_rejected() {
         // Targets that want a negative albedo: the fit must stop at rho_d = 0.
         let mut truth = ChannelParams {

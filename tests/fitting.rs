@@ -57,6 +57,24 @@ fn fit_samples_with_noise_reaches_the_cost_at_the_true_parameters() {
     );
 }
 
+/// Large sets: the starts compete on a strided subsample, the best is refined on all
+/// samples, and the cost still reaches the one at the true parameters.
+#[test]
+fn fit_samples_of_a_large_set_refines_the_best_start_on_all_samples() {
+    let truth = two_lobes();
+    let n = 4 * lumifit::samples::START_SUBSAMPLE;
+    let set = SampleSet::from_rows(&synthetic_samples(&truth, n, 0.02, 8));
+    let fit = fit_samples(&CpuBackend, &set, 2, 3, &Default::default());
+    let at_truth = cost_of(&CpuBackend, &set, &truth);
+    println!(
+        "cost {:.6e}, at truth {at_truth:.6e}, starts on {} samples",
+        fit.cost, fit.start_samples
+    );
+    assert!(fit.start_samples <= n / 3, "{}", fit.start_samples);
+    assert!(fit.start_evaluations > 0);
+    assert!(fit.cost <= at_truth, "cost {} vs {at_truth}", fit.cost);
+}
+
 #[test]
 fn samples_csv_round_trips_and_bad_rows_are_counted_or_named() {
     let dir = tempfile::tempdir().unwrap();
