@@ -131,6 +131,13 @@ fn fetch_sample(s: u32) -> Sample {
     return Sample(geometry.x, geometry.y, geometry.z, geometry.w, value.x, value.y, value.z, 0.0);
 }
 
+// `count` consecutive samples of one lumitexel from `start` in a chunk's texture
+// (GpuSegment in src/gpu): the work of one texel_errors or projection thread.
+struct Segment {
+    start: u32,
+    count: u32,
+}
+
 fn sample_geometry(s: Sample) -> SampleGeometry {
     return SampleGeometry(s.cos_i, s.cos_o, s.cos_io);
 }

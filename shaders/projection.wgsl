@@ -12,12 +12,6 @@ struct Uniforms {
     pad: u32,
 }
 
-// A lumitexel's samples in the chunk's texture.
-struct Segment {
-    start: u32,
-    count: u32,
-}
-
 @group(0) @binding(0) var<uniform> u: Uniforms;
 @group(0) @binding(1) var samples: texture_2d<f32>;
 @group(0) @binding(2) var<storage, read> params: array<f32>;

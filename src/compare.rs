@@ -198,13 +198,13 @@ pub fn compare(
     Ok(rows)
 }
 
-/// The two full fits against each other: clustering (per-texel BRDF of the fits) and
-/// projection, with their stage times.
-fn fit_rows(
+/// The per-texel BRDF error of `fit_other` judged against `fit_ref` as the reference,
+/// over the texels with samples.
+pub fn fit_difference(
     fit_ref: &FitOutcome,
     fit_other: &FitOutcome,
     prepared: &crate::pipeline::Prepared,
-) -> Vec<StageComparison> {
+) -> crate::evaluate::Evaluation {
     let cells: Vec<usize> = (0..prepared.atlas.texels.len())
         .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
         .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
@@ -217,13 +217,23 @@ fn fit_rows(
                 .collect()
         })
         .collect();
-    let e = crate::evaluate::evaluate(
+    crate::evaluate::evaluate(
         &fit_other.materials,
         &fit_other.maps.weights,
         &fit_ref.materials,
         &ref_weights,
         &cells,
-    );
+    )
+}
+
+/// The two full fits against each other: clustering (per-texel BRDF of the fits) and
+/// projection, with their stage times.
+fn fit_rows(
+    fit_ref: &FitOutcome,
+    fit_other: &FitOutcome,
+    prepared: &crate::pipeline::Prepared,
+) -> Vec<StageComparison> {
+    let e = fit_difference(fit_ref, fit_other, prepared);
     let (sr, so) = (&fit_ref.report.seconds, &fit_other.report.seconds);
     vec![
         StageComparison {

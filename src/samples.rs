@@ -63,15 +63,8 @@ impl SampleSet {
             offsets: vec![0, rows.len() as u32],
             ..Default::default()
         };
-        for (wi, wo, rgb) in rows {
-            let g = SampleGeometry::from_local(*wi, *wo);
-            lt.image.push(0);
-            lt.w_i.push(wi.map(|v| v as f32));
-            lt.w_o.push(wo.map(|v| v as f32));
-            lt.cos_i.push(g.cos_i as f32);
-            lt.cos_o.push(g.cos_o as f32);
-            lt.cos_io.push(g.cos_io as f32);
-            lt.r.push(rgb.map(|v| v as f32));
+        for row in rows {
+            push_row(&mut lt, row);
         }
         SampleSet {
             lumitexels: lt,
@@ -81,6 +74,18 @@ impl SampleSet {
             renormalised: 0,
         }
     }
+}
+
+/// Append one (w_i, w_o, rgb) row in the local frame as a sample of image 0.
+fn push_row(lt: &mut Lumitexels, (wi, wo, rgb): &([f64; 3], [f64; 3], [f64; 3])) {
+    let g = SampleGeometry::from_local(*wi, *wo);
+    lt.image.push(0);
+    lt.w_i.push(wi.map(|v| v as f32));
+    lt.w_o.push(wo.map(|v| v as f32));
+    lt.cos_i.push(g.cos_i as f32);
+    lt.cos_o.push(g.cos_o as f32);
+    lt.cos_io.push(g.cos_io as f32);
+    lt.r.push(rgb.map(|v| v as f32));
 }
 
 /// Read a samples CSV (SPEC section 4).
@@ -329,7 +334,7 @@ pub fn synthetic_lumitexels(
         ..Default::default()
     };
     let n = texels * per_texel;
-    lt.image = vec![0; n];
+    lt.image.reserve(n);
     lt.w_i.reserve(n);
     lt.w_o.reserve(n);
     lt.cos_i.reserve(n);
@@ -348,14 +353,7 @@ pub fn synthetic_lumitexels(
         let pool = &pools[t % pools.len()];
         let shift = (t / pools.len()) * 7919;
         for k in 0..per_texel {
-            let (wi, wo, rgb) = pool[(shift + k) % pool.len()];
-            let g = SampleGeometry::from_local(wi, wo);
-            lt.w_i.push(wi.map(|v| v as f32));
-            lt.w_o.push(wo.map(|v| v as f32));
-            lt.cos_i.push(g.cos_i as f32);
-            lt.cos_o.push(g.cos_o as f32);
-            lt.cos_io.push(g.cos_io as f32);
-            lt.r.push(rgb.map(|v| v as f32));
+            push_row(&mut lt, &pool[(shift + k) % pool.len()]);
         }
         lt.offsets.push(lt.cos_i.len() as u32);
     }

@@ -17,11 +17,11 @@ use lumifit::synth::check::GroundTruth;
 use lumifit::synth::{SceneKind, SynthOptions};
 
 fn one_lobe() -> Lafortune {
-    serde_json::from_str(r#"{"rho_d": [0.55, 0.30, 0.18], "lobes": [{"cxy": [-1.04, -1.05, -1.06], "cz": [1.03, 1.04, 1.05], "n": [35.0, 42.0, 50.0]}]}"#).unwrap()
+    lumifit::samples::peers_material(1)
 }
 
 fn two_lobes() -> Lafortune {
-    serde_json::from_str(r#"{"rho_d": [0.20, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.20, 0.25, 0.30], "n": [3.0, 2.6, 3.7]}]}"#).unwrap()
+    lumifit::samples::peers_material(2)
 }
 
 #[test]

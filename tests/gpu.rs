@@ -224,25 +224,7 @@ fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
         "same number of clusters"
     );
     // The GPU fit judged against the CPU fit as the reference, per texel (BRDF error).
-    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
-        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
-        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
-        .collect();
-    let k = on_cpu.maps.clusters;
-    let cpu_weights: Vec<Vec<f32>> = (0..k)
-        .map(|c| {
-            (0..on_cpu.maps.weights.len() / k)
-                .map(|i| on_cpu.maps.weights[i * k + c])
-                .collect()
-        })
-        .collect();
-    let e = lumifit::evaluate::evaluate(
-        &on_gpu.materials,
-        &on_gpu.maps.weights,
-        &on_cpu.materials,
-        &cpu_weights,
-        &cells,
-    );
+    let e = lumifit::compare::fit_difference(&on_cpu, &on_gpu, &prepared);
     println!(
         "GPU vs CPU fit: per-texel BRDF difference {:.4}%, basis {:?}",
         100.0 * e.overall,

@@ -167,14 +167,7 @@ pub fn texel_errors(data: &Lumitexels, texels: &[u32], candidates: &[ClusterPara
             }
         }
     }
-    for (j, &t) in texels.iter().enumerate() {
-        let n = data.samples_of(t as usize);
-        if n > 0 {
-            for v in &mut out[j * k..(j + 1) * k] {
-                *v /= n as f64;
-            }
-        }
-    }
+    super::divide_by_sample_counts(&mut out, data, texels, k);
     out
 }
 

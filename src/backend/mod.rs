@@ -90,6 +90,19 @@ impl ProjectionSystems {
     }
 }
 
+/// Turn per-texel sums of squared errors (`texels.len() × k`, row-major) into the
+/// per-texel means `texel_errors` returns; texels without samples stay 0.
+pub fn divide_by_sample_counts(out: &mut [f64], data: &Lumitexels, texels: &[u32], k: usize) {
+    for (row, &t) in out.chunks_mut(k.max(1)).zip(texels) {
+        let n = data.samples_of(t as usize);
+        if n > 0 {
+            for v in row {
+                *v /= n as f64;
+            }
+        }
+    }
+}
+
 /// Answers the bulk questions. Implementations must give the same answers within f32
 /// tolerances; the CPU backend is the reference.
 pub trait Backend: Sync {

@@ -466,18 +466,16 @@ impl GpuBackend {
         rows * SAMPLES_PER_ROW
     }
 
-    /// A texture holding `samples` (padded to whole rows).
-    fn sample_texture(&self, mut samples: Vec<GpuSample>) -> SampleTexture {
+    /// A texture holding `samples` (the last row padded with zero samples).
+    fn sample_texture(&self, samples: &[GpuSample]) -> SampleTexture {
         let rows = samples.len().div_ceil(SAMPLES_PER_ROW).max(1);
-        samples.resize(rows * SAMPLES_PER_ROW, GpuSample::zeroed());
-        let size = wgpu::Extent3d {
-            width: 2 * SAMPLES_PER_ROW as u32,
-            height: rows as u32,
-            depth_or_array_layers: 1,
-        };
         let texture = self.ctx.device.create_texture(&wgpu::TextureDescriptor {
             label: Some("samples"),
-            size,
+            size: wgpu::Extent3d {
+                width: 2 * SAMPLES_PER_ROW as u32,
+                height: rows as u32,
+                depth_or_array_layers: 1,
+            },
             mip_level_count: 1,
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
@@ -485,21 +483,44 @@ impl GpuBackend {
             usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
             view_formats: &[],
         });
-        self.ctx.queue.write_texture(
-            wgpu::TexelCopyTextureInfo {
-                texture: &texture,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
-            bytemuck::cast_slice(&samples),
-            wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some((SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32),
-                rows_per_image: Some(rows as u32),
-            },
-            size,
-        );
+        let write_rows = |first_row: usize, rows: &[GpuSample]| {
+            let count = rows.len() / SAMPLES_PER_ROW;
+            self.ctx.queue.write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d {
+                        x: 0,
+                        y: first_row as u32,
+                        z: 0,
+                    },
+                    aspect: wgpu::TextureAspect::All,
+                },
+                bytemuck::cast_slice(rows),
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(
+                        (SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32,
+                    ),
+                    rows_per_image: Some(count as u32),
+                },
+                wgpu::Extent3d {
+                    width: 2 * SAMPLES_PER_ROW as u32,
+                    height: count as u32,
+                    depth_or_array_layers: 1,
+                },
+            );
+        };
+        // Whole rows straight from the slice; only the last, partial row is copied.
+        let whole = samples.len() / SAMPLES_PER_ROW * SAMPLES_PER_ROW;
+        if whole > 0 {
+            write_rows(0, &samples[..whole]);
+        }
+        if whole < samples.len() || samples.is_empty() {
+            let mut last = samples[whole..].to_vec();
+            last.resize(SAMPLES_PER_ROW, GpuSample::zeroed());
+            write_rows(whole / SAMPLES_PER_ROW, &last);
+        }
         SampleTexture {
             view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
             _texture: texture,
@@ -525,13 +546,13 @@ impl GpuBackend {
             .step_by(per_chunk)
             .map(|base| {
                 let len = per_chunk.min(data.sample_count() - base);
-                let samples = (base..base + len)
+                let samples: Vec<GpuSample> = (base..base + len)
                     .map(|s| gpu_sample(data, s, weight[s]))
                     .collect();
                 Chunk {
                     base,
                     len,
-                    samples: self.sample_texture(samples),
+                    samples: self.sample_texture(&samples),
                 }
             })
             .collect();
@@ -620,7 +641,7 @@ impl GpuBackend {
                 })
                 .collect();
             chunks.push(JobChunk {
-                samples: self.sample_texture(samples[base..end].to_vec()),
+                samples: self.sample_texture(&samples[base..end]),
                 batches,
             });
         }
@@ -705,37 +726,55 @@ impl GpuBackend {
         out
     }
 
-    /// Run a per-item kernel (texel_errors, projection) on one chunk: its bindings are the
-    /// uniforms, the chunk's samples, the parameters, a per-batch list and one output;
-    /// returns the output as f32.
+    /// Run a per-piece kernel (texel_errors, projection) over every chunk's pieces, in
+    /// batches that keep the output binding within limits. Its bindings are the uniforms
+    /// (lobes, pieces, `k`), the chunk's samples, the parameters, the pieces and one
+    /// output of `words_per_piece` f32 per piece, which `add(entry, values)` receives.
     #[allow(clippy::too_many_arguments)]
-    fn run_batch(
+    fn run_pieces(
         &self,
         kernel: &Kernel,
-        chunk: &Chunk,
-        uniforms: GpuUniforms,
+        up: &Uploaded,
+        per_chunk: &[Vec<(usize, GpuSegment)>],
+        lobes: usize,
+        k: usize,
         params: &wgpu::Buffer,
-        list: &[u8],
-        items: usize,
-        out_words: usize,
-    ) -> Vec<f32> {
-        let uniforms = self.uniform(uniforms);
-        let list = self.storage("list", list);
-        let out = self.output("out", out_words);
-        let mut encoder = self.encoder();
-        self.dispatch(
-            kernel,
-            &[
-                uniforms.as_entire_binding(),
-                wgpu::BindingResource::TextureView(&chunk.samples.view),
-                params.as_entire_binding(),
-                list.as_entire_binding(),
-                out.as_entire_binding(),
-            ],
-            items,
-            &mut encoder,
-        );
-        self.read_back(encoder, &out, out_words)
+        threads_per_piece: usize,
+        words_per_piece: usize,
+        mut add: impl FnMut(usize, &[f32]),
+    ) {
+        let max_batch = (self.max_words() / words_per_piece.max(1)).max(1);
+        for (chunk, pieces) in up.chunks.iter().zip(per_chunk) {
+            for batch in pieces.chunks(max_batch) {
+                let segments: Vec<GpuSegment> = batch.iter().map(|p| p.1).collect();
+                let uniforms = self.uniform(GpuUniforms {
+                    a: lobes as u32,
+                    b: segments.len() as u32,
+                    c: k as u32,
+                    pad: 0,
+                });
+                let list = self.storage("pieces", bytemuck::cast_slice(&segments));
+                let out_words = segments.len() * words_per_piece;
+                let out = self.output("out", out_words);
+                let mut encoder = self.encoder();
+                self.dispatch(
+                    kernel,
+                    &[
+                        uniforms.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&chunk.samples.view),
+                        params.as_entire_binding(),
+                        list.as_entire_binding(),
+                        out.as_entire_binding(),
+                    ],
+                    segments.len() * threads_per_piece,
+                    &mut encoder,
+                );
+                let values = self.read_back(encoder, &out, out_words);
+                for (&(entry, _), v) in batch.iter().zip(values.chunks(words_per_piece.max(1))) {
+                    add(entry, v);
+                }
+            }
+        }
     }
 
     fn encoder(&self) -> wgpu::CommandEncoder {
@@ -886,40 +925,23 @@ impl Backend for GpuBackend {
         let guard = self.ensure_uploaded(data);
         let up = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(candidates)));
-        let max_segments = (self.max_words() / k).max(1);
         let per_chunk = Self::pieces(up, data, texels, SEGMENT_SAMPLES as usize);
-        for (chunk, pieces) in up.chunks.iter().zip(&per_chunk) {
-            for batch in pieces.chunks(max_segments) {
-                let segments: Vec<GpuSegment> = batch.iter().map(|p| p.1).collect();
-                let values = self.run_batch(
-                    &self.kernels[lobes].texel_errors,
-                    chunk,
-                    GpuUniforms {
-                        a: lobes as u32,
-                        b: segments.len() as u32,
-                        c: k as u32,
-                        pad: 0,
-                    },
-                    &params,
-                    bytemuck::cast_slice(&segments),
-                    segments.len() * k,
-                    segments.len() * k,
-                );
-                for (i, &(j, _)) in batch.iter().enumerate() {
-                    for m in 0..k {
-                        out[j * k + m] += values[i * k + m] as f64;
-                    }
+        self.run_pieces(
+            &self.kernels[lobes].texel_errors,
+            up,
+            &per_chunk,
+            lobes,
+            k,
+            &params,
+            k,
+            k,
+            |j, values| {
+                for (o, v) in out[j * k..(j + 1) * k].iter_mut().zip(values) {
+                    *o += *v as f64;
                 }
-            }
-        }
-        for (j, &t) in texels.iter().enumerate() {
-            let n = data.samples_of(t as usize);
-            if n > 0 {
-                for m in 0..k {
-                    out[j * k + m] /= n as f64;
-                }
-            }
-        }
+            },
+        );
+        crate::backend::divide_by_sample_counts(&mut out, data, texels, k);
         out
     }
 
@@ -948,41 +970,30 @@ impl Backend for GpuBackend {
         let guard = self.ensure_uploaded(data);
         let up = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(basis)));
-        let max_entries = (self.max_words() / stride).max(1);
         // Loop iterations per sample in the kernel: pieces stay under LOOP_LIMIT.
         let per_sample = 1 + 3 * (1 + 2 * k + k * (k + 1) / 2);
         let max_piece = (LOOP_LIMIT / 2 / per_sample).max(1);
         let per_chunk = Self::pieces(up, data, texels, max_piece);
-        for (chunk, pieces) in up.chunks.iter().zip(&per_chunk) {
-            for batch in pieces.chunks(max_entries) {
-                let segments: Vec<GpuSegment> = batch.iter().map(|p| p.1).collect();
-                let values = self.run_batch(
-                    &self.kernels[lobes].projection,
-                    chunk,
-                    GpuUniforms {
-                        a: lobes as u32,
-                        b: segments.len() as u32,
-                        c: k as u32,
-                        pad: 0,
-                    },
-                    &params,
-                    bytemuck::cast_slice(&segments),
-                    segments.len(),
-                    segments.len() * stride,
-                );
-                // A lumitexel's pieces add up (the sums are over its samples).
-                for (i, &(j, _)) in batch.iter().enumerate() {
-                    let v = &values[i * stride..(i + 1) * stride];
-                    for m in 0..k * k {
-                        sys.gram[j * k * k + m] += v[m] as f64;
-                    }
-                    for m in 0..k {
-                        sys.atb[j * k + m] += v[k * k + m] as f64;
-                    }
-                    sys.btb[j] += v[k * k + k] as f64;
+        // A lumitexel's pieces add up (the sums are over its samples).
+        self.run_pieces(
+            &self.kernels[lobes].projection,
+            up,
+            &per_chunk,
+            lobes,
+            k,
+            &params,
+            1,
+            stride,
+            |j, v| {
+                for m in 0..k * k {
+                    sys.gram[j * k * k + m] += v[m] as f64;
                 }
-            }
-        }
+                for m in 0..k {
+                    sys.atb[j * k + m] += v[k * k + m] as f64;
+                }
+                sys.btb[j] += v[k * k + k] as f64;
+            },
+        );
         sys
     }
 }
