@@ -2,6 +2,10 @@
 // source). Mirrors src/lafortune.rs: model_and_gradient and model.
 
 const MAX_PARAMS: u32 = 10u;
+// Lobes whose value e^(n ln b) is below e^LOBE_CUTOFF (about 1e-13, far under the f32
+// resolution of any sum they enter) are 0. Without it sharp lobes make denormal values and
+// products, which x86 CPUs (llvmpipe) process many times slower: 2-2.5x on the kernels.
+const LOBE_CUTOFF: f32 = -30.0;
 // Lobes per BRDF, fixed per pipeline: the branches on it fold away when it is compiled.
 override LOBES: u32 = 1u;
 const INV_PI: f32 = 0.318309886183790671;
@@ -47,7 +51,8 @@ fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, co
     let safe_base = select(1.0, base, positive);
     // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
     let ln_base = log(safe_base);
-    let lobe = select(0.0, exp(n * ln_base), positive);
+    let exponent = n * ln_base;
+    let lobe = select(0.0, exp(exponent), positive && exponent > LOBE_CUTOFF);
     let dlobe_dbase = n * lobe / safe_base;
     return Lobe(lobe, cos_i * vec3<f32>(dlobe_dbase * tangential, dlobe_dbase * normal, lobe * ln_base));
 }
@@ -55,7 +60,8 @@ fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, co
 fn lobe_value(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32) -> f32 {
     let base = cxy * tangential + cz * normal;
     let positive = base > 0.0;
-    return select(0.0, exp(n * log(select(1.0, base, positive))), positive);
+    let exponent = n * log(select(1.0, base, positive));
+    return select(0.0, exp(exponent), positive && exponent > LOBE_CUTOFF);
 }
 
 // f_r cos_i of one channel and its gradient.

@@ -40,15 +40,21 @@ pub fn perturbed(materials: &[Lafortune]) -> Vec<ClusterParams> {
         .collect()
 }
 
+/// The first call's time, and the best of the calls after it: at least `repeats` and
+/// for at least a second, so short calls are timed warm (lavapipe's first few
+/// dispatches of a process run at half speed).
 fn time_calls(repeats: usize, mut call: impl FnMut()) -> (f64, f64) {
     let t = Instant::now();
     call();
     let first = t.elapsed().as_secs_f64();
     let mut best = f64::INFINITY;
-    for _ in 0..repeats.max(1) {
+    let started = Instant::now();
+    let mut done = 0;
+    while done < repeats.max(1) || started.elapsed().as_secs_f64() < 1.0 {
         let t = Instant::now();
         call();
         best = best.min(t.elapsed().as_secs_f64());
+        done += 1;
     }
     (first, best)
 }
@@ -95,4 +101,104 @@ pub fn kernel_throughput(
         samples_per_second: (samples * k) as f64 / best,
     };
     [lm, errors]
+}
+
+/// Calls, seconds and sample evaluations of one [`Backend`] method.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct MethodTime {
+    pub calls: usize,
+    pub seconds: f64,
+    /// Samples evaluated, counted once per cluster (`lm_normal_equations`), candidate
+    /// (`texel_errors`) or basis BRDF (`projection`) they are evaluated against.
+    pub evaluations: u64,
+}
+
+/// A backend that times every call of the one it wraps, for `bench fit`.
+pub struct TimedBackend<'a> {
+    pub inner: &'a dyn Backend,
+    times: std::sync::Mutex<[MethodTime; 3]>,
+}
+
+impl<'a> TimedBackend<'a> {
+    pub fn new(inner: &'a dyn Backend) -> Self {
+        TimedBackend {
+            inner,
+            times: Default::default(),
+        }
+    }
+
+    /// (`lm_normal_equations`, `texel_errors`, `projection`).
+    pub fn times(&self) -> [(&'static str, MethodTime); 3] {
+        let t = *self.times.lock().expect("not poisoned");
+        [
+            ("lm_normal_equations", t[0]),
+            ("texel_errors", t[1]),
+            ("projection", t[2]),
+        ]
+    }
+
+    fn record<T>(&self, method: usize, evaluations: u64, call: impl FnOnce() -> T) -> T {
+        let start = Instant::now();
+        let out = call();
+        let mut times = self.times.lock().expect("not poisoned");
+        times[method].calls += 1;
+        times[method].seconds += start.elapsed().as_secs_f64();
+        times[method].evaluations += evaluations;
+        out
+    }
+}
+
+fn samples_of(data: &Lumitexels, texels: &[u32]) -> u64 {
+    texels
+        .iter()
+        .map(|&t| data.samples_of(t as usize) as u64)
+        .sum()
+}
+
+impl Backend for TimedBackend<'_> {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+
+    fn adapter(&self) -> Option<serde_json::Value> {
+        self.inner.adapter()
+    }
+
+    fn cost_precision(&self) -> f64 {
+        self.inner.cost_precision()
+    }
+
+    fn lm_normal_equations(
+        &self,
+        data: &Lumitexels,
+        job: &ClusterJob,
+    ) -> Vec<[crate::backend::NormalEquations; 3]> {
+        self.record(0, samples_of(data, job.texels), || {
+            self.inner.lm_normal_equations(data, job)
+        })
+    }
+
+    fn texel_errors(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        candidates: &[ClusterParams],
+    ) -> Vec<f64> {
+        let evaluations = samples_of(data, texels) * candidates.len() as u64;
+        self.record(1, evaluations, || {
+            self.inner.texel_errors(data, texels, candidates)
+        })
+    }
+
+    fn projection(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        basis: &[ClusterParams],
+    ) -> crate::backend::ProjectionSystems {
+        let evaluations = samples_of(data, texels) * basis.len() as u64;
+        self.record(2, evaluations, || {
+            self.inner.projection(data, texels, basis)
+        })
+    }
 }

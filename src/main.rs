@@ -668,8 +668,16 @@ fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Resu
         options.atlas,
         s.total_seconds
     );
-    let (_, outcome, _) =
-        fit_and_write(dir.path(), backend.as_ref(), &dir.path().join("fit"), quiet)?;
+    let timed = lumifit::bench::TimedBackend::new(backend.as_ref());
+    let (_, outcome, _) = fit_and_write(dir.path(), &timed, &dir.path().join("fit"), quiet)?;
+    for (method, t) in timed.times() {
+        println!(
+            "backend   {method:<20} {:>5} calls {:>8.2} s  {:>7.1} M sample evaluations/s",
+            t.calls,
+            t.seconds,
+            t.evaluations as f64 / t.seconds.max(1e-9) / 1e6
+        );
+    }
     println!(
         "lm        {} normal-equation passes, {} reassignment passes, {} lumitexels, {} samples",
         outcome.report.lm_evaluations,

@@ -302,26 +302,45 @@ struct Uploaded {
     chunks: Vec<Chunk>,
 }
 
-/// One texture of an LM job's samples, grouped by cluster, and its tiles in batches.
-struct JobChunk {
-    samples: SampleTexture,
-    batches: Vec<JobBatch>,
+/// Member lists (each a cluster's lumitexels, in job order) uploaded together as
+/// `tile_sums` reads them: each list a run padded with zero samples to whole steps, the
+/// runs back to back in textures of at most [`GpuBackend::max_chunk_samples`].
+struct MemberUpload {
+    textures: Vec<SampleTexture>,
+    /// Per list: its key, first sample (over the textures, each holding
+    /// `max_chunk_samples`), padded length and real samples (what enters the sums).
+    runs: Vec<MemberRun>,
+    bytes: usize,
+    /// The call that last used it (for eviction).
+    last_used: u64,
 }
 
-struct JobBatch {
-    tiles: wgpu::Buffer,
-    tile_count: usize,
-    /// Per cluster, its first tile in the batch (and one past the last).
-    cluster_tiles: wgpu::Buffer,
+#[derive(Clone, Copy)]
+struct MemberRun {
+    key: MemberKey,
+    start: usize,
+    len: usize,
+    samples: u64,
 }
 
-/// An LM job (texels and their clusters) as uploaded, reused while the job stays the same.
-struct UploadedJob {
-    key: (u64, usize, usize),
-    chunks: Vec<JobChunk>,
-    /// Per cluster, the samples that enter its sums.
-    samples: Vec<u64>,
+/// Identity of a member list: a hash of its texel indices, in order, and its length.
+type MemberKey = (u64, usize);
+
+/// LM uploads by member list. The unit of reuse is the member list, not the job: a
+/// cluster's starts share one list, and the job shrinks as problems converge while the
+/// lists stay the same. Lists a call needs that are not uploaded yet go up together.
+#[derive(Default)]
+struct MemberCache {
+    data: Option<(usize, usize, usize, u64)>,
+    uploads: Vec<MemberUpload>,
+    /// Where each list is: (upload, run).
+    index: std::collections::HashMap<MemberKey, (usize, usize)>,
+    calls: u64,
 }
+
+/// Bytes of member uploads kept beyond those the current call uses (least recently used
+/// go first).
+const SPARE_MEMBER_BYTES: usize = 512 << 20;
 
 /// The kernels for one lobe count (the `LOBES` override of the shaders).
 struct Kernels {
@@ -337,7 +356,7 @@ pub struct GpuBackend {
     /// Index = lobes (0..=MAX_LOBES).
     kernels: Vec<Kernels>,
     uploaded: Mutex<Option<Uploaded>>,
-    job: Mutex<Option<UploadedJob>>,
+    members: Mutex<MemberCache>,
 }
 
 fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
@@ -351,13 +370,12 @@ fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
     (data.r.as_ptr() as usize, n, data.offsets.len(), h)
 }
 
-fn job_key(data_key: u64, job: &ClusterJob) -> (u64, usize, usize) {
-    // The whole assignment is hashed: a job differs from the last one after any reassignment.
-    let mut h = data_key;
-    for (&t, &c) in job.texels.iter().zip(job.cluster) {
-        h = (h ^ (t as u64) ^ ((c as u64) << 32)).wrapping_mul(1099511628211);
+fn member_key(texels: &[u32]) -> MemberKey {
+    let mut h: u64 = 1469598103934665603;
+    for &t in texels {
+        h = (h ^ t as u64).wrapping_mul(1099511628211);
     }
-    (h, job.texels.len(), job.params.len())
+    (h, texels.len())
 }
 
 fn gpu_sample(data: &Lumitexels, s: usize, weight: f32) -> GpuSample {
@@ -409,7 +427,7 @@ impl GpuBackend {
         GpuBackend {
             kernels,
             uploaded: Mutex::new(None),
-            job: Mutex::new(None),
+            members: Mutex::new(MemberCache::default()),
             ctx,
         }
     }
@@ -560,97 +578,105 @@ impl GpuBackend {
         guard
     }
 
-    /// Regroup the job's samples by cluster and cut them into tiles, once per job.
-    fn ensure_job(
-        &self,
+    /// Upload the listed member lists that are not uploaded yet, together; return, per
+    /// list, where it is: (upload, run). Uploads no recent call used are dropped beyond
+    /// [`SPARE_MEMBER_BYTES`].
+    fn ensure_members<'a>(
+        &'a self,
         data: &Lumitexels,
-        job: &ClusterJob,
-    ) -> std::sync::MutexGuard<'_, Option<UploadedJob>> {
-        let key = job_key(data_key(data).3, job);
-        let mut guard = self.job.lock().expect("not poisoned");
-        if guard.as_ref().is_some_and(|j| j.key == key) {
-            return guard;
+        lists: &[&[u32]],
+    ) -> (std::sync::MutexGuard<'a, MemberCache>, Vec<(usize, usize)>) {
+        let mut cache = self.members.lock().expect("not poisoned");
+        let data_key = data_key(data);
+        if cache.data != Some(data_key) {
+            *cache = MemberCache {
+                data: Some(data_key),
+                ..MemberCache::default()
+            };
         }
-        *guard = None;
-        let clusters = job.params.len();
-        let mut order: Vec<usize> = (0..job.texels.len()).collect();
-        order.sort_by_key(|&i| job.cluster[i]);
-        // The job's samples in cluster order, and each cluster's run of them.
+        cache.calls += 1;
+        let call = cache.calls;
+        let keys: Vec<MemberKey> = lists.iter().map(|l| member_key(l)).collect();
         let mut samples: Vec<GpuSample> = Vec::new();
-        let mut runs = vec![(0usize, 0usize); clusters];
-        let mut counts = vec![0u64; clusters];
-        for (n, &i) in order.iter().enumerate() {
-            let cluster = job.cluster[i] as usize;
-            let range = data.range(job.texels[i] as usize);
-            let weight = 1.0 / range.len().max(1) as f32;
-            let run = &mut runs[cluster];
-            if run.1 == 0 {
-                run.0 = samples.len();
+        let mut runs = Vec::new();
+        for (texels, &key) in lists.iter().zip(&keys) {
+            if cache.index.contains_key(&key) || runs.iter().any(|r: &MemberRun| r.key == key) {
+                continue;
             }
-            counts[cluster] += range.len() as u64;
-            samples.extend(range.map(|s| gpu_sample(data, s, weight)));
-            // Each run is padded to a multiple of SAMPLE_STEP with zero samples (weight 0,
-            // cos_i 0: they add exactly 0), so tile_sums needs no remainder loop.
-            if order
-                .get(n + 1)
-                .is_none_or(|&j| job.cluster[j] as usize != cluster)
-            {
-                samples.resize(
-                    samples.len().next_multiple_of(SAMPLE_STEP),
-                    GpuSample::zeroed(),
-                );
+            let start = samples.len();
+            let mut real = 0u64;
+            for &t in *texels {
+                let range = data.range(t as usize);
+                let weight = 1.0 / range.len().max(1) as f32;
+                real += range.len() as u64;
+                samples.extend(range.map(|s| gpu_sample(data, s, weight)));
             }
-            runs[cluster].1 = samples.len() - runs[cluster].0;
-        }
-        let per_chunk = self.max_chunk_samples();
-        let mut chunks = Vec::new();
-        for base in (0..samples.len()).step_by(per_chunk) {
-            let end = (base + per_chunk).min(samples.len());
-            // Tiles of each cluster's run within this chunk, in cluster order.
-            let mut tiles = Vec::new();
-            for (cluster, &(start, len)) in runs.iter().enumerate() {
-                let (from, to) = (start.max(base), (start + len).min(end));
-                let mut s = from;
-                while s < to {
-                    let count = (to - s).min(TILE_SAMPLES as usize);
-                    tiles.push(GpuTile {
-                        cluster: cluster as u32,
-                        start: (s - base) as u32,
-                        count: count as u32,
-                        pad: 0,
-                    });
-                    s += count;
-                }
-            }
-            let batches = tiles
-                .chunks(MAX_BATCH_TILES)
-                .map(|batch| {
-                    let mut cluster_tiles = vec![0u32; clusters + 1];
-                    for t in batch {
-                        cluster_tiles[t.cluster as usize + 1] += 1;
-                    }
-                    for k in 0..clusters {
-                        cluster_tiles[k + 1] += cluster_tiles[k];
-                    }
-                    JobBatch {
-                        tiles: self.storage("tiles", bytemuck::cast_slice(batch)),
-                        tile_count: batch.len(),
-                        cluster_tiles: self
-                            .storage("cluster tiles", bytemuck::cast_slice(&cluster_tiles)),
-                    }
-                })
-                .collect();
-            chunks.push(JobChunk {
-                samples: self.sample_texture(&samples[base..end]),
-                batches,
+            // Zero samples (weight 0, cos_i 0) add exactly 0: runs of whole steps need no
+            // remainder loop in tile_sums.
+            samples.resize(
+                samples.len().next_multiple_of(SAMPLE_STEP),
+                GpuSample::zeroed(),
+            );
+            runs.push(MemberRun {
+                key,
+                start,
+                len: samples.len() - start,
+                samples: real,
             });
         }
-        *guard = Some(UploadedJob {
-            key,
-            chunks,
-            samples: counts,
-        });
-        guard
+        if !runs.is_empty() {
+            let upload = cache.uploads.len();
+            for (r, run) in runs.iter().enumerate() {
+                cache.index.insert(run.key, (upload, r));
+            }
+            cache.uploads.push(MemberUpload {
+                textures: samples
+                    .chunks(self.max_chunk_samples())
+                    .map(|part| self.sample_texture(part))
+                    .collect(),
+                runs,
+                bytes: samples.len() * std::mem::size_of::<GpuSample>(),
+                last_used: call,
+            });
+        }
+        for key in &keys {
+            let (u, _) = cache.index[key];
+            cache.uploads[u].last_used = call;
+        }
+        // Drop the least recently used uploads this call does not need.
+        let mut spare: Vec<(u64, usize)> = cache
+            .uploads
+            .iter()
+            .filter(|u| u.last_used != call)
+            .map(|u| (u.last_used, u.bytes))
+            .collect();
+        let mut spare_bytes: usize = spare.iter().map(|s| s.1).sum();
+        if spare_bytes > SPARE_MEMBER_BYTES {
+            spare.sort_unstable();
+            let mut cutoff = 0;
+            for (used, bytes) in spare {
+                if spare_bytes <= SPARE_MEMBER_BYTES {
+                    break;
+                }
+                spare_bytes -= bytes;
+                cutoff = used;
+            }
+            cache.uploads.retain(|u| u.last_used > cutoff);
+            let index = cache
+                .uploads
+                .iter()
+                .enumerate()
+                .flat_map(|(u, up)| {
+                    up.runs
+                        .iter()
+                        .enumerate()
+                        .map(move |(r, run)| (run.key, (u, r)))
+                })
+                .collect();
+            cache.index = index;
+        }
+        let found = keys.iter().map(|k| cache.index[k]).collect();
+        (cache, found)
     }
 
     fn dispatch(
@@ -844,67 +870,144 @@ impl Backend for GpuBackend {
     ) -> Vec<[NormalEquations; 3]> {
         let clusters = job.params.len();
         let lobes = job.params.first().map_or(0, |p| p[0].lobes);
+        // Each cluster's member list, in job order; clusters with the same list (the
+        // starts of one cluster) share one upload.
+        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); clusters];
+        for (&t, &c) in job.texels.iter().zip(job.cluster) {
+            lists[c as usize].push(t);
+        }
+        let mut distinct: Vec<&[u32]> = Vec::new();
+        let mut users: Vec<Vec<usize>> = Vec::new();
+        let mut by_key = std::collections::HashMap::new();
+        for (c, list) in lists.iter().enumerate() {
+            let d = *by_key.entry(member_key(list)).or_insert_with(|| {
+                distinct.push(list);
+                users.push(Vec::new());
+                distinct.len() - 1
+            });
+            users[d].push(c);
+        }
+        let (cache, found) = self.ensure_members(data, &distinct);
+        // Tiles per texture: every cluster using a list gets its own tiles over the list's
+        // run, cut at texture boundaries; sorted by cluster, as reduce_tiles expects, and
+        // in batches under the loop limit.
+        let per_texture = self.max_chunk_samples();
+        let mut tiles_of: std::collections::BTreeMap<(usize, usize), Vec<GpuTile>> =
+            Default::default();
+        for (d, &(u, r)) in found.iter().enumerate() {
+            let run = cache.uploads[u].runs[r];
+            for &cluster in &users[d] {
+                let mut s = run.start;
+                while s < run.start + run.len {
+                    let texture = s / per_texture;
+                    let end = (run.start + run.len).min((texture + 1) * per_texture);
+                    let count = (end - s).min(TILE_SAMPLES as usize);
+                    tiles_of.entry((u, texture)).or_default().push(GpuTile {
+                        cluster: cluster as u32,
+                        start: (s - texture * per_texture) as u32,
+                        count: count as u32,
+                        pad: 0,
+                    });
+                    s += count;
+                }
+            }
+        }
+        let mut batches = Vec::new();
+        for ((u, texture), mut tiles) in tiles_of {
+            tiles.sort_by_key(|t| t.cluster);
+            for batch in tiles.chunks(MAX_BATCH_TILES) {
+                let mut cluster_tiles = vec![0u32; clusters + 1];
+                for t in batch {
+                    cluster_tiles[t.cluster as usize + 1] += 1;
+                }
+                for k in 0..clusters {
+                    cluster_tiles[k + 1] += cluster_tiles[k];
+                }
+                batches.push((
+                    &cache.uploads[u].textures[texture],
+                    batch.to_vec(),
+                    cluster_tiles,
+                ));
+            }
+        }
         let mut totals = vec![[NormalEquations::default(); 3]; clusters];
-        let guard = self.ensure_job(data, job);
-        let uploaded = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(job.params)));
         let kernels = &self.kernels[lobes];
         let words = clusters * 3 * SUMS;
-        for chunk in &uploaded.chunks {
-            for batch in &chunk.batches {
-                let uniforms = self.uniform(GpuUniforms {
-                    a: lobes as u32,
-                    b: batch.tile_count as u32,
-                    c: clusters as u32,
-                    pad: 0,
-                });
-                let partials = self.output("partials", batch.tile_count * 3 * SUMS);
-                let sums = self.output("sums", words);
-                let mut encoder = self.encoder();
-                self.dispatch(
-                    &kernels.tile_sums,
-                    &[
-                        uniforms.as_entire_binding(),
-                        wgpu::BindingResource::TextureView(&chunk.samples.view),
-                        params.as_entire_binding(),
-                        batch.tiles.as_entire_binding(),
-                        partials.as_entire_binding(),
-                    ],
-                    batch.tile_count * 3,
-                    &mut encoder,
-                );
-                self.dispatch(
-                    &kernels.reduce_tiles,
-                    &[
-                        uniforms.as_entire_binding(),
-                        partials.as_entire_binding(),
-                        batch.cluster_tiles.as_entire_binding(),
-                        sums.as_entire_binding(),
-                    ],
-                    words,
-                    &mut encoder,
-                );
-                let values = self.read_back(encoder, &sums, words);
-                for k in 0..clusters {
-                    for ch in 0..3 {
-                        let v = &values[(k * 3 + ch) * SUMS..(k * 3 + ch + 1) * SUMS];
-                        let ne = &mut totals[k][ch];
-                        ne.cost += v[0] as f64;
-                        for i in 0..MAX_PARAMS {
-                            ne.jtr[i] += v[1 + i] as f64;
-                            for j in i..MAX_PARAMS {
-                                let idx = 1 + MAX_PARAMS + i * MAX_PARAMS - i * (i + 1) / 2 + j;
-                                ne.jtj[i][j] += v[idx] as f64;
-                            }
+        // All batches in one submission; each batch's sums at its own aligned offset of
+        // one buffer, read back once.
+        let align = self.ctx.limits.min_storage_buffer_offset_alignment as usize / 4;
+        let stride = words.next_multiple_of(align.max(1));
+        let sums = self.output("sums", stride * batches.len());
+        let mut encoder = self.encoder();
+        let mut keep_alive = Vec::new();
+        for (b, (texture, tiles, cluster_tiles)) in batches.iter().enumerate() {
+            let uniforms = self.uniform(GpuUniforms {
+                a: lobes as u32,
+                b: tiles.len() as u32,
+                c: clusters as u32,
+                pad: 0,
+            });
+            let tiles_buffer = self.storage("tiles", bytemuck::cast_slice(tiles));
+            let cluster_tiles = self.storage("cluster tiles", bytemuck::cast_slice(cluster_tiles));
+            let partials = self.output("partials", tiles.len() * 3 * SUMS);
+            self.dispatch(
+                &kernels.tile_sums,
+                &[
+                    uniforms.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&texture.view),
+                    params.as_entire_binding(),
+                    tiles_buffer.as_entire_binding(),
+                    partials.as_entire_binding(),
+                ],
+                tiles.len() * 3,
+                &mut encoder,
+            );
+            self.dispatch(
+                &kernels.reduce_tiles,
+                &[
+                    uniforms.as_entire_binding(),
+                    partials.as_entire_binding(),
+                    cluster_tiles.as_entire_binding(),
+                    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &sums,
+                        offset: (b * stride * 4) as u64,
+                        size: std::num::NonZeroU64::new((words * 4) as u64),
+                    }),
+                ],
+                words,
+                &mut encoder,
+            );
+            keep_alive.push((uniforms, tiles_buffer, cluster_tiles, partials));
+        }
+        let values = if batches.is_empty() {
+            Vec::new()
+        } else {
+            self.read_back(encoder, &sums, stride * batches.len())
+        };
+        drop(keep_alive);
+        for batch in values.chunks(stride) {
+            for k in 0..clusters {
+                for ch in 0..3 {
+                    let v = &batch[(k * 3 + ch) * SUMS..(k * 3 + ch + 1) * SUMS];
+                    let ne = &mut totals[k][ch];
+                    ne.cost += v[0] as f64;
+                    for i in 0..MAX_PARAMS {
+                        ne.jtr[i] += v[1 + i] as f64;
+                        for j in i..MAX_PARAMS {
+                            let idx = 1 + MAX_PARAMS + i * MAX_PARAMS - i * (i + 1) / 2 + j;
+                            ne.jtj[i][j] += v[idx] as f64;
                         }
                     }
                 }
             }
         }
-        for (k, t) in totals.iter_mut().enumerate() {
-            for ne in t.iter_mut() {
-                ne.samples = uploaded.samples[k];
-                ne.symmetrise();
+        for (d, &(u, r)) in found.iter().enumerate() {
+            for &k in &users[d] {
+                for ne in totals[k].iter_mut() {
+                    ne.samples = cache.uploads[u].runs[r].samples;
+                    ne.symmetrise();
+                }
             }
         }
         totals
