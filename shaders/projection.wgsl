@@ -2,8 +2,13 @@
 // basis BRDFs: AᵀA (k×k), Aᵀb and bᵀb over the stacked samples of all channels. One
 // thread per lumitexel; the small NNLS is solved on the CPU. Mirrors
 // src/backend/cpu.rs projection.
+//
+// `projection` holds up to VECTOR_BASIS columns in vectors: on SIMD CPU drivers
+// (llvmpipe) private arrays indexed in loops live in memory, vectors in registers (4x
+// faster). `projection_wide` takes up to MAX_BASIS columns in arrays.
 
 const MAX_BASIS: u32 = 16u;
+const VECTOR_BASIS: u32 = 8u;
 
 struct Uniforms {
     lobes: u32,
@@ -19,8 +24,123 @@ struct Uniforms {
 // Per entry: k*k Gram (row-major, full), then k values of Aᵀb, then bᵀb.
 @group(0) @binding(4) var<storage, read_write> systems: array<f32>;
 
+// Column `first..first + 4` of A for one sample and channel: f_m cos_i of basis BRDF m
+// (0 beyond the basis).
+fn basis_columns(g: SampleGeometry, channel: u32, first: u32) -> vec4<f32> {
+    var c = vec4<f32>(0.0);
+    if (first < u.basis) {
+        c.x = model(load_params(first * 3u + channel), g);
+    }
+    if (first + 1u < u.basis) {
+        c.y = model(load_params((first + 1u) * 3u + channel), g);
+    }
+    if (first + 2u < u.basis) {
+        c.z = model(load_params((first + 2u) * 3u + channel), g);
+    }
+    if (first + 3u < u.basis) {
+        c.w = model(load_params((first + 3u) * 3u + channel), g);
+    }
+    return c;
+}
+
+// Write row `row` (columns `first..first + 4`, those below k) of the Gram matrix.
+fn put_gram(base: u32, row: u32, first: u32, v: vec4<f32>) {
+    let k = u.basis;
+    if (row >= k) {
+        return;
+    }
+    for (var j = 0u; j < 4u; j++) {
+        if (first + j < k) {
+            systems[base + row * k + first + j] = v[j];
+        }
+    }
+}
+
+// The vector kernel's sums. Gram blocks by rows: lo = columns 0..4, hi = 4..8; ll_i is
+// row i of lo×lo, lh_i row i of lo×hi, hh_i row 4+i of hi×hi (full blocks: k is small).
+struct ProjectionSums {
+    ll0: vec4<f32>, ll1: vec4<f32>, ll2: vec4<f32>, ll3: vec4<f32>,
+    lh0: vec4<f32>, lh1: vec4<f32>, lh2: vec4<f32>, lh3: vec4<f32>,
+    hh0: vec4<f32>, hh1: vec4<f32>, hh2: vec4<f32>, hh3: vec4<f32>,
+    atb_lo: vec4<f32>,
+    atb_hi: vec4<f32>,
+    btb: f32,
+}
+
+// q plus one sample's channel (a function called per channel, not a loop: every write to
+// a loop-carried value is masked on llvmpipe).
+fn add_channel(q: ProjectionSums, g: SampleGeometry, b: f32, channel: u32) -> ProjectionSums {
+    var out = q;
+    let lo = basis_columns(g, channel, 0u);
+    out.atb_lo = fma(lo, vec4<f32>(b), q.atb_lo);
+    out.ll0 = fma(lo, vec4<f32>(lo.x), q.ll0);
+    out.ll1 = fma(lo, vec4<f32>(lo.y), q.ll1);
+    out.ll2 = fma(lo, vec4<f32>(lo.z), q.ll2);
+    out.ll3 = fma(lo, vec4<f32>(lo.w), q.ll3);
+    if (u.basis > 4u) {
+        let hi = basis_columns(g, channel, 4u);
+        out.atb_hi = fma(hi, vec4<f32>(b), q.atb_hi);
+        out.lh0 = fma(hi, vec4<f32>(lo.x), q.lh0);
+        out.lh1 = fma(hi, vec4<f32>(lo.y), q.lh1);
+        out.lh2 = fma(hi, vec4<f32>(lo.z), q.lh2);
+        out.lh3 = fma(hi, vec4<f32>(lo.w), q.lh3);
+        out.hh0 = fma(hi, vec4<f32>(hi.x), q.hh0);
+        out.hh1 = fma(hi, vec4<f32>(hi.y), q.hh1);
+        out.hh2 = fma(hi, vec4<f32>(hi.z), q.hh2);
+        out.hh3 = fma(hi, vec4<f32>(hi.w), q.hh3);
+    }
+    out.btb = fma(b, b, q.btb);
+    return out;
+}
+
 @compute @workgroup_size(64)
 fn projection(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let entry = gid.x + gid.y * 65535u * 64u;
+    if (entry >= u.entries) {
+        return;
+    }
+    let k = u.basis;
+    let texel = entries[entry];
+    let z = vec4<f32>(0.0);
+    var q = ProjectionSums(z, z, z, z, z, z, z, z, z, z, z, z, z, z, 0.0);
+    for (var s = texel.start; s < texel.start + texel.count; s++) {
+        let smp = fetch_sample(s);
+        let g = sample_geometry(smp);
+        var next = add_channel(q, g, smp.r, 0u);
+        next = add_channel(next, g, smp.g, 1u);
+        q = add_channel(next, g, smp.b, 2u);
+    }
+    let stride = k * k + k + 1u;
+    let base = entry * stride;
+    put_gram(base, 0u, 0u, q.ll0);
+    put_gram(base, 1u, 0u, q.ll1);
+    put_gram(base, 2u, 0u, q.ll2);
+    put_gram(base, 3u, 0u, q.ll3);
+    // lo×hi and its transpose, hi×lo.
+    put_gram(base, 0u, 4u, q.lh0);
+    put_gram(base, 1u, 4u, q.lh1);
+    put_gram(base, 2u, 4u, q.lh2);
+    put_gram(base, 3u, 4u, q.lh3);
+    let hl = transpose(mat4x4<f32>(q.lh0, q.lh1, q.lh2, q.lh3));
+    put_gram(base, 4u, 0u, hl[0]);
+    put_gram(base, 5u, 0u, hl[1]);
+    put_gram(base, 6u, 0u, hl[2]);
+    put_gram(base, 7u, 0u, hl[3]);
+    put_gram(base, 4u, 4u, q.hh0);
+    put_gram(base, 5u, 4u, q.hh1);
+    put_gram(base, 6u, 4u, q.hh2);
+    put_gram(base, 7u, 4u, q.hh3);
+    for (var m = 0u; m < min(k, 4u); m++) {
+        systems[base + k * k + m] = q.atb_lo[m];
+    }
+    for (var m = 4u; m < k; m++) {
+        systems[base + k * k + m] = q.atb_hi[m - 4u];
+    }
+    systems[base + k * k + k] = q.btb;
+}
+
+@compute @workgroup_size(64)
+fn projection_wide(@builtin(global_invocation_id) gid: vec3<u32>) {
     let entry = gid.x + gid.y * 65535u * 64u;
     if (entry >= u.entries) {
         return;

@@ -19,7 +19,7 @@ pub struct KernelFigures {
     /// Best of the repeated calls after the first.
     pub seconds: f64,
     /// Samples per second (every sample with all three channels, against every
-    /// candidate for `texel_errors`).
+    /// candidate for `texel_errors` and every basis BRDF for `projection`).
     pub samples_per_second: f64,
 }
 
@@ -59,14 +59,15 @@ fn time_calls(repeats: usize, mut call: impl FnMut()) -> (f64, f64) {
     (first, best)
 }
 
-/// Time `lm_normal_equations` (all texels, texel `t` in cluster `t % k`) and
-/// `texel_errors` (all texels against all `k` candidates) on `data`.
+/// Time `lm_normal_equations` (all texels, texel `t` in cluster `t % k`),
+/// `texel_errors` (all texels against all `k` candidates) and `projection` (all texels
+/// onto the `k` BRDFs) on `data`.
 pub fn kernel_throughput(
     backend: &dyn Backend,
     data: &Lumitexels,
     params: &[ClusterParams],
     repeats: usize,
-) -> [KernelFigures; 2] {
+) -> [KernelFigures; 3] {
     let texels: Vec<u32> = (0..data.texel_count() as u32).collect();
     let k = params.len();
     let cluster: Vec<u32> = texels.iter().map(|t| t % k as u32).collect();
@@ -100,7 +101,19 @@ pub fn kernel_throughput(
         seconds: best,
         samples_per_second: (samples * k) as f64 / best,
     };
-    [lm, errors]
+    let (first, best) = time_calls(repeats, || {
+        std::hint::black_box(backend.projection(data, &texels, params));
+    });
+    let projection = KernelFigures {
+        kernel: "projection",
+        backend: backend.name(),
+        samples,
+        clusters: k,
+        first_call_seconds: first,
+        seconds: best,
+        samples_per_second: (samples * k) as f64 / best,
+    };
+    [lm, errors, projection]
 }
 
 /// Calls, seconds and sample evaluations of one [`Backend`] method.

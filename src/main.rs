@@ -753,7 +753,7 @@ fn bench_kernels(
             data.texel_count(),
             t.elapsed().as_secs_f64()
         );
-        let mut rates: Vec<[f64; 2]> = Vec::new();
+        let mut rates: Vec<[f64; 3]> = Vec::new();
         for b in &backends {
             let figures = lumifit::bench::kernel_throughput(b.as_ref(), &data, &params, repeat);
             for f in &figures {
@@ -766,15 +766,16 @@ fn bench_kernels(
                     f.first_call_seconds
                 );
             }
-            rates.push([figures[0].samples_per_second, figures[1].samples_per_second]);
+            rates.push(figures.each_ref().map(|f| f.samples_per_second));
         }
         for (i, b) in backends.iter().enumerate().skip(1) {
             println!(
-                "  {} vs {}: lm_normal_equations {:.2}x, texel_errors {:.2}x",
+                "  {} vs {}: lm_normal_equations {:.2}x, texel_errors {:.2}x, projection {:.2}x",
                 b.name(),
                 backends[0].name(),
                 rates[i][0] / rates[0][0],
-                rates[i][1] / rates[0][1]
+                rates[i][1] / rates[0][1],
+                rates[i][2] / rates[0][2]
             );
         }
     }

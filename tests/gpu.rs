@@ -143,26 +143,33 @@ fn lm_normal_equations_are_identical_from_run_to_run() {
 fn texel_errors_and_projection_match_the_cpu_reference() {
     let data = random_lumitexels(2000, 30, 5);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(6);
-    let basis: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, 1)).collect();
     let texels: Vec<u32> = (0..2000).rev().collect();
-    let want = cpu::texel_errors(&data, &texels, &basis);
-    let got = gpu().texel_errors(&data, &texels, &basis);
-    for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+    // 3 and 6 basis BRDFs take the vector projection kernel (one and two column blocks),
+    // 10 the wide one.
+    for k in [3, 6, 10] {
+        let basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, 1)).collect();
+        let want = cpu::texel_errors(&data, &texels, &basis);
+        let got = gpu().texel_errors(&data, &texels, &basis);
+        // f32 lobes b^n with n up to 60 are good to about n·2^-24 relative (4e-6), their
+        // squared errors to twice that: 3e-5 leaves a margin and still catches any wrong
+        // term.
+        for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+            assert!(
+                (w - g).abs() <= 3e-5 * w.abs() + 1e-9,
+                "k = {k}: texel_errors entry {i}: cpu {w} gpu {g}"
+            );
+        }
+        let want = cpu::projection(&data, &texels, &basis);
+        let got = gpu().projection(&data, &texels, &basis);
+        let (gram, at, worst) = rel_diff(&got.gram, &want.gram);
+        let (atb, _, _) = rel_diff(&got.atb, &want.atb);
+        let (btb, _, _) = rel_diff(&got.btb, &want.btb);
+        println!("k = {k}: projection: gram {gram:.2e} atb {atb:.2e} btb {btb:.2e}");
         assert!(
-            (w - g).abs() <= 1e-5 * w.abs() + 1e-9,
-            "texel_errors entry {i}: cpu {w} gpu {g}"
+            gram < 1e-5 && atb < 1e-5 && btb < 1e-5,
+            "k = {k}: gram {gram:e} (worst at {at} by {worst:e}) atb {atb:e} btb {btb:e}"
         );
     }
-    let want = cpu::projection(&data, &texels, &basis);
-    let got = gpu().projection(&data, &texels, &basis);
-    let (gram, at, worst) = rel_diff(&got.gram, &want.gram);
-    let (atb, _, _) = rel_diff(&got.atb, &want.atb);
-    let (btb, _, _) = rel_diff(&got.btb, &want.btb);
-    println!("projection: gram {gram:.2e} atb {atb:.2e} btb {btb:.2e}");
-    assert!(
-        gram < 1e-5 && atb < 1e-5 && btb < 1e-5,
-        "gram {gram:e} (worst at {at} by {worst:e}) atb {atb:e} btb {btb:e}"
-    );
 }
 
 #[test]

@@ -87,7 +87,9 @@ const SAMPLE_STEP: usize = 8;
 /// Tiles per `lm_normal_equations` batch: `reduce_tiles` loops over a cluster's tiles,
 /// which must stay under [`LOOP_LIMIT`].
 const MAX_BATCH_TILES: usize = 32768;
-/// Most basis BRDFs the projection kernel holds (MAX_BASIS in projection.wgsl).
+/// Most basis BRDFs the vector projection kernel holds (VECTOR_BASIS in projection.wgsl).
+const VECTOR_BASIS: usize = 8;
+/// Most basis BRDFs the projection kernels hold (MAX_BASIS in projection.wgsl).
 pub const MAX_BASIS: usize = 16;
 const WORKGROUP: u32 = 64;
 
@@ -348,6 +350,7 @@ struct Kernels {
     reduce_tiles: Kernel,
     texel_errors: Kernel,
     projection: Kernel,
+    projection_wide: Kernel,
 }
 
 /// The GPU backend.
@@ -422,6 +425,7 @@ impl GpuBackend {
                 ),
                 texel_errors: kernel(device, &errors, "texel_errors", &per_item, lobes),
                 projection: kernel(device, &projection, "projection", &per_item, lobes),
+                projection_wide: kernel(device, &projection, "projection_wide", &per_item, lobes),
             })
             .collect();
         GpuBackend {
@@ -1074,12 +1078,19 @@ impl Backend for GpuBackend {
         let up = guard.as_ref().expect("uploaded");
         let params = self.storage("params", bytemuck::cast_slice(&params_words(basis)));
         // Loop iterations per sample in the kernel: pieces stay under LOOP_LIMIT.
-        let per_sample = 1 + 3 * (1 + 2 * k + k * (k + 1) / 2);
+        let (kernel, per_sample) = if k <= VECTOR_BASIS {
+            (&self.kernels[lobes].projection, 1)
+        } else {
+            (
+                &self.kernels[lobes].projection_wide,
+                1 + 3 * (1 + 2 * k + k * (k + 1) / 2),
+            )
+        };
         let max_piece = (LOOP_LIMIT / 2 / per_sample).max(1);
         let per_chunk = Self::pieces(up, data, texels, max_piece);
         // A lumitexel's pieces add up (the sums are over its samples).
         self.run_pieces(
-            &self.kernels[lobes].projection,
+            kernel,
             up,
             &per_chunk,
             lobes,
