@@ -83,44 +83,87 @@ fn rel_diff(a: &[f64], b: &[f64]) -> (f64, usize, f64) {
     ((num / den.max(1e-300)).sqrt(), at, worst)
 }
 
+/// Every cluster's normal equations of `job` on the GPU against the CPU reference.
+fn check_lm_job(data: &Lumitexels, job: &ClusterJob, label: &str, cost_tolerance: f64) {
+    let want = cpu::lm_normal_equations(data, job);
+    let got = gpu().lm_normal_equations(data, job);
+    assert_eq!(want.len(), got.len(), "{label}: cluster count");
+    for k in 0..want.len() {
+        for c in 0..3 {
+            let (w, g) = (&want[k][c], &got[k][c]);
+            assert_eq!(w.samples, g.samples, "{label}: samples of cluster {k}");
+            // Texels without samples have cost 0 on both.
+            let cost = (g.cost - w.cost).abs() / w.cost.max(1e-30);
+            let flat = |ne: &lumifit::backend::NormalEquations| {
+                ne.jtj.iter().flatten().copied().collect::<Vec<f64>>()
+            };
+            let (jtj, at, worst) = rel_diff(&flat(g), &flat(w));
+            let (jtr, _, _) = rel_diff(&g.jtr, &w.jtr);
+            if k < 4 {
+                println!(
+                    "{label} cluster {k} channel {c}: cost {cost:.2e} jtj {jtj:.2e} jtr {jtr:.2e}"
+                );
+            }
+            assert!(
+                cost < cost_tolerance,
+                "{label}: cost differs by {cost:e} (cluster {k}, channel {c})"
+            );
+            assert!(
+                jtj < 1e-4,
+                "{label}: JᵀJ differs by {jtj:e} (cluster {k}, channel {c}), worst at entry {at} by {worst:e}"
+            );
+            assert!(
+                jtr < 1e-4,
+                "{label}: Jᵀr differs by {jtr:e} (cluster {k}, channel {c})"
+            );
+        }
+    }
+}
+
 #[test]
 fn lm_normal_equations_match_the_cpu_reference() {
     let data = random_lumitexels(3000, 40, 1);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(2);
+    let texels: Vec<u32> = (0..3000).collect();
     for lobes in 1..=3 {
         let params: Vec<ClusterParams> = (0..4).map(|_| random_params(&mut rng, lobes)).collect();
-        let texels: Vec<u32> = (0..3000).collect();
+        // Four clusters of interleaved texels: many tiles each, summed by reduce_tiles.
         let cluster: Vec<u32> = (0..3000).map(|t| (t * 7 % 4) as u32).collect();
         let job = ClusterJob {
             texels: &texels,
             cluster: &cluster,
             params: &params,
         };
-        let want = cpu::lm_normal_equations(&data, &job);
-        let got = gpu().lm_normal_equations(&data, &job);
-        for k in 0..4 {
-            for c in 0..3 {
-                let (w, g) = (&want[k][c], &got[k][c]);
-                assert_eq!(w.samples, g.samples);
-                let cost = (g.cost - w.cost).abs() / w.cost;
-                let flat = |ne: &lumifit::backend::NormalEquations| {
-                    ne.jtj.iter().flatten().copied().collect::<Vec<f64>>()
-                };
-                let (jtj, at, worst) = rel_diff(&flat(g), &flat(w));
-                let (jtr, _, _) = rel_diff(&g.jtr, &w.jtr);
-                println!("lobes {lobes} cluster {k} channel {c}: cost {cost:.2e} jtj {jtj:.2e} jtr {jtr:.2e}");
-                assert!(
-                    cost < 1e-5,
-                    "cost differs by {cost:e} (lobes {lobes}, cluster {k}, channel {c})"
-                );
-                assert!(
-                    jtj < 1e-4,
-                    "JᵀJ differs by {jtj:e}, worst at entry {at} by {worst:e}"
-                );
-                assert!(jtr < 1e-4, "Jᵀr differs by {jtr:e}");
-            }
-        }
+        check_lm_job(&data, &job, &format!("lobes {lobes}, 4 clusters"), 1e-5);
     }
+    // Two starts of each of two clusters: clusters 0 and 2, 1 and 3 share a member list
+    // (and its upload), as in fit_clusters.
+    let params: Vec<ClusterParams> = (0..4).map(|_| random_params(&mut rng, 2)).collect();
+    let (a, b): (Vec<u32>, Vec<u32>) = (0..3000u32).partition(|t| t % 3 == 0);
+    let starts_texels = [a.clone(), b.clone(), a, b].concat();
+    let starts_cluster: Vec<u32> = [0u32, 1, 2, 3]
+        .iter()
+        .zip([1000usize, 2000, 1000, 2000])
+        .flat_map(|(&c, n)| std::iter::repeat_n(c, n))
+        .collect();
+    let job = ClusterJob {
+        texels: &starts_texels,
+        cluster: &starts_cluster,
+        params: &params,
+    };
+    check_lm_job(&data, &job, "shared member lists", 1e-5);
+    // One texel per cluster (principal_direction's per-texel gradients): one tile per
+    // cluster, no reduction pass.
+    let own: Vec<u32> = (0..3000).collect();
+    let per_texel: Vec<ClusterParams> = (0..3000).map(|t| params[t % 4]).collect();
+    let job = ClusterJob {
+        texels: &texels,
+        cluster: &own,
+        params: &per_texel,
+    };
+    // One texel's cost is a sum of 40 squared residuals that nearly cancel the radiance:
+    // the f32 model's relative error shows more than in a cluster's sum.
+    check_lm_job(&data, &job, "per-texel", 1e-4);
 }
 
 #[test]

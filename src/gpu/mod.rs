@@ -938,63 +938,93 @@ impl Backend for GpuBackend {
         let params = self.storage("params", bytemuck::cast_slice(&params_words(job.params)));
         let kernels = &self.kernels[lobes];
         let words = clusters * 3 * SUMS;
-        // All batches in one submission; each batch's sums at its own aligned offset of
-        // one buffer, read back once.
-        let align = self.ctx.limits.min_storage_buffer_offset_alignment as usize / 4;
-        let stride = words.next_multiple_of(align.max(1));
-        let sums = self.output("sums", stride * batches.len());
-        let mut encoder = self.encoder();
-        let mut keep_alive = Vec::new();
-        for (b, (texture, tiles, cluster_tiles)) in batches.iter().enumerate() {
-            let uniforms = self.uniform(GpuUniforms {
-                a: lobes as u32,
-                b: tiles.len() as u32,
-                c: clusters as u32,
-                pad: 0,
-            });
-            let tiles_buffer = self.storage("tiles", bytemuck::cast_slice(tiles));
-            let cluster_tiles = self.storage("cluster tiles", bytemuck::cast_slice(cluster_tiles));
-            let partials = self.output("partials", tiles.len() * 3 * SUMS);
-            self.dispatch(
-                &kernels.tile_sums,
-                &[
-                    uniforms.as_entire_binding(),
-                    wgpu::BindingResource::TextureView(&texture.view),
-                    params.as_entire_binding(),
-                    tiles_buffer.as_entire_binding(),
-                    partials.as_entire_binding(),
-                ],
-                tiles.len() * 3,
-                &mut encoder,
-            );
-            self.dispatch(
-                &kernels.reduce_tiles,
-                &[
-                    uniforms.as_entire_binding(),
-                    partials.as_entire_binding(),
-                    cluster_tiles.as_entire_binding(),
-                    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                        buffer: &sums,
-                        offset: (b * stride * 4) as u64,
-                        size: std::num::NonZeroU64::new((words * 4) as u64),
-                    }),
-                ],
-                words,
-                &mut encoder,
-            );
-            keep_alive.push((uniforms, tiles_buffer, cluster_tiles, partials));
-        }
-        let values = if batches.is_empty() {
-            Vec::new()
-        } else {
-            self.read_back(encoder, &sums, stride * batches.len())
+        // A batch where no cluster has more than one tile (per-texel jobs) needs no second
+        // pass: its tile partials are the sums. Each batch's results get an aligned region
+        // of one buffer per submission, read back once.
+        let align = (self.ctx.limits.min_storage_buffer_offset_alignment as usize / 4).max(1);
+        let region = |tiles: &[GpuTile], cluster_tiles: &[u32]| {
+            let direct = cluster_tiles.windows(2).all(|w| w[1] - w[0] <= 1);
+            let len = if direct {
+                tiles.len() * 3 * SUMS
+            } else {
+                words
+            };
+            (direct, len.next_multiple_of(align))
         };
-        drop(keep_alive);
-        for batch in values.chunks(stride) {
-            for k in 0..clusters {
-                for ch in 0..3 {
-                    let v = &batch[(k * 3 + ch) * SUMS..(k * 3 + ch + 1) * SUMS];
-                    let ne = &mut totals[k][ch];
+        let mut next = 0;
+        while next < batches.len() {
+            // As many batches as one buffer binding holds.
+            let mut end = next;
+            let mut total = 0;
+            while end < batches.len() {
+                let (_, len) = region(&batches[end].1, &batches[end].2);
+                if end > next && total + len > self.max_words() {
+                    break;
+                }
+                total += len;
+                end += 1;
+            }
+            let results = self.output("sums", total);
+            let mut encoder = self.encoder();
+            let mut keep_alive = Vec::new();
+            let mut offset = 0;
+            let mut layout = Vec::new();
+            for (texture, tiles, cluster_tiles) in &batches[next..end] {
+                let (direct, len) = region(tiles, cluster_tiles);
+                let uniforms = self.uniform(GpuUniforms {
+                    a: lobes as u32,
+                    b: tiles.len() as u32,
+                    c: clusters as u32,
+                    pad: 0,
+                });
+                let tiles_buffer = self.storage("tiles", bytemuck::cast_slice(tiles));
+                let cluster_tiles_buffer =
+                    self.storage("cluster tiles", bytemuck::cast_slice(cluster_tiles));
+                let partials = (!direct).then(|| self.output("partials", tiles.len() * 3 * SUMS));
+                let at = |len: usize| {
+                    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &results,
+                        offset: (offset * 4) as u64,
+                        size: std::num::NonZeroU64::new((len.max(1) * 4) as u64),
+                    })
+                };
+                self.dispatch(
+                    &kernels.tile_sums,
+                    &[
+                        uniforms.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&texture.view),
+                        params.as_entire_binding(),
+                        tiles_buffer.as_entire_binding(),
+                        match &partials {
+                            Some(p) => p.as_entire_binding(),
+                            None => at(tiles.len() * 3 * SUMS),
+                        },
+                    ],
+                    tiles.len() * 3,
+                    &mut encoder,
+                );
+                if let Some(partials) = &partials {
+                    self.dispatch(
+                        &kernels.reduce_tiles,
+                        &[
+                            uniforms.as_entire_binding(),
+                            partials.as_entire_binding(),
+                            cluster_tiles_buffer.as_entire_binding(),
+                            at(words),
+                        ],
+                        words,
+                        &mut encoder,
+                    );
+                }
+                layout.push((offset, direct, tiles, cluster_tiles));
+                offset += len;
+                keep_alive.push((uniforms, tiles_buffer, cluster_tiles_buffer, partials));
+            }
+            let values = self.read_back(encoder, &results, total);
+            drop(keep_alive);
+            let mut add = |cluster: usize, v: &[f32]| {
+                for (ch, v) in v.chunks(SUMS).enumerate() {
+                    let ne = &mut totals[cluster][ch];
                     ne.cost += v[0] as f64;
                     for i in 0..MAX_PARAMS {
                         ne.jtr[i] += v[1 + i] as f64;
@@ -1004,7 +1034,23 @@ impl Backend for GpuBackend {
                         }
                     }
                 }
+            };
+            for (offset, direct, tiles, cluster_tiles) in layout {
+                if direct {
+                    for (i, t) in tiles.iter().enumerate() {
+                        let at = offset + i * 3 * SUMS;
+                        add(t.cluster as usize, &values[at..at + 3 * SUMS]);
+                    }
+                } else {
+                    for k in 0..clusters {
+                        if cluster_tiles[k + 1] > cluster_tiles[k] {
+                            let at = offset + k * 3 * SUMS;
+                            add(k, &values[at..at + 3 * SUMS]);
+                        }
+                    }
+                }
             }
+            next = end;
         }
         for (d, &(u, r)) in found.iter().enumerate() {
             for &k in &users[d] {
