@@ -308,7 +308,7 @@ struct Uploaded {
 /// runs back to back in textures of at most [`GpuBackend::max_chunk_samples`].
 struct MemberUpload {
     textures: Vec<SampleTexture>,
-    /// Per list: its key, first sample (over the textures, each holding
+    /// Per list: the list, its first sample (over the textures, each holding
     /// `max_chunk_samples`), padded length and real samples (what enters the sums).
     runs: Vec<MemberRun>,
     bytes: usize,
@@ -316,7 +316,6 @@ struct MemberUpload {
     last_used: u64,
 }
 
-#[derive(Clone, Copy)]
 struct MemberRun {
     key: MemberKey,
     start: usize,
@@ -324,8 +323,9 @@ struct MemberRun {
     samples: u64,
 }
 
-/// Identity of a member list: a hash of its texel indices, in order, and its length.
-type MemberKey = (u64, usize);
+/// A member list is its own key (texel indices in order): no hash collision can give a
+/// cluster another list's sums.
+type MemberKey = std::sync::Arc<[u32]>;
 
 /// LM uploads by member list. The unit of reuse is the member list, not the job: a
 /// cluster's starts share one list, and the job shrinks as problems converge while the
@@ -370,14 +370,6 @@ fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
             .wrapping_mul(1099511628211);
     }
     (data.r.as_ptr() as usize, n, data.offsets.len(), h)
-}
-
-fn member_key(texels: &[u32]) -> MemberKey {
-    let mut h: u64 = 1469598103934665603;
-    for &t in texels {
-        h = (h ^ t as u64).wrapping_mul(1099511628211);
-    }
-    (h, texels.len())
 }
 
 fn gpu_sample(data: &Lumitexels, s: usize, weight: f32) -> GpuSample {
@@ -599,16 +591,16 @@ impl GpuBackend {
         }
         cache.calls += 1;
         let call = cache.calls;
-        let keys: Vec<MemberKey> = lists.iter().map(|l| member_key(l)).collect();
         let mut samples: Vec<GpuSample> = Vec::new();
-        let mut runs = Vec::new();
-        for (texels, &key) in lists.iter().zip(&keys) {
-            if cache.index.contains_key(&key) || runs.iter().any(|r: &MemberRun| r.key == key) {
+        let mut runs: Vec<MemberRun> = Vec::new();
+        let mut pending = std::collections::HashSet::new();
+        for &texels in lists {
+            if cache.index.contains_key(texels) || !pending.insert(texels) {
                 continue;
             }
             let start = samples.len();
             let mut real = 0u64;
-            for &t in *texels {
+            for &t in texels {
                 let range = data.range(t as usize);
                 let weight = 1.0 / range.len().max(1) as f32;
                 real += range.len() as u64;
@@ -621,7 +613,7 @@ impl GpuBackend {
                 GpuSample::zeroed(),
             );
             runs.push(MemberRun {
-                key,
+                key: texels.into(),
                 start,
                 len: samples.len() - start,
                 samples: real,
@@ -630,7 +622,7 @@ impl GpuBackend {
         if !runs.is_empty() {
             let upload = cache.uploads.len();
             for (r, run) in runs.iter().enumerate() {
-                cache.index.insert(run.key, (upload, r));
+                cache.index.insert(run.key.clone(), (upload, r));
             }
             cache.uploads.push(MemberUpload {
                 textures: samples
@@ -642,8 +634,8 @@ impl GpuBackend {
                 last_used: call,
             });
         }
-        for key in &keys {
-            let (u, _) = cache.index[key];
+        for &texels in lists {
+            let (u, _) = cache.index[texels];
             cache.uploads[u].last_used = call;
         }
         // Drop the least recently used uploads this call does not need.
@@ -673,12 +665,12 @@ impl GpuBackend {
                     up.runs
                         .iter()
                         .enumerate()
-                        .map(move |(r, run)| (run.key, (u, r)))
+                        .map(move |(r, run)| (run.key.clone(), (u, r)))
                 })
                 .collect();
             cache.index = index;
         }
-        let found = keys.iter().map(|k| cache.index[k]).collect();
+        let found = lists.iter().map(|&texels| cache.index[texels]).collect();
         (cache, found)
     }
 
@@ -883,7 +875,7 @@ impl Backend for GpuBackend {
         let mut users: Vec<Vec<usize>> = Vec::new();
         let mut by_key = std::collections::HashMap::new();
         for (c, list) in lists.iter().enumerate() {
-            let d = *by_key.entry(member_key(list)).or_insert_with(|| {
+            let d = *by_key.entry(list.as_slice()).or_insert_with(|| {
                 distinct.push(list);
                 users.push(Vec::new());
                 distinct.len() - 1
@@ -898,7 +890,7 @@ impl Backend for GpuBackend {
         let mut tiles_of: std::collections::BTreeMap<(usize, usize), Vec<GpuTile>> =
             Default::default();
         for (d, &(u, r)) in found.iter().enumerate() {
-            let run = cache.uploads[u].runs[r];
+            let run = &cache.uploads[u].runs[r];
             for &cluster in &users[d] {
                 let mut s = run.start;
                 while s < run.start + run.len {
