@@ -179,3 +179,100 @@ fn projection_wide(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     systems[base + k * k + k] = btb;
 }
+
+// projection_nnls: the whole projection of a lumitexel on the GPU, for up to four basis
+// BRDFs (the other path returns the normal equations and the CPU solves them). The
+// regularised normal equations of src/projection.rs (RIDGE, SUM_TO_ONE, the tie to
+// `nearest`) are solved exactly by enumeration: the system is positive definite, so the
+// NNLS optimum is the unconstrained optimum on its support, and it is the feasible
+// support solution of least objective. Output per texel: k weights, then |Aw - b|².
+
+const RIDGE: f32 = 1e-3;
+const SUM_TO_ONE: f32 = 1e-2;
+
+@group(0) @binding(5) var<storage, read> nearest: array<u32>;
+
+// Solve the symmetric positive definite 4×4 system (rows g0..g3) by elimination.
+fn solve4(g0: vec4<f32>, g1: vec4<f32>, g2: vec4<f32>, g3: vec4<f32>, h: vec4<f32>) -> vec4<f32> {
+    var r1 = g1 - g0 * (g1.x / g0.x);
+    var r2 = g2 - g0 * (g2.x / g0.x);
+    var r3 = g3 - g0 * (g3.x / g0.x);
+    var b = h;
+    b.y -= h.x * (g1.x / g0.x);
+    b.z -= h.x * (g2.x / g0.x);
+    b.w -= h.x * (g3.x / g0.x);
+    let f2 = r2.y / r1.y;
+    let f3 = r3.y / r1.y;
+    r2 -= r1 * f2;
+    r3 -= r1 * f3;
+    b.z -= b.y * f2;
+    b.w -= b.y * f3;
+    let f33 = r3.z / r2.z;
+    r3 -= r2 * f33;
+    b.w -= b.z * f33;
+    var x = vec4<f32>(0.0);
+    x.w = b.w / r3.w;
+    x.z = (b.z - r2.w * x.w) / r2.z;
+    x.y = (b.y - r1.z * x.z - r1.w * x.w) / r1.y;
+    x.x = (b.x - g0.y * x.y - g0.z * x.z - g0.w * x.w) / g0.x;
+    return x;
+}
+
+@compute @workgroup_size(64)
+fn projection_nnls(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let entry = gid.x + gid.y * 65535u * 64u;
+    if (entry >= u.entries) {
+        return;
+    }
+    let k = u.basis;
+    let texel = entries[entry];
+    let z = vec4<f32>(0.0);
+    var q = ProjectionSums(z, z, z, z, z, z, z, z, z, z, z, z, z, z, 0.0);
+    for (var s = texel.start; s < texel.start + texel.count; s++) {
+        let smp = fetch_sample(s);
+        let g = sample_geometry(smp);
+        var next = add_channel(q, g, smp.r, 0u);
+        next = add_channel(next, g, smp.g, 1u);
+        q = add_channel(next, g, smp.b, 2u);
+    }
+    // Regularised system over the m equations; columns beyond k are the identity.
+    let m = 3.0 * f32(texel.count);
+    let lambda = RIDGE * q.btb / m;
+    let lambda_sum = SUM_TO_ONE * q.btb / m;
+    let in_basis = vec4<f32>(vec4<u32>(0u, 1u, 2u, 3u) < vec4<u32>(k));
+    let ls = vec4<f32>(lambda_sum) * in_basis;
+    let tie = vec4<f32>(vec4<u32>(0u, 1u, 2u, 3u) == vec4<u32>(nearest[entry]));
+    let big_g0 = (q.ll0 / m + ls) * in_basis.x + vec4<f32>(lambda, 0.0, 0.0, 0.0);
+    let big_g1 = (q.ll1 / m + ls) * in_basis.y + vec4<f32>(0.0, lambda, 0.0, 0.0);
+    let big_g2 = (q.ll2 / m + ls) * in_basis.z + vec4<f32>(0.0, 0.0, lambda, 0.0);
+    let big_g3 = (q.ll3 / m + ls) * in_basis.w + vec4<f32>(0.0, 0.0, 0.0, lambda);
+    let h = (q.atb_lo / m + ls + lambda * tie) * in_basis;
+    var best = vec4<f32>(0.0);
+    var best_objective = 0.0;
+    for (var support = 1u; support < (1u << k); support++) {
+        let on = vec4<f32>((vec4<u32>(support) >> vec4<u32>(0u, 1u, 2u, 3u)) & vec4<u32>(1u));
+        let off = vec4<f32>(1.0) - on;
+        // The system restricted to the support, identity elsewhere.
+        let x = solve4(
+            big_g0 * on * on.x + vec4<f32>(off.x, 0.0, 0.0, 0.0),
+            big_g1 * on * on.y + vec4<f32>(0.0, off.y, 0.0, 0.0),
+            big_g2 * on * on.z + vec4<f32>(0.0, 0.0, off.z, 0.0),
+            big_g3 * on * on.w + vec4<f32>(0.0, 0.0, 0.0, off.w),
+            h * on,
+        ) * on;
+        let gx = vec4<f32>(dot(big_g0, x), dot(big_g1, x), dot(big_g2, x), dot(big_g3, x));
+        let objective = dot(x, gx) - 2.0 * dot(h, x);
+        let feasible = all(x >= vec4<f32>(0.0));
+        let better = feasible && objective < best_objective;
+        best = select(best, x, better);
+        best_objective = select(best_objective, objective, better);
+    }
+    // |Aw - b|² with the unregularised sums.
+    let aw = vec4<f32>(dot(q.ll0, best), dot(q.ll1, best), dot(q.ll2, best), dot(q.ll3, best));
+    let squared_residual = max(q.btb - 2.0 * dot(best, q.atb_lo) + dot(best, aw), 0.0);
+    let base = entry * (k + 1u);
+    for (var a = 0u; a < k; a++) {
+        systems[base + a] = best[a];
+    }
+    systems[base + k] = squared_residual;
+}

@@ -194,6 +194,45 @@ pub fn compare(
         other_seconds: t_other,
     });
 
+    // The whole projection (normal equations and the NNLS), ties to the nearest basis
+    // BRDF by the reference's texel errors.
+    let errors = reference.texel_errors(data, texels, params);
+    let nearest: Vec<u32> = (0..texels.len())
+        .map(|i| {
+            let row = &errors[i * k..(i + 1) * k];
+            (0..k)
+                .min_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0) as u32
+        })
+        .collect();
+    let (w_ref, t_ref) = best_of(repeats, || {
+        reference.projection_weights(data, texels, params, &nearest)
+    });
+    let (w_other, t_other) = best_of(repeats, || {
+        other.projection_weights(data, texels, params, &nearest)
+    });
+    let diffs: Vec<f64> = (0..texels.len())
+        .map(|i| {
+            let a = &w_ref.weights[i * k..(i + 1) * k];
+            let b = &w_other.weights[i * k..(i + 1) * k];
+            let total = a.iter().sum::<f64>().max(1e-12);
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs() / total)
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    let (max, mean, worst) = summarise(&diffs);
+    rows.push(StageComparison {
+        stage: "projection weights".into(),
+        measure: "per texel, relative to its weight sum",
+        max_difference: max,
+        mean_difference: mean,
+        worst: format!("texel {}", texels.get(worst).copied().unwrap_or(0)),
+        reference_seconds: t_ref,
+        other_seconds: t_other,
+    });
+
     rows.extend(fit_rows(&fit_ref, &fit_other, &prepared));
     Ok(rows)
 }

@@ -19,7 +19,7 @@
 
 use rayon::prelude::*;
 
-use crate::backend::{Backend, ClusterParams};
+use crate::backend::{Backend, ClusterParams, ProjectionSystems, ProjectionWeights};
 use crate::resample::Lumitexels;
 
 /// Lawson–Hanson NNLS on normal equations: minimise `wᵀ G w - 2 hᵀ w` subject to
@@ -158,6 +158,53 @@ pub const RIDGE: f64 = 1e-3;
 /// Strength of the sum-to-one prior, relative to the texel's mean squared sample.
 pub const SUM_TO_ONE: f64 = 1e-2;
 
+/// Solve every texel's regularised NNLS from its normal equations (`nearest[i]`: the
+/// basis BRDF a tie goes to): the CPU reference of [`Backend::projection_weights`].
+pub fn projection_weights(
+    data: &Lumitexels,
+    texels: &[u32],
+    systems: &ProjectionSystems,
+    nearest: &[u32],
+) -> ProjectionWeights {
+    let k = systems.k;
+    let solved: Vec<(Vec<f64>, f64)> = (0..texels.len())
+        .into_par_iter()
+        .map(|i| {
+            let (gram, atb, btb) = systems.texel(i);
+            let m = 3.0 * data.samples_of(texels[i] as usize) as f64;
+            let lambda = RIDGE * btb / m;
+            let lambda_sum = SUM_TO_ONE * btb / m;
+            let mut g = gram.to_vec();
+            let mut h = atb.to_vec();
+            for a in 0..k {
+                h[a] = h[a] / m + lambda_sum;
+                for b in 0..k {
+                    g[a * k + b] = g[a * k + b] / m + lambda_sum;
+                }
+                g[a * k + a] += lambda;
+            }
+            if k > 0 {
+                h[nearest[i] as usize] += lambda;
+            }
+            let w = nnls(&g, &h, k);
+            // |Aw - b|² = bᵀb - 2 wᵀAᵀb + wᵀAᵀAw.
+            let mut sq = btb;
+            for a in 0..k {
+                sq -= 2.0 * w[a] * atb[a];
+                for b in 0..k {
+                    sq += w[a] * gram[a * k + b] * w[b];
+                }
+            }
+            (w, sq.max(0.0))
+        })
+        .collect();
+    ProjectionWeights {
+        k,
+        weights: solved.iter().flat_map(|s| s.0.iter().copied()).collect(),
+        squared_residual: solved.iter().map(|s| s.1).collect(),
+    }
+}
+
 /// Project all lumitexels onto `basis`. Texels with fewer than `min_samples` samples take
 /// weight 1 on their nearest basis BRDF (by the seed's error).
 pub fn project(
@@ -173,47 +220,22 @@ pub fn project(
         .partition(|&t| data.samples_of(t as usize) >= min_samples.max(1));
     let mut weights = vec![0.0f32; n * k];
     let mut error = vec![0.0f64; n];
-    let systems = backend.projection(data, &full, basis);
     let nearest_errors = backend.texel_errors(data, &full, basis);
-    let solved: Vec<(Vec<f64>, f64)> = (0..full.len())
-        .into_par_iter()
+    let nearest: Vec<u32> = (0..full.len())
         .map(|i| {
-            let (gram, atb, btb) = systems.texel(i);
             let row = &nearest_errors[i * k..(i + 1) * k];
-            let nearest = (0..k)
+            (0..k)
                 .min_by(|&a, &b| row[a].total_cmp(&row[b]))
-                .unwrap_or(0);
-            let m = 3.0 * data.samples_of(full[i] as usize) as f64;
-            let lambda = RIDGE * btb / m;
-            let lambda_sum = SUM_TO_ONE * btb / m;
-            let mut g = gram.to_vec();
-            let mut h = atb.to_vec();
-            for a in 0..k {
-                h[a] = h[a] / m + lambda_sum;
-                for b in 0..k {
-                    g[a * k + b] = g[a * k + b] / m + lambda_sum;
-                }
-                g[a * k + a] += lambda;
-            }
-            h[nearest] += lambda;
-            let w = nnls(&g, &h, k);
-            // |Aw - b|² = bᵀb - 2 wᵀAᵀb + wᵀAᵀAw, as the mean over the texel's samples.
-            let mut sq = btb;
-            for a in 0..k {
-                sq -= 2.0 * w[a] * atb[a];
-                for b in 0..k {
-                    sq += w[a] * gram[a * k + b] * w[b];
-                }
-            }
-            (w, sq.max(0.0))
+                .unwrap_or(0) as u32
         })
         .collect();
+    let solved = backend.projection_weights(data, &full, basis, &nearest);
     for (i, &t) in full.iter().enumerate() {
         let t = t as usize;
         for a in 0..k {
-            weights[t * k + a] = solved[i].0[a] as f32;
+            weights[t * k + a] = solved.weights[i * k + a] as f32;
         }
-        error[t] = solved[i].1 / data.samples_of(t) as f64;
+        error[t] = solved.squared_residual[i] / data.samples_of(t) as f64;
     }
     if !few.is_empty() {
         // Provisional: the nearest cluster; fill_sparse can do better with neighbours.

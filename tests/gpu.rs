@@ -292,3 +292,61 @@ fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
     );
     assert!(on_gpu.report.adapter.is_some());
 }
+
+#[test]
+fn projection_solved_on_the_gpu_matches_the_cpu_reference() {
+    let ctx = GpuContext::new(None).unwrap_or_else(|e| {
+        panic!("GPU tests need a Vulkan adapter: {e}. On Debian: apt-get install mesa-vulkan-drivers (lavapipe)")
+    });
+    let mut solver = GpuBackend::new(ctx);
+    solver.solve_projection_on_gpu = true;
+    let data = random_lumitexels(3000, 30, 8);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+    let texels: Vec<u32> = (0..3000)
+        .filter(|&t| data.samples_of(t as usize) > 0)
+        .collect();
+    for k in 1..=4 {
+        let basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, 1)).collect();
+        let nearest: Vec<u32> = texels.iter().map(|&t| t % k as u32).collect();
+        let want = lumifit::projection::projection_weights(
+            &data,
+            &texels,
+            &cpu::projection(&data, &texels, &basis),
+            &nearest,
+        );
+        let got = solver.projection_weights(&data, &texels, &basis, &nearest);
+        let mut worst = (0.0f64, 0usize);
+        for (i, &texel) in texels.iter().enumerate() {
+            // Relative to the texel's total weight: f32 sums and solve hold the weights to
+            // about 1e-4, and a weight of ~1e-3 on the boundary may come out as 0 (its
+            // support differs), which moves the others by as much.
+            let total: f64 = want.weights[i * k..(i + 1) * k]
+                .iter()
+                .sum::<f64>()
+                .max(1.0);
+            for a in 0..k {
+                let d = (got.weights[i * k + a] - want.weights[i * k + a]).abs() / total;
+                if d > worst.0 {
+                    worst = (d, i);
+                }
+            }
+            let (w, g) = (want.squared_residual[i], got.squared_residual[i]);
+            assert!(
+                (w - g).abs() <= 1e-3 * w.abs() + 1e-6,
+                "k = {k}, texel {texel}: residual cpu {w} gpu {g}"
+            );
+        }
+        println!(
+            "k = {k}: largest weight difference {:.2e} of the texel's total (texel {})",
+            worst.0, texels[worst.1]
+        );
+        assert!(
+            worst.0 < 2e-3,
+            "k = {k}: weights differ by {:.2e} at texel {}: cpu {:?} gpu {:?}",
+            worst.0,
+            texels[worst.1],
+            &want.weights[worst.1 * k..(worst.1 + 1) * k],
+            &got.weights[worst.1 * k..(worst.1 + 1) * k]
+        );
+    }
+}

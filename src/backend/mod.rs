@@ -90,6 +90,15 @@ impl ProjectionSystems {
     }
 }
 
+/// Per texel, the projection's weights (`k` each, row-major) and squared residual
+/// `|A w - b|²` summed over its samples and channels.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ProjectionWeights {
+    pub k: usize,
+    pub weights: Vec<f64>,
+    pub squared_residual: Vec<f64>,
+}
+
 /// Turn per-texel sums of squared errors (`texels.len() × k`, row-major) into the
 /// per-texel means `texel_errors` returns; texels without samples stay 0.
 pub fn divide_by_sample_counts(out: &mut [f64], data: &Lumitexels, texels: &[u32], k: usize) {
@@ -140,4 +149,23 @@ pub trait Backend: Sync {
         texels: &[u32],
         basis: &[ClusterParams],
     ) -> ProjectionSystems;
+
+    /// Per texel, the weights of its projection onto `basis` (the regularised NNLS of
+    /// [`crate::projection`], a tie going to basis BRDF `nearest[i]`) and its squared
+    /// residual. By default the normal equations of [`Backend::projection`], solved on
+    /// the CPU ([`crate::projection::projection_weights`], the reference).
+    fn projection_weights(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        basis: &[ClusterParams],
+        nearest: &[u32],
+    ) -> ProjectionWeights {
+        crate::projection::projection_weights(
+            data,
+            texels,
+            &self.projection(data, texels, basis),
+            nearest,
+        )
+    }
 }

@@ -18,7 +18,9 @@ use bytemuck::{Pod, Zeroable};
 use std::sync::Mutex;
 use wgpu::util::DeviceExt;
 
-use crate::backend::{Backend, ClusterJob, ClusterParams, NormalEquations, ProjectionSystems};
+use crate::backend::{
+    Backend, ClusterJob, ClusterParams, NormalEquations, ProjectionSystems, ProjectionWeights,
+};
 use crate::lafortune::MAX_PARAMS;
 use crate::resample::Lumitexels;
 
@@ -350,6 +352,7 @@ struct Kernels {
     texel_errors: Kernel,
     projection: Kernel,
     projection_wide: Kernel,
+    projection_nnls: Kernel,
 }
 
 /// The GPU backend.
@@ -359,7 +362,17 @@ pub struct GpuBackend {
     kernels: Vec<Kernels>,
     uploaded: Mutex<Option<Uploaded>>,
     members: Mutex<MemberCache>,
+    /// Where `projection_weights` solves the NNLS (see [`PROJECTION_SOLVE_ENV`]).
+    pub solve_projection_on_gpu: bool,
 }
+
+/// Environment variable choosing where the GPU backend solves the projection's NNLS:
+/// `gpu` (the default: the whole projection in `projection_nnls`, up to four basis BRDFs;
+/// `lumifit compare` measured it 2.4x faster than the other way on lavapipe) or `cpu` (the
+/// kernel returns the normal equations and the CPU solves them).
+pub const PROJECTION_SOLVE_ENV: &str = "LUMIFIT_PROJECTION_SOLVE";
+/// Most basis BRDFs `projection_nnls` solves (more go the normal-equation way).
+const NNLS_BASIS: usize = 4;
 
 fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
     // Cheap identity of a data set: address, sizes, and a sample of its values.
@@ -417,12 +430,28 @@ impl GpuBackend {
                 texel_errors: kernel(device, &errors, "texel_errors", &per_item, lobes),
                 projection: kernel(device, &projection, "projection", &per_item, lobes),
                 projection_wide: kernel(device, &projection, "projection_wide", &per_item, lobes),
+                projection_nnls: kernel(
+                    device,
+                    &projection,
+                    "projection_nnls",
+                    &[
+                        (0, Uniform),
+                        (1, Samples),
+                        (2, Read),
+                        (3, Read),
+                        (4, Write),
+                        (5, Read),
+                    ],
+                    lobes,
+                ),
             })
             .collect();
         GpuBackend {
             kernels,
             uploaded: Mutex::new(None),
             members: Mutex::new(MemberCache::default()),
+            solve_projection_on_gpu: std::env::var(PROJECTION_SOLVE_ENV)
+                .map_or(true, |v| v != "cpu"),
             ctx,
         }
     }
@@ -762,6 +791,7 @@ impl GpuBackend {
         params: &wgpu::Buffer,
         threads_per_piece: usize,
         words_per_piece: usize,
+        per_entry: Option<&[u32]>,
         mut add: impl FnMut(usize, &[f32]),
     ) {
         let max_batch = (self.max_words() / words_per_piece.max(1)).max(1);
@@ -777,16 +807,25 @@ impl GpuBackend {
                 let list = self.storage("pieces", bytemuck::cast_slice(&segments));
                 let out_words = segments.len() * words_per_piece;
                 let out = self.output("out", out_words);
+                // Binding 5, when the kernel takes one: a u32 per piece, from its entry.
+                let extra = per_entry.map(|values| {
+                    let words: Vec<u32> = batch.iter().map(|p| values[p.0]).collect();
+                    self.storage("per piece", bytemuck::cast_slice(&words))
+                });
+                let mut bindings = vec![
+                    uniforms.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&chunk.samples.view),
+                    params.as_entire_binding(),
+                    list.as_entire_binding(),
+                    out.as_entire_binding(),
+                ];
+                if let Some(extra) = &extra {
+                    bindings.push(extra.as_entire_binding());
+                }
                 let mut encoder = self.encoder();
                 self.dispatch(
                     kernel,
-                    &[
-                        uniforms.as_entire_binding(),
-                        wgpu::BindingResource::TextureView(&chunk.samples.view),
-                        params.as_entire_binding(),
-                        list.as_entire_binding(),
-                        out.as_entire_binding(),
-                    ],
+                    &bindings,
                     segments.len() * threads_per_piece,
                     &mut encoder,
                 );
@@ -1079,6 +1118,7 @@ impl Backend for GpuBackend {
             &params,
             k,
             k,
+            None,
             |j, values| {
                 for (o, v) in out[j * k..(j + 1) * k].iter_mut().zip(values) {
                     *o += *v as f64;
@@ -1135,6 +1175,7 @@ impl Backend for GpuBackend {
             &params,
             1,
             stride,
+            None,
             |j, v| {
                 for m in 0..k * k {
                     sys.gram[j * k * k + m] += v[m] as f64;
@@ -1146,5 +1187,79 @@ impl Backend for GpuBackend {
             },
         );
         sys
+    }
+
+    fn projection_weights(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        basis: &[ClusterParams],
+        nearest: &[u32],
+    ) -> ProjectionWeights {
+        let k = basis.len();
+        if !self.solve_projection_on_gpu || k == 0 || k > NNLS_BASIS || texels.is_empty() {
+            return crate::projection::projection_weights(
+                data,
+                texels,
+                &self.projection(data, texels, basis),
+                nearest,
+            );
+        }
+        let lobes = basis[0][0].lobes;
+        let guard = self.ensure_uploaded(data);
+        let up = guard.as_ref().expect("uploaded");
+        let params = self.storage("params", bytemuck::cast_slice(&params_words(basis)));
+        // A texel is solved whole: one piece, under the loop limit with the 15 supports.
+        let max_piece = LOOP_LIMIT / 2 - 16;
+        let mut per_chunk = Self::pieces(up, data, texels, max_piece);
+        let mut pieces_of = vec![0u32; texels.len()];
+        for piece in per_chunk.iter().flatten() {
+            pieces_of[piece.0] += 1;
+        }
+        for pieces in &mut per_chunk {
+            pieces.retain(|p| pieces_of[p.0] == 1);
+        }
+        let mut out = ProjectionWeights {
+            k,
+            weights: vec![0.0; texels.len() * k],
+            squared_residual: vec![0.0; texels.len()],
+        };
+        self.run_pieces(
+            &self.kernels[lobes].projection_nnls,
+            up,
+            &per_chunk,
+            lobes,
+            k,
+            &params,
+            1,
+            k + 1,
+            Some(nearest),
+            |j, v| {
+                for a in 0..k {
+                    out.weights[j * k + a] = v[a] as f64;
+                }
+                out.squared_residual[j] = v[k] as f64;
+            },
+        );
+        drop(guard);
+        // Texels of more than one piece (longer than a piece, or across chunks): their
+        // normal equations add up over the pieces, and the CPU solves them.
+        let split: Vec<usize> = (0..texels.len()).filter(|&j| pieces_of[j] > 1).collect();
+        if !split.is_empty() {
+            let list: Vec<u32> = split.iter().map(|&j| texels[j]).collect();
+            let ties: Vec<u32> = split.iter().map(|&j| nearest[j]).collect();
+            let solved = crate::projection::projection_weights(
+                data,
+                &list,
+                &self.projection(data, &list, basis),
+                &ties,
+            );
+            for (i, &j) in split.iter().enumerate() {
+                out.weights[j * k..(j + 1) * k]
+                    .copy_from_slice(&solved.weights[i * k..(i + 1) * k]);
+                out.squared_residual[j] = solved.squared_residual[i];
+            }
+        }
+        out
     }
 }
