@@ -12,7 +12,7 @@ use crate::cluster::{split_recluster_fit, ClusterOptions, Clustering, CountTried
 use crate::export::{self, tonemap_scaled, viridis, write_exr_channels, RgbImage};
 use crate::lafortune::{Lafortune, MaterialsFile};
 use crate::lm::Summary;
-use crate::pipeline::{prepare, Prepared};
+use crate::pipeline::{prepare_on, Prepared};
 use crate::projection::{fill_sparse, project, Projection};
 use crate::render::{Appearance, PixelSampling, PixelTrace, Renderer};
 use crate::resample::ResampleOptions;
@@ -180,6 +180,9 @@ pub struct FitReport {
     pub scan: PathBuf,
     pub backend: String,
     pub adapter: Option<serde_json::Value>,
+    /// Where visibility and resampling ran, and the GPU path's shadow map side.
+    pub visibility: crate::visibility::VisibilityPath,
+    pub shadow_map_size: Option<u32>,
     pub counts: Counts,
     pub seconds: Stages,
     pub clusters: Vec<ClusterReport>,
@@ -254,7 +257,7 @@ pub fn fit_scan(
     load_seconds: f64,
     quiet: bool,
 ) -> Result<(FitOutcome, Prepared), FitError> {
-    let prepared = prepare(scan, &options.resample, quiet)?;
+    let prepared = prepare_on(scan, &options.resample, backend.gpu(), quiet)?;
     let lt = &prepared.lumitexels;
     let with_samples = (0..lt.texel_count())
         .filter(|&t| lt.samples_of(t) > 0)
@@ -333,6 +336,8 @@ pub fn fit_scan(
         scan: scan.json_path.clone(),
         backend: backend.name(),
         adapter: backend.adapter(),
+        visibility: prepared.visibility_path,
+        shadow_map_size: prepared.shadow_map_size,
         counts: Counts {
             texels_covered: atlas.texels.len(),
             texels_with_samples: with_samples,

@@ -13,6 +13,7 @@ pub mod backend;
 pub mod bench;
 pub mod cluster;
 pub mod compare;
+pub mod compare_visibility;
 pub mod evaluate;
 pub mod export;
 pub mod fit;

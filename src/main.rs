@@ -17,7 +17,7 @@ use lumifit::samples::{fit_samples, read_samples_csv};
 use lumifit::scan::{Scan, ScanLoadOptions};
 use lumifit::synth::check::{resampling_accuracy, GroundTruth};
 use lumifit::synth::{self, SynthOptions};
-use lumifit::visibility::VisibilityOptions;
+use lumifit::visibility::{VisibilityOptions, VisibilityPath};
 
 #[derive(Parser)]
 #[command(
@@ -135,6 +135,10 @@ enum BenchCommand {
         /// Resampling repetitions (the best is reported).
         #[arg(long, default_value_t = 3)]
         repeat: usize,
+        /// Paths to run (comma-separated); with gpu, both paths run side by side on the
+        /// same scan and their decisions and values are compared.
+        #[arg(long, value_delimiter = ',', value_enum, default_values = ["cpu"])]
+        visibility: Vec<VisibilityPath>,
     },
     /// A full fit of a synthetic scan: seconds per stage.
     Fit {
@@ -257,6 +261,10 @@ struct VisibilityArgs {
     /// Minimum cosine between normal and light direction for a sample.
     #[arg(long, default_value_t = VisibilityOptions::default().min_cos_light)]
     min_cos_light: f32,
+    /// Where visibility and resampling run: cpu (ray casting, the reference) or gpu (depth
+    /// and shadow maps); default: the fit's backend.
+    #[arg(long, value_enum)]
+    visibility: Option<VisibilityPath>,
 }
 
 impl VisibilityArgs {
@@ -267,6 +275,8 @@ impl VisibilityArgs {
                 min_cos_light: self.min_cos_light,
                 ..VisibilityOptions::default()
             },
+            path: self.visibility,
+            ..ResampleOptions::default()
         }
     }
 }
@@ -342,12 +352,14 @@ fn run(cli: Cli) -> Result<()> {
             load,
             visibility,
         } => {
-            let options = FitArgs {
+            let mut options = FitArgs {
                 clusters,
                 lobes,
                 backend: BackendChoice::Cpu,
             }
             .options(&visibility)?;
+            // Each fit resamples on its own backend's path; both paths are compared below.
+            options.resample.path = None;
             let gpu = GpuBackend::new(GpuContext::new(adapter_choice())?);
             let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
             let rows =
@@ -375,6 +387,13 @@ fn run(cli: Cli) -> Result<()> {
                     r.worst
                 );
             }
+            let cmp = lumifit::compare_visibility::compare_visibility(
+                &scan,
+                &gpu.ctx,
+                &visibility.options(),
+            )
+            .context("comparing visibility and resampling")?;
+            lumifit::compare_visibility::print_comparison(&cmp);
         }
         Command::Render {
             fit,
@@ -442,7 +461,11 @@ fn run(cli: Cli) -> Result<()> {
             backend: choice,
         } => demo(&out, choice, cli.quiet)?,
         Command::Bench(b) => match b {
-            BenchCommand::Resample { options, repeat } => bench(&options, repeat, cli.quiet)?,
+            BenchCommand::Resample {
+                options,
+                repeat,
+                visibility,
+            } => bench(&options, repeat, &visibility, cli.quiet)?,
             BenchCommand::Fit {
                 options,
                 backend: choice,
@@ -604,7 +627,12 @@ fn demo(out: &Path, choice: BackendChoice, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-fn bench(options: &SynthOptions, repeat: usize, quiet: bool) -> Result<()> {
+fn bench(
+    options: &SynthOptions,
+    repeat: usize,
+    paths: &[VisibilityPath],
+    quiet: bool,
+) -> Result<()> {
     let dir = tempfile::tempdir().context("creating a temporary folder")?;
     let t = Instant::now();
     let s = synthesise(options, dir.path(), quiet)?;
@@ -652,6 +680,16 @@ fn bench(options: &SynthOptions, repeat: usize, quiet: bool) -> Result<()> {
         p.stats.pairs as f64 / best / 1e6,
         rayon::current_num_threads()
     );
+    if paths.contains(&VisibilityPath::Gpu) {
+        let ctx = GpuContext::new(adapter_choice())?;
+        println!("gpu: {} ({})", ctx.adapter.name, ctx.adapter.driver);
+        let cmp = lumifit::compare_visibility::compare_visibility(
+            &scan,
+            &ctx,
+            &ResampleOptions::default(),
+        )?;
+        lumifit::compare_visibility::print_comparison(&cmp);
+    }
     Ok(())
 }
 

@@ -4,10 +4,12 @@
 use std::time::Instant;
 
 use crate::atlas::{Atlas, AtlasOptions};
+use crate::gpu::visibility::GpuResampler;
+use crate::gpu::{GpuBackend, GpuContext};
 use crate::progress;
 use crate::resample::{resample, Lumitexels, ResampleOptions, ResampleStats};
 use crate::scan::{Scan, ScanError};
-use crate::visibility::MeshBvh;
+use crate::visibility::{MeshBvh, VisibilityPath};
 
 /// Everything resampling produced, with per-stage seconds.
 pub struct Prepared {
@@ -17,9 +19,28 @@ pub struct Prepared {
     pub stats: ResampleStats,
     pub atlas_seconds: f64,
     pub bvh_seconds: f64,
+    /// Which path resampled, and the GPU path's shadow map side.
+    pub visibility_path: VisibilityPath,
+    pub shadow_map_size: Option<u32>,
 }
 
 pub fn prepare(scan: &Scan, options: &ResampleOptions, quiet: bool) -> Result<Prepared, ScanError> {
+    prepare_on(scan, options, None, quiet)
+}
+
+/// As [`prepare`], resampling on `gpu`'s device when the options' path says so (by
+/// default whenever `gpu` is given); the samples then stay on the device as `gpu`'s upload.
+pub fn prepare_on(
+    scan: &Scan,
+    options: &ResampleOptions,
+    gpu: Option<&GpuBackend>,
+    quiet: bool,
+) -> Result<Prepared, ScanError> {
+    let path = options.path.unwrap_or(if gpu.is_some() {
+        VisibilityPath::Gpu
+    } else {
+        VisibilityPath::Cpu
+    });
     let t = Instant::now();
     let atlas = Atlas::build(
         &scan.mesh,
@@ -37,9 +58,44 @@ pub fn prepare(scan: &Scan, options: &ResampleOptions, quiet: bool) -> Result<Pr
     let t = Instant::now();
     let bvh = MeshBvh::build(&scan.mesh);
     let bvh_seconds = t.elapsed().as_secs_f64();
-    let bar = progress::bar(quiet, scan.images.len() as u64, "resampling");
-    let (lumitexels, stats) = resample(scan, &atlas, &bvh, options, |_| bar.inc(1))?;
-    bar.finish_and_clear();
+    let (lumitexels, stats, shadow_map_size) = match path {
+        VisibilityPath::Gpu => {
+            // Without the GPU backend, a context of its own (LUMIFIT_ADAPTER picks it).
+            let own;
+            let ctx = match gpu {
+                Some(g) => &g.ctx,
+                None => {
+                    own = GpuContext::new(None).map_err(|e| ScanError::Invalid {
+                        path: scan.json_path.clone(),
+                        problem: format!("--visibility gpu: {e}"),
+                    })?;
+                    &own
+                }
+            };
+            // The count pass and (at least) one write pass each stream every photograph.
+            let bar = progress::bar(quiet, 2 * scan.images.len() as u64, "resampling (GPU)");
+            let resampler = GpuResampler::new(ctx, &options.gpu);
+            let out = resampler.resample(
+                scan,
+                &atlas,
+                &options.visibility,
+                &options.gpu,
+                |_, _, _| {},
+                |_| bar.inc(1),
+            )?;
+            bar.finish_and_clear();
+            if let Some(g) = gpu {
+                g.adopt_samples(&out.lumitexels, out.textures);
+            }
+            (out.lumitexels, out.stats, Some(out.shadow_map_size))
+        }
+        VisibilityPath::Cpu => {
+            let bar = progress::bar(quiet, scan.images.len() as u64, "resampling");
+            let (lt, stats) = resample(scan, &atlas, &bvh, options, |_| bar.inc(1))?;
+            bar.finish_and_clear();
+            (lt, stats, None)
+        }
+    };
     Ok(Prepared {
         atlas,
         bvh,
@@ -47,5 +103,7 @@ pub fn prepare(scan: &Scan, options: &ResampleOptions, quiet: bool) -> Result<Pr
         stats,
         atlas_seconds,
         bvh_seconds,
+        visibility_path: path,
+        shadow_map_size,
     })
 }

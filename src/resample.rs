@@ -96,6 +96,10 @@ impl Photo {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ResampleOptions {
     pub visibility: VisibilityOptions,
+    /// Which path runs it; None: the GPU when the fit's backend is the GPU, else the CPU.
+    pub path: Option<crate::visibility::VisibilityPath>,
+    /// Settings of the GPU path.
+    pub gpu: crate::gpu::visibility::GpuVisibilityOptions,
 }
 
 /// What resampling saw, for `inspect` and `report.json`.

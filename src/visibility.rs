@@ -20,6 +20,15 @@ use crate::atlas::AtlasTexel;
 use crate::mesh::Mesh;
 use crate::scan::{Camera, Light};
 
+/// Which path decides visibility and resamples: the CPU reference (obvhs ray casting) or
+/// the GPU's depth and shadow maps (src/gpu/visibility.rs), which follow the same rules.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum VisibilityPath {
+    Cpu,
+    Gpu,
+}
+
 /// Thresholds of the acceptance rules.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct VisibilityOptions {

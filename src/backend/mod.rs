@@ -114,6 +114,11 @@ pub trait Backend: Sync {
         None
     }
 
+    /// The GPU backend behind this one, for stages that run on its device (visibility).
+    fn gpu(&self) -> Option<&crate::gpu::GpuBackend> {
+        None
+    }
+
     /// Relative precision of the costs it returns (see [`crate::lm::LmOptions::cost_precision`]).
     fn cost_precision(&self) -> f64 {
         0.0

@@ -14,6 +14,7 @@
 //! `lm_normal_equations`.
 
 pub mod shaders;
+pub mod visibility;
 
 use bytemuck::{Pod, Zeroable};
 use std::sync::Mutex;
@@ -829,6 +830,10 @@ impl Backend for GpuBackend {
 
     fn adapter(&self) -> Option<serde_json::Value> {
         serde_json::to_value(&self.ctx.adapter).ok()
+    }
+
+    fn gpu(&self) -> Option<&GpuBackend> {
+        Some(self)
     }
 
     fn cost_precision(&self) -> f64 {

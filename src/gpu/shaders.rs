@@ -37,7 +37,7 @@ mod tests {
 
     #[test]
     fn every_shader_validates() {
-        for (name, source) in stages() {
+        for (name, source) in stages().into_iter().chain(crate::gpu::visibility::stages()) {
             validate(name, &source).unwrap_or_else(|e| panic!("{e}"));
         }
     }
@@ -82,5 +82,43 @@ mod tests {
             layouter[handle].size as usize,
             std::mem::size_of::<crate::gpu::GpuSegment>()
         );
+    }
+
+    /// The visibility stage's structs have the sizes naga lays out.
+    #[test]
+    fn visibility_struct_layouts_match_naga() {
+        use crate::gpu::visibility as v;
+        for (name, source) in v::stages() {
+            let module = validate(name, &source).unwrap();
+            let mut layouter = naga::proc::Layouter::default();
+            layouter.update(module.to_ctx()).unwrap();
+            let sizes = [
+                ("DepthView", std::mem::size_of::<v::DepthView>()),
+                ("Image", std::mem::size_of::<v::GpuImage>()),
+                ("Texel", std::mem::size_of::<v::GpuTexel>()),
+                ("SampleExtra", std::mem::size_of::<v::GpuSampleExtra>()),
+                ("Uniforms", std::mem::size_of::<v::GpuResampleUniforms>()),
+                ("Sample", std::mem::size_of::<crate::gpu::GpuSample>()),
+            ];
+            let mut checked = 0;
+            for (ty, size) in sizes {
+                if let Some((handle, _)) = module
+                    .types
+                    .iter()
+                    .find(|(_, t)| t.name.as_deref() == Some(ty))
+                {
+                    assert_eq!(layouter[handle].size as usize, size, "{name}: {ty}");
+                    checked += 1;
+                }
+            }
+            assert!(checked >= 1, "{name}: no shared struct found");
+            if name == "resample_image" {
+                assert_eq!(
+                    checked,
+                    sizes.len(),
+                    "resample_image declares every shared struct"
+                );
+            }
+        }
     }
 }

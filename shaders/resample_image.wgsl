@@ -1,0 +1,354 @@
+// resample_image: visibility and resampling of a batch of photographs, one thread per
+// texel looping over the batch's images in order. Mirrors src/resample.rs
+// (resample_image, bilinear_taps, tap_status, bilinear) and src/visibility.rs (classify,
+// footprint_check) rule for rule, with one difference: "is the segment clear" is asked of
+// depth maps (shaders/depth.wgsl) instead of ray casts.
+//
+// Two modes share this one entry point, so both run the very same compiled decisions:
+// mode 0 counts (cursor[t] += accepted, and every decision's code is written), mode 1
+// writes each accepted sample at offsets[t] + cursor[t] (the texel's samples in image
+// order, as the CPU's CSR), keeping those that fall in the current window.
+
+const GRAZING_VIEW: u32 = 0u;
+const BEHIND_CAMERA: u32 = 1u;
+const OUTSIDE_IMAGE: u32 = 2u;
+const MASKED: u32 = 3u;
+const GRAZING_LIGHT: u32 = 4u;
+const OCCLUDED: u32 = 5u;
+const SHADOWED: u32 = 6u;
+const BAD_PIXEL: u32 = 7u;
+const DEPTH_EDGE: u32 = 8u;
+const SHADOW_EDGE: u32 = 9u;
+const ACCEPTED: u32 = 10u;
+
+// PixelStatus in the photograph's alpha channel.
+const STATUS_MASKED: u32 = 1u;
+const STATUS_BAD: u32 = 2u;
+
+struct Uniforms {
+    texels: u32,
+    images: u32,
+    mode: u32,
+    // Image index (in scan.json) of the batch's first image.
+    first_image: u32,
+    window_start: u32,
+    window_len: u32,
+    slope_scale: f32,
+    pad1: u32,
+    min_cos_view: f32,
+    min_cos_light: f32,
+    // Absolute ray epsilon (ray_epsilon * bounding-box diagonal).
+    eps: f32,
+    edge_guard: f32,
+}
+
+struct Texel {
+    position: vec4<f32>,
+    normal: vec4<f32>,
+}
+
+// One photograph of the batch: its camera, its light's shadow view, and the light.
+struct Image {
+    camera: DepthView,
+    light: DepthView,
+    // Camera centre (xyz).
+    centre: vec4<f32>,
+    // Light position (xyz).
+    light_position: vec4<f32>,
+    // Radiant intensity (rgb).
+    intensity: vec4<f32>,
+}
+
+// Sample in shaders/lafortune.wgsl (GpuSample).
+struct Sample {
+    cos_i: f32,
+    cos_o: f32,
+    cos_io: f32,
+    weight: f32,
+    r: f32,
+    g: f32,
+    b: f32,
+    pad: f32,
+}
+
+// The columns of a sample the kernels do not read (GpuSampleExtra).
+struct SampleExtra {
+    w_i: vec3<f32>,
+    image: u32,
+    w_o: vec3<f32>,
+    pad: f32,
+}
+
+@group(0) @binding(0) var<uniform> u: Uniforms;
+@group(0) @binding(1) var<storage, read> texels: array<Texel>;
+@group(0) @binding(2) var<storage, read> images: array<Image>;
+@group(0) @binding(3) var photos: texture_2d_array<f32>;
+@group(0) @binding(4) var camera_depth: texture_depth_2d_array;
+@group(0) @binding(5) var shadow_depth: texture_depth_2d_array;
+@group(0) @binding(6) var<storage, read_write> codes: array<u32>;
+@group(0) @binding(7) var<storage, read> offsets: array<u32>;
+@group(0) @binding(8) var<storage, read_write> cursor: array<u32>;
+@group(0) @binding(9) var<storage, read_write> samples: array<Sample>;
+@group(0) @binding(10) var<storage, read_write> extras: array<SampleExtra>;
+
+struct Taps {
+    // Pixel (x, y) of each tap, and the four weights.
+    p00: vec2<i32>,
+    p10: vec2<i32>,
+    p01: vec2<i32>,
+    p11: vec2<i32>,
+    w: vec4<f32>,
+}
+
+// Four taps and their bilinear weights (pixel centres at +0.5, clamped to the edge).
+fn bilinear_taps(pixel: vec2<f32>, width: i32, height: i32) -> Taps {
+    let fx = pixel.x - 0.5;
+    let fy = pixel.y - 0.5;
+    let x0 = floor(fx);
+    let y0 = floor(fy);
+    let tx = fx - x0;
+    let ty = fy - y0;
+    let xa = min(i32(max(x0, 0.0)), width - 1);
+    let xb = min(i32(max(x0 + 1.0, 0.0)), width - 1);
+    let ya = min(i32(max(y0, 0.0)), height - 1);
+    let yb = min(i32(max(y0 + 1.0, 0.0)), height - 1);
+    return Taps(
+        vec2<i32>(xa, ya),
+        vec2<i32>(xb, ya),
+        vec2<i32>(xa, yb),
+        vec2<i32>(xb, yb),
+        vec4<f32>((1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty),
+    );
+}
+
+fn status_at(p: vec2<i32>, layer: u32, w: f32) -> u32 {
+    if (w > 0.0) {
+        return u32(textureLoad(photos, p, layer, 0).a);
+    }
+    return 0u;
+}
+
+// The worst status among the pixels a bilinear read at `pixel` uses (weight > 0).
+fn tap_status(taps: Taps, layer: u32) -> u32 {
+    return max(
+        max(status_at(taps.p00, layer, taps.w.x), status_at(taps.p10, layer, taps.w.y)),
+        max(status_at(taps.p01, layer, taps.w.z), status_at(taps.p11, layer, taps.w.w)),
+    );
+}
+
+// Bilinear radiance at the taps.
+fn bilinear(taps: Taps, layer: u32) -> vec3<f32> {
+    var out = taps.w.x * textureLoad(photos, taps.p00, layer, 0).rgb;
+    out += taps.w.y * textureLoad(photos, taps.p10, layer, 0).rgb;
+    out += taps.w.z * textureLoad(photos, taps.p01, layer, 0).rgb;
+    out += taps.w.w * textureLoad(photos, taps.p11, layer, 0).rgb;
+    return out;
+}
+
+fn inside(v: DepthView, pixel: vec2<f32>) -> bool {
+    return pixel.x >= 0.0 && pixel.y >= 0.0 && pixel.x < v.range.x && pixel.y < v.range.y;
+}
+
+// View-space z of the surface a depth map saw at `pixel` (inside the map), or -1 where it
+// saw nothing.
+fn seen_depth(v: DepthView, map_is_camera: bool, layer: u32, pixel: vec2<f32>) -> f32 {
+    let p = vec2<i32>(floor(pixel));
+    var d: f32;
+    if (map_is_camera) {
+        d = textureLoad(camera_depth, p, layer, 0);
+    } else {
+        d = textureLoad(shadow_depth, p, layer, 0);
+    }
+    if (d >= 1.0) {
+        return -1.0;
+    }
+    return linear_depth(v, d);
+}
+
+// segment_clear from `p` to the view's centre, asked of its depth map: nothing nearer
+// than `p` by more than `tolerance` where `p` projects. A point outside the map, or where
+// the map saw nothing, is clear (the shadow frustum covers the whole object).
+fn clear_in(v: DepthView, map_is_camera: bool, layer: u32, p: vec3<f32>, tolerance: f32) -> bool {
+    let pc = to_view(v, p);
+    if (pc.z <= 0.0) {
+        return true;
+    }
+    let pixel = project_view(v, pc);
+    if (!inside(v, pixel)) {
+        return true;
+    }
+    let z = seen_depth(v, map_is_camera, layer, pixel);
+    return z < 0.0 || pc.z <= z + tolerance;
+}
+
+// The camera's maps are rendered without bias (the edge guard reconstructs surface points
+// from them), so the camera test allows the depth a plane through `p` with normal `n`
+// gains over `slope_scale` pixels: the texel's centre lies up to 0.71 pixels from `p`.
+fn camera_tolerance(cam: DepthView, pc_z: f32, cos_o: f32) -> f32 {
+    let tan_o = sqrt(max(1.0 - cos_o * cos_o, 0.0)) / cos_o;
+    return u.eps + u.slope_scale * pc_z / min(cam.intrinsics.x, cam.intrinsics.y) * tan_o;
+}
+
+// A view-space point back in the world (the transform is rigid).
+fn to_world(v: DepthView, pc: vec3<f32>) -> vec3<f32> {
+    let c = pc - vec3<f32>(v.row0.w, v.row1.w, v.row2.w);
+    return c.x * v.row0.xyz + c.y * v.row1.xyz + c.z * v.row2.xyz;
+}
+
+struct Verdict {
+    code: u32,
+    pixel: vec2<f32>,
+    w_i: vec3<f32>,
+    light_distance: f32,
+    w_o: vec3<f32>,
+    cos_i: f32,
+    cos_o: f32,
+}
+
+// The edge guard: the surface seen `edge_guard` pixels left, right, above and below the
+// projection must lie within the reach of the footprint around `p` (else DEPTH_EDGE), and
+// be lit (else SHADOW_EDGE). Mirrors visibility::footprint_check.
+fn footprint_check(im: Image, layer: u32, p: vec3<f32>, pixel: vec2<f32>, cos_o: f32) -> u32 {
+    let cam = im.camera;
+    let footprint = distance(im.centre.xyz, p) / min(cam.intrinsics.x, cam.intrinsics.y);
+    let d = u.edge_guard;
+    let reach = 3.0 * d * footprint / cos_o;
+    for (var k = 0u; k < 4u; k++) {
+        var offset = vec2<f32>(-d, 0.0);
+        if (k == 1u) {
+            offset = vec2<f32>(d, 0.0);
+        } else if (k == 2u) {
+            offset = vec2<f32>(0.0, -d);
+        } else if (k == 3u) {
+            offset = vec2<f32>(0.0, d);
+        }
+        let probe = pixel + offset;
+        if (!inside(cam, probe)) {
+            return DEPTH_EDGE;
+        }
+        let z = seen_depth(cam, true, layer, probe);
+        if (z < 0.0) {
+            return DEPTH_EDGE;
+        }
+        // Where the probe ray meets the depth its texel saw: the distance test, as the
+        // CPU's probe ray, at the probe itself.
+        let qc = vec3<f32>(
+            (probe.x - cam.intrinsics.z) / cam.intrinsics.x * z,
+            (probe.y - cam.intrinsics.w) / cam.intrinsics.y * z,
+            z,
+        );
+        if (distance(to_world(cam, qc), p) > reach) {
+            return DEPTH_EDGE;
+        }
+        // The lit test at the surface point seen through the texel's centre (exact: the map
+        // is unbiased and depth is interpolated at pixel centres), so that the shadow map's
+        // bias is the only slack it needs.
+        let centre = floor(probe) + 0.5;
+        let q = to_world(cam, vec3<f32>(
+            (centre.x - cam.intrinsics.z) / cam.intrinsics.x * z,
+            (centre.y - cam.intrinsics.w) / cam.intrinsics.y * z,
+            z,
+        ));
+        if (!clear_in(im.light, false, layer, q, u.eps)) {
+            return SHADOW_EDGE;
+        }
+    }
+    return ACCEPTED;
+}
+
+// Decide one (texel, image) pair, as visibility::classify, then the bad-pixel check of
+// resample_image.
+fn classify(t: Texel, im: Image, layer: u32) -> Verdict {
+    var v: Verdict;
+    v.code = ACCEPTED;
+    let p = t.position.xyz;
+    let n = t.normal.xyz;
+    let to_camera = im.centre.xyz - p;
+    v.w_o = normalize(to_camera);
+    v.cos_o = dot(n, v.w_o);
+    if (v.cos_o <= u.min_cos_view) {
+        v.code = GRAZING_VIEW;
+        return v;
+    }
+    let pc = to_view(im.camera, p);
+    if (pc.z <= 0.0) {
+        v.code = BEHIND_CAMERA;
+        return v;
+    }
+    v.pixel = project_view(im.camera, pc);
+    if (!inside(im.camera, v.pixel)) {
+        v.code = OUTSIDE_IMAGE;
+        return v;
+    }
+    let taps = bilinear_taps(v.pixel, i32(im.camera.range.x), i32(im.camera.range.y));
+    let status = tap_status(taps, layer);
+    if (status == STATUS_MASKED) {
+        v.code = MASKED;
+        return v;
+    }
+    let to_light = im.light_position.xyz - p;
+    v.light_distance = length(to_light);
+    v.w_i = to_light / v.light_distance;
+    v.cos_i = dot(n, v.w_i);
+    if (v.cos_i <= u.min_cos_light) {
+        v.code = GRAZING_LIGHT;
+        return v;
+    }
+    if (!clear_in(im.camera, true, layer, p, camera_tolerance(im.camera, pc.z, v.cos_o))) {
+        v.code = OCCLUDED;
+        return v;
+    }
+    if (!clear_in(im.light, false, layer, p, u.eps)) {
+        v.code = SHADOWED;
+        return v;
+    }
+    if (u.edge_guard > 0.0) {
+        v.code = footprint_check(im, layer, p, v.pixel, max(v.cos_o, u.min_cos_view));
+        if (v.code != ACCEPTED) {
+            return v;
+        }
+    }
+    if (status == STATUS_BAD) {
+        v.code = BAD_PIXEL;
+    }
+    return v;
+}
+
+@compute @workgroup_size(64)
+fn resample_image(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let t = gid.x + gid.y * 65535u * 64u;
+    if (t >= u.texels) {
+        return;
+    }
+    let texel = texels[t];
+    var rank = cursor[t];
+    let start = offsets[t];
+    let count = offsets[t + 1u] - start;
+    let weight = 1.0 / f32(max(count, 1u));
+    for (var k = 0u; k < u.images; k++) {
+        let im = images[k];
+        let v = classify(texel, im, k);
+        if (u.mode == 0u) {
+            codes[t * u.images + k] = v.code;
+        }
+        if (v.code != ACCEPTED) {
+            continue;
+        }
+        // rank < count: a texel never writes into its neighbour's samples (the CPU checks
+        // that every texel wrote exactly its count).
+        if (u.mode == 1u && rank < count) {
+            let at = start + rank;
+            if (at >= u.window_start && at - u.window_start < u.window_len) {
+                let taps = bilinear_taps(v.pixel, i32(im.camera.range.x), i32(im.camera.range.y));
+                let radiance = bilinear(taps, k);
+                let d2 = v.light_distance * v.light_distance;
+                let r = radiance * d2 / im.intensity.rgb;
+                let i = at - u.window_start;
+                samples[i] = Sample(v.cos_i, v.cos_o, dot(v.w_i, v.w_o), weight, r.x, r.y, r.z, 0.0);
+                extras[i] = SampleExtra(v.w_i, u.first_image + k, v.w_o, 0.0);
+            }
+        }
+        rank += 1u;
+    }
+    cursor[t] = rank;
+}

@@ -1,0 +1,274 @@
+//! GPU visibility and resampling (depth and shadow maps) against the CPU reference (obvhs
+//! ray casting), on lavapipe or a real GPU. Not skipped: without an adapter these tests
+//! fail and say how to install one.
+
+mod common;
+
+use lumifit::atlas::{Atlas, AtlasOptions};
+use lumifit::backend::{cpu::CpuBackend, Backend};
+use lumifit::compare_visibility::{compare_visibility, print_comparison};
+use lumifit::gpu::visibility::{GpuResampler, GpuVisibilityOptions, ACCEPTED};
+use lumifit::gpu::{GpuBackend, GpuContext};
+use lumifit::pipeline::prepare_on;
+use lumifit::resample::{Lumitexels, ResampleOptions};
+use lumifit::scan::{Scan, ScanLoadOptions};
+use lumifit::synth::{SceneKind, SynthOptions};
+use lumifit::visibility::{Rejection, VisibilityPath};
+use std::sync::OnceLock;
+
+fn gpu() -> &'static GpuBackend {
+    static GPU: OnceLock<GpuBackend> = OnceLock::new();
+    GPU.get_or_init(|| {
+        let ctx = GpuContext::new(None).unwrap_or_else(|e| {
+            panic!("GPU tests need a Vulkan adapter: {e}. On Debian: apt-get install mesa-vulkan-drivers (lavapipe)")
+        });
+        GpuBackend::new(ctx)
+    })
+}
+
+/// A small self-shadowing scan: the torus, 6 photographs of 320x240, 64x64 atlas.
+fn torus_scan(dir: &std::path::Path) -> Scan {
+    let options = SynthOptions {
+        scene: SceneKind::Torus,
+        views: 3,
+        lights: 4,
+        lights_per_view: 2,
+        width: 320,
+        height: 240,
+        atlas: 64,
+        spp: 1,
+        noise: 0.0,
+        seed: 3,
+        camera_turn: 0.13,
+    };
+    common::write_scan(&options, dir);
+    Scan::load(dir, ScanLoadOptions::default()).expect("synth scan loads")
+}
+
+fn atlas_of(scan: &Scan) -> Atlas {
+    Atlas::build(
+        &scan.mesh,
+        scan.texture_size[0],
+        scan.texture_size[1],
+        AtlasOptions::default(),
+    )
+}
+
+/// Decisions agree with the ray-cast reference (disagreements sit at shadow and occlusion
+/// boundaries), and where both accept a sample its values agree within f32 rounding.
+#[test]
+fn gpu_visibility_agrees_with_the_ray_cast_reference_on_the_torus() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan = torus_scan(dir.path());
+    let cmp = compare_visibility(&scan, &gpu().ctx, &ResampleOptions::default()).unwrap();
+    print_comparison(&cmp);
+    assert!(cmp.pairs > 20_000, "{} pairs", cmp.pairs);
+    assert!(
+        cmp.agreement() >= 0.99,
+        "decisions agree on only {:.3}% of pairs",
+        100.0 * cmp.agreement()
+    );
+    assert!(
+        cmp.near_boundary_share() >= 0.9,
+        "only {:.1}% of {} disagreements lie within two texels of a shadow or occlusion boundary",
+        100.0 * cmp.near_boundary_share(),
+        cmp.disagreements()
+    );
+    assert!(
+        cmp.both_accepted > 3000,
+        "{} common samples",
+        cmp.both_accepted
+    );
+    // The same f32 arithmetic (bilinear weights, r = L d² / I): a few ulps at most.
+    assert!(
+        cmp.max_r_difference <= 1e-5,
+        "r differs by {:.3e} (relative) at {}",
+        cmp.max_r_difference,
+        cmp.worst_r
+    );
+    assert!(
+        cmp.max_cos_difference <= 1e-5,
+        "cosines differ by {:.3e}",
+        cmp.max_cos_difference
+    );
+}
+
+/// Shadow acne check: a texel whose tangent plane supports the whole mesh (a convex part:
+/// nothing can lie between it and a light above that plane) and that is lit head-on is
+/// never rejected as shadowed.
+#[test]
+fn no_texel_on_a_convex_part_lit_head_on_is_shadowed() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan = torus_scan(dir.path());
+    let atlas = atlas_of(&scan);
+    let diag = scan.mesh.bounds_diagonal();
+    let convex: Vec<bool> = atlas
+        .texels
+        .iter()
+        .map(|t| {
+            scan.mesh
+                .positions
+                .iter()
+                .all(|&v| (v - t.position).dot(t.normal) <= 1e-4 * diag)
+        })
+        .collect();
+    let texels = atlas.texels.len();
+    let mut codes = vec![0u8; texels * scan.images.len()];
+    let options = ResampleOptions::default();
+    let resampler = GpuResampler::new(&gpu().ctx, &options.gpu);
+    resampler
+        .resample(
+            &scan,
+            &atlas,
+            &options.visibility,
+            &options.gpu,
+            |first, count, c| {
+                for (t, row) in c.chunks(count).enumerate() {
+                    for (k, &code) in row.iter().enumerate() {
+                        codes[(first + k) * texels + t] = code;
+                    }
+                }
+            },
+            |_| {},
+        )
+        .unwrap();
+    let (mut tested, mut shadowed, mut accepted) = (0, Vec::new(), 0);
+    for (k, entry) in scan.images.iter().enumerate() {
+        let light = &scan.lights[entry.light];
+        for (t, texel) in atlas.texels.iter().enumerate() {
+            let cos_i = (light.position - texel.position)
+                .normalize()
+                .dot(texel.normal);
+            if !convex[t] || cos_i < 0.7 {
+                continue;
+            }
+            let code = codes[k * texels + t];
+            // Only pairs that reach the shadow test.
+            if code < Rejection::Occluded as u8 || code == Rejection::Occluded as u8 {
+                continue;
+            }
+            tested += 1;
+            accepted += (code == ACCEPTED) as usize;
+            if code == Rejection::Shadowed as u8 {
+                shadowed.push((t, k));
+            }
+        }
+    }
+    println!("{tested} convex pairs lit head-on reach the shadow test, {accepted} accepted");
+    assert!(tested > 500, "only {tested} pairs tested");
+    assert!(
+        shadowed.is_empty(),
+        "{} of {tested} convex texels lit head-on rejected as shadowed (shadow acne), e.g. (texel, image) {:?}",
+        shadowed.len(),
+        &shadowed[..shadowed.len().min(10)]
+    );
+}
+
+fn assert_same_lumitexels(a: &Lumitexels, b: &Lumitexels, what: &str) {
+    assert_eq!(a.offsets, b.offsets, "{what}: offsets differ");
+    assert_eq!(a.image, b.image, "{what}: images differ");
+    for s in 0..a.sample_count() {
+        assert_eq!(a.r[s], b.r[s], "{what}: r of sample {s}");
+        assert_eq!(a.cos_i[s], b.cos_i[s], "{what}: cos_i of sample {s}");
+        assert_eq!(a.w_o[s], b.w_o[s], "{what}: w_o of sample {s}");
+    }
+}
+
+/// Streaming: batches of one photograph and small write windows give exactly the
+/// lumitexels of the default batches and windows.
+#[test]
+fn batches_and_windows_do_not_change_the_lumitexels() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan = torus_scan(dir.path());
+    let atlas = atlas_of(&scan);
+    let options = ResampleOptions::default();
+    let resampler = GpuResampler::new(&gpu().ctx, &options.gpu);
+    let run = |gpu_options: GpuVisibilityOptions| {
+        resampler
+            .resample(
+                &scan,
+                &atlas,
+                &options.visibility,
+                &gpu_options,
+                |_, _, _| {},
+                |_| {},
+            )
+            .unwrap()
+            .lumitexels
+    };
+    let reference = run(GpuVisibilityOptions::default());
+    assert!(
+        reference.sample_count() > 3 * 4096,
+        "{} samples",
+        reference.sample_count()
+    );
+    let streamed = run(GpuVisibilityOptions {
+        images_per_batch: 1,
+        window_samples: Some(4096),
+        ..Default::default()
+    });
+    assert_same_lumitexels(
+        &reference,
+        &streamed,
+        "one image per batch, 4096-sample windows",
+    );
+}
+
+/// With the GPU backend, resampling runs on the GPU by default and the backend reads the
+/// samples the GPU wrote (no upload): its texel errors on them match the CPU reference's
+/// on the same lumitexels.
+#[test]
+fn the_gpu_backend_reads_the_samples_resampling_left_on_the_device() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan = torus_scan(dir.path());
+    let prepared = prepare_on(&scan, &ResampleOptions::default(), Some(gpu()), true).unwrap();
+    assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
+    let lt = &prepared.lumitexels;
+    let texels: Vec<u32> = (0..lt.texel_count() as u32).collect();
+    let params = lumifit::bench::perturbed(&lumifit::samples::peers_variants(1, 2));
+    let ours = gpu().texel_errors(lt, &texels, &params);
+    let reference = CpuBackend.texel_errors(lt, &texels, &params);
+    let mut worst = (0, 0.0f64);
+    for (i, (a, b)) in ours.iter().zip(&reference).enumerate() {
+        let d = (a - b).abs() / b.abs().max(1e-12);
+        if d > worst.1 {
+            worst = (i, d);
+        }
+    }
+    assert!(
+        worst.1 < 1e-4,
+        "texel_errors on GPU-resampled samples differ by {:.3e} (relative) at texel {}, candidate {}",
+        worst.1,
+        worst.0 / params.len(),
+        worst.0 % params.len()
+    );
+    // The CPU path on request.
+    let cpu_path = ResampleOptions {
+        path: Some(VisibilityPath::Cpu),
+        ..Default::default()
+    };
+    let prepared = prepare_on(&scan, &cpu_path, Some(gpu()), true).unwrap();
+    assert_eq!(prepared.visibility_path, VisibilityPath::Cpu);
+}
+
+/// A light inside the object's bounding sphere cannot have a fitted shadow frustum: a
+/// clear error naming scan.json, not a wrong answer.
+#[test]
+fn a_light_inside_the_bounds_is_an_error_naming_the_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    torus_scan(dir.path());
+    common::edit_json(dir.path(), |v| {
+        for (_, light) in v["lights"].as_object_mut().unwrap() {
+            light["position"] = serde_json::json!([0.0, 0.0, 0.0]);
+        }
+    });
+    let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
+    let err = prepare_on(&scan, &ResampleOptions::default(), Some(gpu()), true)
+        .err()
+        .expect("an error");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("scan.json") && msg.contains("bounding sphere"),
+        "{msg}"
+    );
+}
