@@ -28,6 +28,10 @@ fn gpu() -> &'static GpuBackend {
 
 /// A small self-shadowing scan: the torus, 6 photographs of 320x240, 64x64 atlas.
 fn torus_scan(dir: &std::path::Path) -> Scan {
+    torus_scan_with_atlas(dir, 64)
+}
+
+fn torus_scan_with_atlas(dir: &std::path::Path, atlas: u32) -> Scan {
     let options = SynthOptions {
         scene: SceneKind::Torus,
         views: 3,
@@ -35,7 +39,7 @@ fn torus_scan(dir: &std::path::Path) -> Scan {
         lights_per_view: 2,
         width: 320,
         height: 240,
-        atlas: 64,
+        atlas,
         spp: 1,
         noise: 0.0,
         seed: 3,
@@ -179,7 +183,7 @@ fn assert_same_lumitexels(a: &Lumitexels, b: &Lumitexels, what: &str) {
 #[test]
 fn batches_and_windows_do_not_change_the_lumitexels() {
     let dir = tempfile::tempdir().unwrap();
-    let scan = torus_scan(dir.path());
+    let scan = torus_scan_with_atlas(dir.path(), 128);
     let atlas = atlas_of(&scan);
     let options = ResampleOptions::default();
     let resampler = GpuResampler::new(&gpu().ctx, &options.gpu);

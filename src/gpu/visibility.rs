@@ -891,8 +891,7 @@ impl<'a> GpuResampler<'a> {
                 .iter()
                 .map(|&c| c as u8)
                 .collect();
-            for (t, row) in decided.chunks(range.len()).enumerate() {
-                let _ = t;
+            for row in decided.chunks(range.len()) {
                 for (k, &code) in row.iter().enumerate() {
                     if code == ACCEPTED {
                         stats.samples_per_image[range.start + k] += 1;
