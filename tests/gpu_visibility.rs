@@ -148,7 +148,7 @@ fn no_texel_on_a_convex_part_lit_head_on_is_shadowed() {
             }
             let code = codes[k * texels + t];
             // Only pairs that reach the shadow test.
-            if code < Rejection::Occluded as u8 || code == Rejection::Occluded as u8 {
+            if code <= Rejection::Occluded as u8 {
                 continue;
             }
             tested += 1;
