@@ -216,8 +216,13 @@ fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
     // Both fits on the same lumitexels (the CPU's ray-cast visibility): this compares the
     // backends' kernels; tests/gpu_visibility.rs compares the visibility paths.
-    let mut fit = FitOptions::default();
-    fit.resample.path = Some(lumifit::visibility::VisibilityPath::Cpu);
+    let fit = FitOptions {
+        resample: lumifit::resample::ResampleOptions {
+            path: Some(lumifit::visibility::VisibilityPath::Cpu),
+            ..Default::default()
+        },
+        ..FitOptions::default()
+    };
     let (on_cpu, prepared) =
         fit_scan(&scan, &lumifit::backend::cpu::CpuBackend, &fit, 0.0, true).unwrap();
     let (on_gpu, _) = fit_scan(&scan, gpu(), &fit, 0.0, true).unwrap();
