@@ -194,6 +194,38 @@ pub fn compare(
         other_seconds: t_other,
     });
 
+    // The normal fit's first round: the reference fit's weights, tilts from zero.
+    let normal_options = options.normals;
+    let problems = crate::normal_bench::first_round_problems(&prepared, &fit_ref, &normal_options);
+    let (n_ref, t_ref) = best_of(repeats, || {
+        reference.normal_fit(&problems, params, &normal_options)
+    });
+    let (n_other, t_other) = best_of(repeats, || {
+        other.normal_fit(&problems, params, &normal_options)
+    });
+    let normal = |i: usize, r: &crate::normal_fit::NormalResult| {
+        crate::normal_fit::tilted_normal(
+            crate::normal_fit::frame_of(&prepared.atlas, problems.texels[i]),
+            [r.a, r.b],
+        )
+    };
+    let diffs: Vec<f64> = n_ref
+        .iter()
+        .zip(&n_other)
+        .enumerate()
+        .map(|(i, (a, b))| crate::normal_fit::angle_degrees(normal(i, a), normal(i, b)))
+        .collect();
+    let (max, mean, worst) = summarise(&diffs);
+    rows.push(StageComparison {
+        stage: "normal_fit".into(),
+        measure: "fitted normal, degrees",
+        max_difference: max,
+        mean_difference: mean,
+        worst: format!("texel {}", problems.texels.get(worst).copied().unwrap_or(0)),
+        reference_seconds: t_ref,
+        other_seconds: t_other,
+    });
+
     rows.extend(fit_rows(&fit_ref, &fit_other, &prepared));
     Ok(rows)
 }

@@ -31,6 +31,9 @@ pub struct FitOptions {
     pub min_projection_samples: usize,
     /// Photographs shown beside their re-renderings. Default 3.
     pub previews: usize,
+    /// Fit a normal per texel after the projection (`--no-normal-fit` skips it). Default on.
+    pub normal_fit: bool,
+    pub normals: crate::normal_fit::NormalFitOptions,
 }
 
 impl Default for FitOptions {
@@ -41,6 +44,8 @@ impl Default for FitOptions {
             min_fit_samples: 4,
             min_projection_samples: 3,
             previews: 3,
+            normal_fit: true,
+            normals: crate::normal_fit::NormalFitOptions::default(),
         }
     }
 }
@@ -188,6 +193,8 @@ pub struct FitReport {
     pub reassignment_passes: usize,
     pub reseeded_clusters: usize,
     pub rejected_pairs: std::collections::BTreeMap<&'static str, u64>,
+    /// What the normal fit did per round; None with `--no-normal-fit`.
+    pub normal_fit: Option<crate::normal_fit::NormalFitReport>,
     pub options: FitOptions,
 }
 
@@ -211,6 +218,7 @@ pub struct Stages {
     pub visibility_and_resampling: f64,
     pub clustering: f64,
     pub projection: f64,
+    pub normal_fit: f64,
     pub export: f64,
 }
 
@@ -283,32 +291,46 @@ pub fn fit_scan(
 
     let t = Instant::now();
     let atlas = &prepared.atlas;
-    let mut projection = project(
+    let mut projection = project_and_fill(
         backend,
+        atlas,
         lt,
         &clustering.params,
         options.min_projection_samples,
     );
-    let (aw, ah) = (atlas.width as i64, atlas.height as i64);
-    fill_sparse(&mut projection, backend, lt, &clustering.params, |t| {
-        // The 5x5 atlas window around the texel.
-        let texel = &atlas.texels[t as usize];
-        let (c, r) = (texel.column as i64, texel.row as i64);
-        let mut out = Vec::with_capacity(24);
-        for y in (r - 2).max(0)..=(r + 2).min(ah - 1) {
-            for x in (c - 2).max(0)..=(c + 2).min(aw - 1) {
-                let u = atlas.index[(y * aw + x) as usize];
-                if u != NO_TEXEL && u != t {
-                    out.push(u);
-                }
-            }
-        }
-        out
-    });
     let projection_seconds = t.elapsed().as_secs_f64();
 
+    let t = Instant::now();
+    let mut params = clustering.params.clone();
+    let mut normals: Vec<Vec3> = atlas.texels.iter().map(|t| t.normal).collect();
+    let mut normal_report = None;
+    if options.normal_fit {
+        let spinner = crate::progress::spinner(quiet, "normal fit");
+        let refined = crate::normal_fit::refine(
+            backend,
+            atlas,
+            lt,
+            &params,
+            &projection,
+            options.min_fit_samples,
+            options.cluster.purity,
+            &options.cluster.lm,
+            &options.normals,
+            |data, basis| {
+                project_and_fill(backend, atlas, data, basis, options.min_projection_samples)
+            },
+            |m| spinner.set_message(m.to_string()),
+        );
+        spinner.finish_and_clear();
+        params = refined.params;
+        projection = refined.projection;
+        normals = refined.normals;
+        normal_report = Some(refined.report);
+    }
+    let normal_fit_seconds = t.elapsed().as_secs_f64();
+
     let (w, h) = (atlas.width as usize, atlas.height as usize);
-    let k = clustering.params.len();
+    let k = params.len();
     let mut maps = FitMaps {
         width: w,
         height: h,
@@ -319,15 +341,11 @@ pub fn fit_scan(
     };
     for (t, texel) in atlas.texels.iter().enumerate() {
         let cell = atlas.cell(texel);
-        maps.normals[cell] = texel.normal.to_array();
+        maps.normals[cell] = normals[t].to_array();
         maps.weights[cell * k..(cell + 1) * k].copy_from_slice(projection.of(t));
         maps.error[cell] = projection.error[t] as f32;
     }
-    let materials: Vec<Lafortune> = clustering
-        .params
-        .iter()
-        .map(Lafortune::from_channels)
-        .collect();
+    let materials: Vec<Lafortune> = params.iter().map(Lafortune::from_channels).collect();
     let report = FitReport {
         lumifit: env!("CARGO_PKG_VERSION"),
         scan: scan.json_path.clone(),
@@ -350,6 +368,7 @@ pub fn fit_scan(
             visibility_and_resampling: prepared.stats.seconds + prepared.bvh_seconds,
             clustering: clustering_seconds,
             projection: projection_seconds,
+            normal_fit: normal_fit_seconds,
             export: 0.0,
         },
         clusters: (0..k)
@@ -367,12 +386,13 @@ pub fn fit_scan(
             .iter()
             .map(|r| (r.name(), prepared.stats.rejected.get(*r)))
             .collect(),
+        normal_fit: normal_report,
         options: *options,
     };
     Ok((
         FitOutcome {
             materials,
-            params: clustering.params.clone(),
+            params,
             clustering,
             projection,
             maps,
@@ -380,6 +400,34 @@ pub fn fit_scan(
         },
         prepared,
     ))
+}
+
+/// Project every lumitexel onto `basis`; texels too sparse to project take the mean
+/// weights of their neighbours in the 5x5 atlas window ([`fill_sparse`]).
+pub fn project_and_fill(
+    backend: &dyn Backend,
+    atlas: &crate::atlas::Atlas,
+    lt: &crate::resample::Lumitexels,
+    basis: &[ClusterParams],
+    min_projection_samples: usize,
+) -> Projection {
+    let mut projection = project(backend, lt, basis, min_projection_samples);
+    let (aw, ah) = (atlas.width as i64, atlas.height as i64);
+    fill_sparse(&mut projection, backend, lt, basis, |t| {
+        let texel = &atlas.texels[t as usize];
+        let (c, r) = (texel.column as i64, texel.row as i64);
+        let mut out = Vec::with_capacity(24);
+        for y in (r - 2).max(0)..=(r + 2).min(ah - 1) {
+            for x in (c - 2).max(0)..=(c + 2).min(aw - 1) {
+                let u = atlas.index[(y * aw + x) as usize];
+                if u != NO_TEXEL && u != t {
+                    out.push(u);
+                }
+            }
+        }
+        out
+    });
+    projection
 }
 
 /// `materials.json` with each cluster's error and texel count beside its parameters.
@@ -422,10 +470,14 @@ pub fn write_fit(
     };
     export::write_json(&out.join("materials.json"), &materials)?;
     outcome.maps.write(out)?;
+    let normal_map = out.join("normal_map.png");
+    crate::normal_fit::normal_map(&scan.mesh, &prepared.atlas, &outcome.maps.normals)
+        .write_png(&normal_map)?;
     let mut written = vec![
         out.join("materials.json"),
         out.join("weights.exr"),
         out.join("normals.exr"),
+        normal_map,
     ];
     written.extend(write_previews(
         out, scan, prepared, outcome, options, quiet,

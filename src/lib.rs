@@ -21,6 +21,8 @@ pub mod inspect;
 pub mod lafortune;
 pub mod lm;
 pub mod mesh;
+pub mod normal_bench;
+pub mod normal_fit;
 pub mod pipeline;
 pub mod progress;
 pub mod projection;

@@ -163,6 +163,21 @@ enum BenchCommand {
         #[arg(long, value_delimiter = ',', value_enum, default_values = ["cpu", "gpu"])]
         backends: Vec<BackendChoice>,
     },
+    /// The normal fit on a detailed synthetic scene: normal, BRDF and re-rendering errors
+    /// with and without it, GPU against CPU normals, per-texel fits per second.
+    Normals {
+        #[command(flatten)]
+        options: SynthOptions,
+        /// Backends to time (comma-separated); the fits run on the first.
+        #[arg(long, value_delimiter = ',', value_enum, default_values = ["cpu", "gpu"])]
+        backends: Vec<BackendChoice>,
+        /// Timed calls of the kernel per backend (the best is reported).
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
+        /// Keep the scans and fits here (default: a temporary folder).
+        #[arg(long)]
+        keep: Option<PathBuf>,
+    },
     /// fit-samples on generated samples of the peers' two-lobe material.
     FitSamples {
         #[arg(long, default_value_t = 1_000_000)]
@@ -210,6 +225,9 @@ struct FitArgs {
     lobes: usize,
     #[arg(long, value_enum, default_value = "auto")]
     backend: BackendChoice,
+    /// Keep the mesh normals: skip the per-texel normal fit.
+    #[arg(long)]
+    no_normal_fit: bool,
 }
 
 impl FitArgs {
@@ -227,6 +245,7 @@ impl FitArgs {
                 ..ClusterOptions::default()
             },
             resample: visibility.options(),
+            normal_fit: !self.no_normal_fit,
             ..FitOptions::default()
         })
     }
@@ -346,6 +365,7 @@ fn run(cli: Cli) -> Result<()> {
                 clusters,
                 lobes,
                 backend: BackendChoice::Cpu,
+                no_normal_fit: false,
             }
             .options(&visibility)?;
             let gpu = GpuBackend::new(GpuContext::new(adapter_choice())?);
@@ -461,6 +481,12 @@ fn run(cli: Cli) -> Result<()> {
                 repeat,
                 backends,
             } => bench_kernels(&samples, lobes, clusters, per_texel, repeat, &backends)?,
+            BenchCommand::Normals {
+                options,
+                backends,
+                repeat,
+                keep,
+            } => bench_normals(&options, &backends, repeat, keep.as_deref(), cli.quiet)?,
         },
     }
     Ok(())
@@ -770,6 +796,53 @@ fn bench_kernels(
             );
         }
     }
+    println!("peak RSS  {:.0} MiB", peak_rss_mib());
+    Ok(())
+}
+
+fn bench_normals(
+    options: &SynthOptions,
+    choices: &[BackendChoice],
+    repeat: usize,
+    keep: Option<&Path>,
+    quiet: bool,
+) -> Result<()> {
+    if choices.is_empty() {
+        anyhow::bail!("--backends needs at least one backend");
+    }
+    let backends = choices
+        .iter()
+        .map(|&c| backend(c, adapter_choice()))
+        .collect::<Result<Vec<_>>>()?;
+    let temp = tempfile::tempdir().context("creating a temporary folder")?;
+    let work = keep.unwrap_or(temp.path());
+    let s = synthesise(options, &work.join("scan"), quiet)?;
+    let held_out = SynthOptions {
+        views: 6,
+        lights_per_view: 1,
+        camera_turn: 0.61,
+        seed: 99,
+        ..options.clone()
+    };
+    synthesise(&held_out, &work.join("heldout"), quiet)?;
+    println!(
+        "synth     {} scene, {} images of {}x{}, atlas {} (+ {} held-out views): {:.1} s",
+        options.scene.name(),
+        s.images,
+        options.width,
+        options.height,
+        options.atlas,
+        held_out.views,
+        s.total_seconds
+    );
+    lumifit::normal_bench::run(
+        &work.join("scan"),
+        &work.join("heldout"),
+        work,
+        &backends,
+        repeat,
+        quiet,
+    )?;
     println!("peak RSS  {:.0} MiB", peak_rss_mib());
     Ok(())
 }

@@ -197,3 +197,49 @@ fn fit_render_and_fit_samples_commands_write_the_spec_files() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("s.csv: header is \"a,b,c\""));
 }
+
+#[test]
+fn fit_fits_normals_by_default_and_no_normal_fit_keeps_the_mesh_normals() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan = dir.path().join("scan");
+    let scan_s = scan.to_str().unwrap();
+    let out = lumifit(&[
+        "synth", "--out", scan_s, "--scene", "engraved", "--views", "6", "--lights", "4",
+        "--width", "96", "--height", "72", "--atlas", "32", "--spp", "1", "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = |name: &str, extra: &[&str]| -> serde_json::Value {
+        let fit = dir.path().join(name);
+        let mut args = vec![
+            "fit",
+            scan_s,
+            "--out",
+            fit.to_str().unwrap(),
+            "--clusters",
+            "2",
+            "--backend",
+            "cpu",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        let out = lumifit(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(fit.join("normal_map.png").is_file());
+        serde_json::from_str(&std::fs::read_to_string(fit.join("report.json")).unwrap()).unwrap()
+    };
+    let on = report("fit", &[]);
+    assert!(
+        on["normal_fit"]["rounds"].as_array().unwrap().len() >= 1,
+        "{on}"
+    );
+    let off = report("fit_plain", &["--no-normal-fit"]);
+    assert!(off["normal_fit"].is_null());
+}

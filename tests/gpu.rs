@@ -242,3 +242,109 @@ fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
     );
     assert!(on_gpu.report.adapter.is_some());
 }
+
+/// Normal-fit problems with known tilts: samples of a blend of `basis` under a tilted
+/// normal (1% noise), the mesh normal as start.
+fn tilted_problems(
+    basis: &[ClusterParams],
+    texels: usize,
+    seed: u64,
+) -> lumifit::normal_fit::NormalProblems {
+    use lumifit::normal_fit::{normal_model, NormalProblems, NormalSample, NormalTexel};
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let k = basis.len();
+    let mut p = NormalProblems {
+        k,
+        ..Default::default()
+    };
+    let dir = |rng: &mut rand_pcg::Pcg64Mcg| {
+        let z: f64 = rng.random_range(0.2..1.0);
+        let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let s = (1.0 - z * z).sqrt();
+        [s * phi.cos(), s * phi.sin(), z]
+    };
+    for t in 0..texels {
+        let truth = [rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3)];
+        let weights: Vec<f32> = (0..k).map(|_| rng.random_range(0.0..1.0f32)).collect();
+        let count = rng.random_range(8..40);
+        let start = p.samples.len() as u32;
+        for _ in 0..count {
+            let (wi, wo) = (dir(&mut rng), dir(&mut rng));
+            let mut s = NormalSample {
+                wi_x: wi[0] as f32,
+                wi_y: wi[1] as f32,
+                wi_z: wi[2] as f32,
+                wo_x: wo[0] as f32,
+                wo_y: wo[1] as f32,
+                r: 0.0,
+                g: 0.0,
+                b: 0.0,
+            };
+            let (v, _) = normal_model(truth, &s, &weights, basis);
+            let noise = |rng: &mut rand_pcg::Pcg64Mcg| 1.0 + 0.01 * rng.random_range(-1.0..1.0);
+            s.r = (v[0] * noise(&mut rng)) as f32;
+            s.g = (v[1] * noise(&mut rng)) as f32;
+            s.b = (v[2] * noise(&mut rng)) as f32;
+            p.samples.push(s);
+        }
+        p.entries.push(NormalTexel {
+            start,
+            count,
+            start_a: 0.0,
+            start_b: 0.0,
+            prior: 1e-5,
+            pad: [0; 3],
+        });
+        p.weights.extend_from_slice(&weights);
+        p.texels.push(t as u32);
+    }
+    p
+}
+
+/// The GPU's per-texel normal LM against the CPU reference: the fitted normals agree to
+/// 0.01° on average and 99% of them within 0.05° (f32 against f64 sums), per lobe count.
+/// The few that differ more are fits that ran out of iterations, where f32 and f64 step
+/// sequences part; they stay within 2°.
+#[test]
+fn normal_fit_matches_the_cpu_reference() {
+    use lumifit::normal_fit::{angle_degrees, normal_fit, NormalFitOptions};
+    let tilt = |r: &lumifit::normal_fit::NormalResult| glam::Vec3::new(r.a, r.b, 1.0).normalize();
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
+    for lobes in 1..=3 {
+        let basis: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, lobes)).collect();
+        let problems = tilted_problems(&basis, 3000, 22 + lobes as u64);
+        let options = NormalFitOptions::default();
+        let want = normal_fit(&problems, &basis, &options);
+        let got = gpu().normal_fit(&problems, &basis, &options);
+        let diffs: Vec<f64> = want
+            .iter()
+            .zip(&got)
+            .map(|(w, g)| angle_degrees(tilt(w), tilt(g)))
+            .collect();
+        let (worst, max) =
+            diffs.iter().enumerate().fold(
+                (0, 0.0f64),
+                |acc, (i, &d)| if d > acc.1 { (i, d) } else { acc },
+            );
+        let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+        let mut sorted = diffs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let p99 = sorted[sorted.len() * 99 / 100];
+        println!(
+            "lobes {lobes}: mean {mean:.2e} deg, p99 {p99:.2e} deg, max {max:.2e} deg at texel {worst}: cpu {:?} gpu {:?}",
+            want[worst], got[worst]
+        );
+        assert!(
+            mean < 0.01 && p99 < 0.05 && max < 2.0,
+            "lobes {lobes}: normals differ by {mean:e} deg on average, {p99:e} deg at the 99th percentile, {max:e} deg at texel {worst}: cpu {:?} gpu {:?}",
+            want[worst],
+            got[worst]
+        );
+        // Both fits moved the normals off the start and lowered every cost.
+        let moved = want.iter().filter(|r| r.a != 0.0 || r.b != 0.0).count();
+        assert!(moved > 2900, "{moved}");
+        for (i, g) in got.iter().enumerate() {
+            assert!(g.final_cost <= g.initial_cost, "texel {i}: {g:?}");
+        }
+    }
+}

@@ -140,4 +140,14 @@ pub trait Backend: Sync {
         texels: &[u32],
         basis: &[ClusterParams],
     ) -> ProjectionSystems;
+
+    /// Per-texel normal refinement ([`crate::normal_fit`]); the CPU reference by default.
+    fn normal_fit(
+        &self,
+        problems: &crate::normal_fit::NormalProblems,
+        basis: &[ClusterParams],
+        options: &crate::normal_fit::NormalFitOptions,
+    ) -> Vec<crate::normal_fit::NormalResult> {
+        crate::normal_fit::normal_fit(problems, basis, options)
+    }
 }

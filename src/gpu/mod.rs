@@ -13,6 +13,7 @@
 //! dimension beyond 65535 workgroups, and only the small per-cluster sums come back from
 //! `lm_normal_equations`.
 
+pub mod normal_fit;
 pub mod shaders;
 
 use bytemuck::{Pod, Zeroable};
@@ -338,6 +339,7 @@ pub struct GpuBackend {
     kernels: Vec<Kernels>,
     uploaded: Mutex<Option<Uploaded>>,
     job: Mutex<Option<UploadedJob>>,
+    normal_fit: normal_fit::NormalFitKernels,
 }
 
 fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
@@ -407,6 +409,7 @@ impl GpuBackend {
             })
             .collect();
         GpuBackend {
+            normal_fit: normal_fit::NormalFitKernels::new(device),
             kernels,
             uploaded: Mutex::new(None),
             job: Mutex::new(None),
@@ -943,6 +946,15 @@ impl Backend for GpuBackend {
         );
         crate::backend::divide_by_sample_counts(&mut out, data, texels, k);
         out
+    }
+
+    fn normal_fit(
+        &self,
+        problems: &crate::normal_fit::NormalProblems,
+        basis: &[ClusterParams],
+        options: &crate::normal_fit::NormalFitOptions,
+    ) -> Vec<crate::normal_fit::NormalResult> {
+        normal_fit::normal_fit(self, problems, basis, options).0
     }
 
     fn projection(

@@ -5,6 +5,7 @@ pub const LAFORTUNE: &str = include_str!("../../shaders/lafortune.wgsl");
 pub const LM_NORMAL_EQUATIONS: &str = include_str!("../../shaders/lm_normal_equations.wgsl");
 pub const TEXEL_ERRORS: &str = include_str!("../../shaders/texel_errors.wgsl");
 pub const PROJECTION: &str = include_str!("../../shaders/projection.wgsl");
+pub const NORMAL_FIT: &str = include_str!("../../shaders/normal_fit.wgsl");
 
 /// Every stage as it is compiled: (name, full source).
 pub fn stages() -> Vec<(&'static str, String)> {
@@ -12,6 +13,7 @@ pub fn stages() -> Vec<(&'static str, String)> {
         ("lm_normal_equations", LM_NORMAL_EQUATIONS),
         ("texel_errors", TEXEL_ERRORS),
         ("projection", PROJECTION),
+        ("normal_fit", NORMAL_FIT),
     ]
     .into_iter()
     .map(|(name, src)| (name, format!("{LAFORTUNE}\n{src}")))
@@ -81,6 +83,39 @@ mod tests {
         assert_eq!(
             layouter[handle].size as usize,
             std::mem::size_of::<crate::gpu::GpuSegment>()
+        );
+    }
+
+    /// The normal fit's shared structs have the sizes naga lays out.
+    #[test]
+    fn normal_fit_layouts_match_naga() {
+        let source = &stages()
+            .into_iter()
+            .find(|(n, _)| *n == "normal_fit")
+            .unwrap()
+            .1;
+        let module = validate("normal_fit", source).unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let size_of = |name: &str| -> usize {
+            let (handle, _) = module
+                .types
+                .iter()
+                .find(|(_, t)| t.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("no struct {name}"));
+            layouter[handle].size as usize
+        };
+        use crate::normal_fit::{NormalResult, NormalSample, NormalTexel};
+        assert_eq!(size_of("NormalTexel"), std::mem::size_of::<NormalTexel>());
+        assert_eq!(size_of("NormalResult"), std::mem::size_of::<NormalResult>());
+        assert_eq!(
+            size_of("Uniforms"),
+            std::mem::size_of::<crate::gpu::normal_fit::NormalFitUniforms>()
+        );
+        // Samples share the other kernels' two-texel layout.
+        assert_eq!(
+            std::mem::size_of::<NormalSample>(),
+            std::mem::size_of::<crate::gpu::GpuSample>()
         );
     }
 }

@@ -143,7 +143,7 @@ impl SynthScene {
             return bad("spp must be >= 1 and noise in [0, 0.5)");
         }
         let mesh = match options.scene {
-            SceneKind::Bumpy => scenes::bumpy_sphere(160, 80),
+            SceneKind::Bumpy | SceneKind::Engraved => scenes::bumpy_sphere(160, 80),
             SceneKind::Torus => scenes::torus(192, 72),
         };
         let layout = MaterialLayout::for_scene(options.scene);
@@ -339,8 +339,9 @@ fn write_ground_truth(
         for (c, wc) in scene.layout.weights(texel.position).into_iter().enumerate() {
             weights[c][cell] = wc;
         }
+        let n = scene.layout.shading_normal(texel.position, texel.normal);
         for a in 0..3 {
-            normals[a][cell] = texel.normal[a];
+            normals[a][cell] = n[a];
         }
     }
     let names: Vec<String> = (0..k).map(|c| format!("w{c}")).collect();

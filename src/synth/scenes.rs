@@ -15,6 +15,9 @@ pub enum SceneKind {
     Bumpy,
     /// A torus: strong self-shadowing and self-occlusion on its inner side; (φ, θ) atlas.
     Torus,
+    /// The bumpy sphere's mesh, photographed with fine detail it lacks: small bumps,
+    /// grooves and an engraving (the shading normals of a height field on the surface).
+    Engraved,
 }
 
 impl SceneKind {
@@ -22,6 +25,7 @@ impl SceneKind {
         match self {
             SceneKind::Bumpy => "bumpy",
             SceneKind::Torus => "torus",
+            SceneKind::Engraved => "engraved",
         }
     }
 }
@@ -194,6 +198,94 @@ pub struct MaterialLayout {
     pub materials: Vec<Lafortune>,
     pub seeds: Vec<([f32; 3], usize)>,
     pub band: f32,
+    /// Fine detail the mesh lacks, seen by the photographs only.
+    #[serde(default)]
+    pub detail: Option<SurfaceDetail>,
+}
+
+/// Fine surface detail as a height field `h(p)` over the surface (scene units): the
+/// photographs are shaded with the normals of the displaced surface,
+/// `normalize(n - (∇h - (∇h·n) n))`, while the mesh stays smooth.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SurfaceDetail {
+    /// Amplitude and spatial frequency of the bumps.
+    pub bump_height: f32,
+    pub bump_frequency: f32,
+    /// Depth and spacing (along y) of the grooves.
+    pub groove_depth: f32,
+    pub groove_spacing: f32,
+    /// Depth and width of the engraved strokes.
+    pub engraving_depth: f32,
+    pub engraving_width: f32,
+}
+
+/// Strokes of the engraving (a letter-like pattern on the side facing +z).
+const STROKES: [([f64; 3], [f64; 3]); 7] = [
+    ([-0.45, 0.35, 0.82], [-0.45, -0.25, 0.86]),
+    ([-0.45, -0.25, 0.86], [-0.2, -0.25, 0.95]),
+    ([-0.05, 0.35, 0.93], [-0.05, -0.25, 0.97]),
+    ([-0.05, -0.25, 0.97], [0.2, -0.25, 0.95]),
+    ([0.2, -0.25, 0.95], [0.2, 0.35, 0.91]),
+    ([0.35, 0.35, 0.87], [0.5, 0.0, 0.86]),
+    ([0.5, 0.0, 0.86], [0.65, 0.35, 0.68]),
+];
+
+impl SurfaceDetail {
+    pub fn engraved() -> SurfaceDetail {
+        SurfaceDetail {
+            bump_height: 0.008,
+            bump_frequency: 16.0,
+            groove_depth: 0.006,
+            groove_spacing: 0.3,
+            engraving_depth: 0.005,
+            engraving_width: 0.035,
+        }
+    }
+
+    /// The height field at a point (f64: its gradient is taken by differences).
+    pub fn height(&self, p: [f64; 3]) -> f64 {
+        let f = self.bump_frequency as f64;
+        let bumps = self.bump_height as f64
+            * (f * p[0] + 0.4).sin()
+            * (f * p[1] + 1.3).sin()
+            * (f * p[2] + 2.1).sin();
+        // Narrow smooth grooves: cos^8 of the phase across the spacing.
+        let phase = std::f64::consts::PI * p[1] / self.groove_spacing as f64;
+        let grooves = -(self.groove_depth as f64) * phase.cos().powi(8);
+        let mut engraving = 0.0;
+        let w = self.engraving_width as f64;
+        // Strokes are drawn on the unit sphere of directions: distances between the
+        // point's direction and the stroke's arc (chords sag below the surface).
+        let q = glam::DVec3::from_array(p).normalize_or_zero();
+        for (a, b) in STROKES {
+            let (a, b) = (glam::DVec3::from_array(a), glam::DVec3::from_array(b));
+            let ab = b - a;
+            let t = ((q - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0);
+            let d2 = q.distance_squared((a + ab * t).normalize());
+            engraving = f64::min(
+                engraving,
+                -(self.engraving_depth as f64) * (-d2 / (w * w)).exp(),
+            );
+        }
+        bumps + grooves + engraving
+    }
+
+    /// The shading normal of the detailed surface at `p` with mesh normal `n`.
+    pub fn normal(&self, p: Vec3, n: Vec3) -> Vec3 {
+        let p = p.as_dvec3();
+        let n = n.as_dvec3();
+        let eps = 1e-5;
+        let grad = glam::DVec3::new(
+            self.height((p + glam::DVec3::X * eps).to_array())
+                - self.height((p - glam::DVec3::X * eps).to_array()),
+            self.height((p + glam::DVec3::Y * eps).to_array())
+                - self.height((p - glam::DVec3::Y * eps).to_array()),
+            self.height((p + glam::DVec3::Z * eps).to_array())
+                - self.height((p - glam::DVec3::Z * eps).to_array()),
+        ) / (2.0 * eps);
+        let surface_grad = grad - n * grad.dot(n);
+        (n - surface_grad).normalize().as_vec3()
+    }
 }
 
 impl MaterialLayout {
@@ -201,7 +293,7 @@ impl MaterialLayout {
         let materials = basis_materials();
         let k = materials.len();
         let seeds = match kind {
-            SceneKind::Bumpy => fibonacci_sphere(12, 0.37)
+            SceneKind::Bumpy | SceneKind::Engraved => fibonacci_sphere(12, 0.37)
                 .into_iter()
                 .enumerate()
                 .map(|(i, d)| (d.to_array(), i % k))
@@ -219,6 +311,15 @@ impl MaterialLayout {
             materials,
             seeds,
             band: 0.3,
+            detail: (kind == SceneKind::Engraved).then(SurfaceDetail::engraved),
+        }
+    }
+
+    /// The shading normal at surface point p with mesh normal n (with the detail, if any).
+    pub fn shading_normal(&self, p: Vec3, n: Vec3) -> Vec3 {
+        match &self.detail {
+            Some(d) => d.normal(p, n),
+            None => n,
         }
     }
 
@@ -253,7 +354,10 @@ impl crate::render::Appearance for MaterialLayout {
         &self.materials
     }
     fn shading(&self, hit: &crate::render::PixelTrace) -> (Vec<f32>, Vec3) {
-        (self.weights(hit.position), hit.normal)
+        (
+            self.weights(hit.position),
+            self.shading_normal(hit.position, hit.normal),
+        )
     }
 }
 

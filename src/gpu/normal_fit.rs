@@ -1,0 +1,200 @@
+//! The `normal_fit` kernel (shaders/normal_fit.wgsl): every texel's normal LM in one GPU
+//! thread, mirroring the CPU reference [`crate::normal_fit::normal_fit`].
+//!
+//! Samples go in `rgba32float` textures of the same 32-byte layout as the other kernels
+//! (texture fetches are vector gathers on llvmpipe), batched so a texture stays within
+//! the chunk limit; texels go in a storage buffer with their blend weights, and one
+//! 32-byte result per texel comes back. A texel whose loops would pass llvmpipe's
+//! 65535-iteration limit ((iterations + 1) × samples × basis) is fitted by the CPU
+//! reference instead (counted in [`GpuNormalFit::cpu_texels`]).
+
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+use super::{kernel, GpuBackend, GpuSample, Kernel, Slot, LOOP_LIMIT};
+use crate::backend::ClusterParams;
+use crate::normal_fit::{NormalFitOptions, NormalProblems, NormalResult};
+
+/// The kernel's uniforms (`Uniforms` in shaders/normal_fit.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct NormalFitUniforms {
+    pub basis: u32,
+    pub texels: u32,
+    pub max_iterations: u32,
+    pub pad: u32,
+    pub gradient_tolerance: f32,
+    pub parameter_tolerance: f32,
+    pub function_tolerance: f32,
+    pub initial_trust_region_radius: f32,
+    pub min_trust_region_radius: f32,
+    pub max_trust_region_radius: f32,
+    pub min_diagonal: f32,
+    pub max_diagonal: f32,
+    pub min_relative_decrease: f32,
+    pub cost_precision: f32,
+    pub max_tilt: f32,
+    /// The search step in radians, and the rings.
+    pub search_step: f32,
+    pub search_rings: u32,
+    pub pad3: [u32; 3],
+}
+
+/// One pipeline per lobe count (the `LOBES` override).
+pub struct NormalFitKernels {
+    kernels: Vec<Kernel>,
+}
+
+impl NormalFitKernels {
+    pub fn new(device: &wgpu::Device) -> NormalFitKernels {
+        let stages = super::shaders::stages();
+        let (_, source) = stages
+            .iter()
+            .find(|(n, _)| *n == "normal_fit")
+            .expect("known stage");
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("normal_fit"),
+            source: wgpu::ShaderSource::Wgsl(source.as_str().into()),
+        });
+        use Slot::*;
+        let slots = [
+            (0, Uniform),
+            (1, Samples),
+            (2, Read),
+            (3, Read),
+            (4, Read),
+            (5, Write),
+        ];
+        NormalFitKernels {
+            kernels: (0..=crate::lafortune::MAX_LOBES)
+                .map(|lobes| kernel(device, &module, "normal_fit", &slots, lobes))
+                .collect(),
+        }
+    }
+}
+
+/// What a GPU normal fit did besides its results.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GpuNormalFit {
+    /// Texels too long for the kernel's loop limit, fitted on the CPU.
+    pub cpu_texels: usize,
+    pub batches: usize,
+}
+
+/// Run the kernel over all problems (see the module documentation).
+pub fn normal_fit(
+    gpu: &GpuBackend,
+    problems: &NormalProblems,
+    basis: &[ClusterParams],
+    options: &NormalFitOptions,
+) -> (Vec<NormalResult>, GpuNormalFit) {
+    let mut results = vec![NormalResult::zeroed(); problems.len()];
+    let mut info = GpuNormalFit::default();
+    if problems.is_empty() {
+        return (results, info);
+    }
+    let k = problems.k;
+    let lobes = basis.first().map_or(0, |p| p[0].lobes);
+    let passes = options.lm.max_iterations + 1 + 8 * options.search_rings;
+    let max_samples = LOOP_LIMIT / 2 / (passes * k.max(1));
+    let (on_gpu, on_cpu): (Vec<usize>, Vec<usize>) =
+        (0..problems.len()).partition(|&i| (problems.entries[i].count as usize) <= max_samples);
+    info.cpu_texels = on_cpu.len();
+    for &i in &on_cpu {
+        results[i] = crate::normal_fit::normal_fit_texel(problems, i, basis, options);
+    }
+    let params: Vec<f32> = super::params_words(basis);
+    let params = gpu.storage("params", bytemuck::cast_slice(&params));
+    let o = &options.lm;
+    let max_texels = (gpu.max_words() / 8).min(1 << 20);
+    let max_batch_samples = gpu.max_chunk_samples();
+    let mut batch: Vec<usize> = Vec::new();
+    let mut batch_samples = 0usize;
+    let mut flush = |batch: &mut Vec<usize>, results: &mut Vec<NormalResult>| {
+        if batch.is_empty() {
+            return;
+        }
+        info.batches += 1;
+        // The batch's samples contiguous, its texels pointing into them.
+        let mut samples: Vec<GpuSample> = Vec::new();
+        let mut entries = Vec::with_capacity(batch.len());
+        let mut weights = Vec::with_capacity(batch.len() * k);
+        for &i in batch.iter() {
+            let mut e = problems.entries[i];
+            let from = e.start as usize;
+            let to = from + e.count as usize;
+            e.start = samples.len() as u32;
+            samples.extend_from_slice(bytemuck::cast_slice::<_, GpuSample>(
+                &problems.samples[from..to],
+            ));
+            entries.push(e);
+            weights.extend_from_slice(&problems.weights[i * k..(i + 1) * k]);
+        }
+        let uniforms = NormalFitUniforms {
+            basis: k as u32,
+            texels: entries.len() as u32,
+            max_iterations: o.max_iterations as u32,
+            pad: 0,
+            gradient_tolerance: o.gradient_tolerance as f32,
+            parameter_tolerance: o.parameter_tolerance as f32,
+            function_tolerance: o.function_tolerance as f32,
+            initial_trust_region_radius: o.initial_trust_region_radius as f32,
+            min_trust_region_radius: o.min_trust_region_radius as f32,
+            max_trust_region_radius: o.max_trust_region_radius as f32,
+            min_diagonal: o.min_diagonal as f32,
+            max_diagonal: o.max_diagonal as f32,
+            min_relative_decrease: o.min_relative_decrease as f32,
+            cost_precision: o.cost_precision as f32,
+            max_tilt: options.max_tilt_degrees.to_radians().tan() as f32,
+            search_step: options.search_step_degrees.to_radians() as f32,
+            search_rings: options.search_rings as u32,
+            pad3: [0; 3],
+        };
+        let uniforms = gpu
+            .ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("normal_fit uniforms"),
+                contents: bytemuck::bytes_of(&uniforms),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+        let texture = gpu.sample_texture(&samples);
+        let texels = gpu.storage("normal texels", bytemuck::cast_slice(&entries));
+        let weights = gpu.storage("normal weights", bytemuck::cast_slice(&weights));
+        let words = entries.len() * 8;
+        let out = gpu.output("normal results", words);
+        let mut encoder = gpu.encoder();
+        gpu.dispatch(
+            &gpu.normal_fit.kernels[lobes],
+            &[
+                uniforms.as_entire_binding(),
+                wgpu::BindingResource::TextureView(&texture.view),
+                params.as_entire_binding(),
+                texels.as_entire_binding(),
+                weights.as_entire_binding(),
+                out.as_entire_binding(),
+            ],
+            entries.len(),
+            &mut encoder,
+        );
+        let values = gpu.read_back(encoder, &out, words);
+        let got: &[NormalResult] = bytemuck::cast_slice(&values);
+        for (&i, r) in batch.iter().zip(got) {
+            results[i] = *r;
+        }
+        batch.clear();
+    };
+    for &i in &on_gpu {
+        let count = problems.entries[i].count as usize;
+        if !batch.is_empty()
+            && (batch_samples + count > max_batch_samples || batch.len() >= max_texels)
+        {
+            flush(&mut batch, &mut results);
+            batch_samples = 0;
+        }
+        batch.push(i);
+        batch_samples += count;
+    }
+    flush(&mut batch, &mut results);
+    (results, info)
+}

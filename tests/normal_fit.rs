@@ -1,0 +1,89 @@
+//! Normal fitting end to end: the detailed synthetic scene (`--scene engraved`), whose
+//! photographs show detail the mesh lacks, fitted with and without normal fitting.
+
+mod common;
+
+use common::write_scan;
+use lumifit::backend::cpu::CpuBackend;
+use lumifit::evaluate::against_ground_truth;
+use lumifit::fit::{fit_scan, write_fit, FitOptions};
+use lumifit::normal_bench::normal_errors;
+use lumifit::scan::{Scan, ScanLoadOptions};
+use lumifit::synth::check::GroundTruth;
+use lumifit::synth::{SceneKind, SynthOptions};
+
+#[test]
+fn fitted_normals_recover_the_engraved_detail_and_lower_the_brdf_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("scan");
+    let options = SynthOptions {
+        scene: SceneKind::Engraved,
+        views: 24,
+        width: 320,
+        height: 240,
+        atlas: 64,
+        spp: 1,
+        ..SynthOptions::default()
+    };
+    write_scan(&options, &scan_dir);
+    let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+    let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
+
+    let plain_options = FitOptions {
+        normal_fit: false,
+        ..FitOptions::default()
+    };
+    let (plain, prepared) = fit_scan(&scan, &CpuBackend, &plain_options, 0.0, true).unwrap();
+    let fit_options = FitOptions::default();
+    let (mut fitted, prepared_again) =
+        fit_scan(&scan, &CpuBackend, &fit_options, 0.0, true).unwrap();
+    let fit_dir = dir.path().join("fit");
+    write_fit(
+        &fit_dir,
+        &scan,
+        &prepared_again,
+        &mut fitted,
+        &fit_options,
+        true,
+    )
+    .unwrap();
+
+    // The ground truth holds the detail: the mesh normals are off by degrees.
+    let before = normal_errors(&prepared, &plain.maps.normals, &truth, 8);
+    let after = normal_errors(&prepared_again, &fitted.maps.normals, &truth, 8);
+    let e_plain = against_ground_truth(&plain, &prepared, &truth);
+    let e_fitted = against_ground_truth(&fitted, &prepared_again, &truth);
+    println!(
+        "{} texels: mesh normals {:.2} deg, fitted {:.2} deg (median {:.2}); BRDF error {:.3}% -> {:.3}%",
+        before.count,
+        before.mean,
+        after.mean,
+        after.median,
+        100.0 * e_plain.overall,
+        100.0 * e_fitted.overall
+    );
+    assert!(before.count > 500 && before.mean > 3.0, "{before:?}");
+    assert!(after.mean < 0.5 * before.mean, "{after:?} vs {before:?}");
+    assert!(e_fitted.overall < e_plain.overall);
+
+    // Every round lowered the texels' cost; the report says what was done.
+    let report = fitted.report.normal_fit.as_ref().expect("normal fit ran");
+    assert_eq!(report.rounds.len(), fit_options.normals.rounds);
+    for r in &report.rounds {
+        assert!(r.cost_after <= r.cost_before, "{r:?}");
+        assert!(r.texels_fitted > 0);
+    }
+    assert!(plain.report.normal_fit.is_none());
+
+    // normals.exr holds the fitted normals; the normal map is the atlas's size.
+    let (w, h, n) =
+        lumifit::export::read_exr_channels(&fit_dir.join("normals.exr"), &["X", "Y", "Z"]).unwrap();
+    assert_eq!((w, h), (64, 64));
+    let cell = prepared_again.atlas.cell(&prepared_again.atlas.texels[0]);
+    assert_eq!(n[0][cell], fitted.maps.normals[cell][0]);
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(fit_dir.join("normal_map.png")).unwrap(),
+    ));
+    let info = decoder.read_info().unwrap().info().clone();
+    assert_eq!((info.width, info.height), (64, 64));
+}
