@@ -279,7 +279,7 @@ pub fn fit_scan(
     }
     let t = Instant::now();
     let spinner = crate::progress::spinner(quiet, "clustering");
-    let clustering = split_recluster_fit(
+    let mut clustering = split_recluster_fit(
         backend,
         lt,
         options.min_fit_samples,
@@ -306,21 +306,56 @@ pub fn fit_scan(
     let mut normal_report = None;
     if options.normal_fit {
         let spinner = crate::progress::spinner(quiet, "normal fit");
-        let refined = crate::normal_fit::refine(
-            backend,
-            atlas,
-            lt,
-            &params,
-            &projection,
-            options.min_fit_samples,
-            options.cluster.purity,
-            &options.cluster.lm,
-            &options.normals,
-            |data, basis| {
-                project_and_fill(backend, atlas, data, basis, options.min_projection_samples)
-            },
-            |m| spinner.set_message(m.to_string()),
-        );
+        let refine = |data: &crate::resample::Lumitexels,
+                      params: &[ClusterParams],
+                      projection: &Projection,
+                      tilts: Vec<[f32; 2]>,
+                      rounds: usize| {
+            crate::normal_fit::refine(
+                backend,
+                atlas,
+                data,
+                params,
+                projection,
+                tilts,
+                options.min_fit_samples,
+                options.cluster.purity,
+                &options.cluster.lm,
+                &crate::normal_fit::NormalFitOptions {
+                    rounds,
+                    ..options.normals
+                },
+                |data, basis| {
+                    project_and_fill(backend, atlas, data, basis, options.min_projection_samples)
+                },
+                |m| spinner.set_message(m.to_string()),
+            )
+        };
+        let start = vec![[0.0f32; 2]; lt.texel_count()];
+        let mut refined = refine(lt, &params, &projection, start, options.normals.rounds);
+        if options.normals.recluster {
+            // The mesh normals blurred the highlights, so the first clustering may have
+            // split one material by its detail: cluster again on the relit samples, then
+            // one more normal round with the new basis.
+            spinner.set_message("clustering again with the fitted normals");
+            clustering = split_recluster_fit(
+                backend,
+                &refined.lumitexels,
+                options.min_fit_samples,
+                &options.cluster,
+                |m| spinner.set_message(format!("clustering again: {m}")),
+            );
+            let projection = project_and_fill(
+                backend,
+                atlas,
+                &refined.lumitexels,
+                &clustering.params,
+                options.min_projection_samples,
+            );
+            let earlier = refined.report.rounds.clone();
+            refined = refine(lt, &clustering.params, &projection, refined.tilts, 1);
+            refined.report.rounds.splice(0..0, earlier);
+        }
         spinner.finish_and_clear();
         params = refined.params;
         projection = refined.projection;

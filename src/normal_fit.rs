@@ -74,6 +74,11 @@ pub struct NormalFitOptions {
     /// the start's normal misses leaves LM in a local minimum. Defaults 2 rings, 8°.
     pub search_rings: usize,
     pub search_step_degrees: f64,
+    /// After the rounds, cluster again on the relit samples and fit one more round with
+    /// the new basis. Default false: on the engraved scene it doubled the fit's time and
+    /// lowered the BRDF error (158% → 134%, see README) but raised the re-rendering error
+    /// (86% → 113%).
+    pub recluster: bool,
     /// The per-texel LM. Defaults: 20 iterations, function tolerance 1e-7, parameter
     /// tolerance 1e-6 (tilts of 6e-5°), cost precision 1e-6 (the f32 kernel's sums over
     /// a texel's samples), otherwise [`LmOptions::default`].
@@ -90,6 +95,7 @@ impl Default for NormalFitOptions {
             refit_basis: true,
             search_rings: 2,
             search_step_degrees: 8.0,
+            recluster: false,
             lm: LmOptions {
                 max_iterations: 20,
                 function_tolerance: 1e-7,
@@ -612,6 +618,7 @@ pub fn refine(
     data: &Lumitexels,
     params: &[ClusterParams],
     projection: &Projection,
+    start_tilts: Vec<[f32; 2]>,
     min_fit_samples: usize,
     purity: f64,
     cluster_lm: &LmOptions,
@@ -622,8 +629,11 @@ pub fn refine(
     let start = std::time::Instant::now();
     let n = data.texel_count();
     let k = params.len();
-    let mut tilts = vec![[0.0f32; 2]; n];
-    let mut normals: Vec<Vec3> = (0..n).map(|t| atlas.texels[t].normal).collect();
+    let mut tilts = start_tilts;
+    tilts.resize(n, [0.0; 2]);
+    let mut normals: Vec<Vec3> = (0..n)
+        .map(|t| tilted_normal(frame_of(atlas, t as u32), tilts[t]))
+        .collect();
     let mut params = params.to_vec();
     let mut projection = projection.clone();
     let mut lumitexels = data.clone();
