@@ -237,7 +237,7 @@ fn fit_fits_normals_by_default_and_no_normal_fit_keeps_the_mesh_normals() {
     };
     let on = report("fit", &[]);
     assert!(
-        on["normal_fit"]["rounds"].as_array().unwrap().len() >= 1,
+        !on["normal_fit"]["rounds"].as_array().unwrap().is_empty(),
         "{on}"
     );
     let off = report("fit_plain", &["--no-normal-fit"]);
