@@ -12,6 +12,7 @@
 //! within the adapter's texture limits, dispatches use a second grid dimension beyond 65535
 //! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
 
+pub mod normal_fit;
 pub mod shaders;
 pub mod visibility;
 
@@ -365,6 +366,7 @@ pub struct GpuBackend {
     members: Mutex<MemberCache>,
     /// Where `projection_weights` solves the NNLS (see [`PROJECTION_SOLVE_ENV`]).
     pub solve_projection_on_gpu: bool,
+    normal_fit: normal_fit::NormalFitKernels,
 }
 
 /// Environment variable choosing where the GPU backend solves the projection's NNLS:
@@ -448,6 +450,7 @@ impl GpuBackend {
             })
             .collect();
         GpuBackend {
+            normal_fit: normal_fit::NormalFitKernels::new(device),
             kernels,
             uploaded: Mutex::new(None),
             members: Mutex::new(MemberCache::default()),
@@ -1132,6 +1135,15 @@ impl Backend for GpuBackend {
         );
         crate::backend::divide_by_sample_counts(&mut out, data, texels, k);
         out
+    }
+
+    fn normal_fit(
+        &self,
+        problems: &crate::normal_fit::NormalProblems,
+        basis: &[ClusterParams],
+        options: &crate::normal_fit::NormalFitOptions,
+    ) -> Vec<crate::normal_fit::NormalResult> {
+        normal_fit::normal_fit(self, problems, basis, options).0
     }
 
     fn projection(
