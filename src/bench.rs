@@ -126,10 +126,12 @@ pub struct MethodTime {
     pub evaluations: u64,
 }
 
-/// A backend that times every call of the one it wraps, for `bench fit`.
+/// A backend that times every call of the one it wraps, for `bench fit`. It forwards
+/// every [`Backend`] method: a default method not forwarded here would bypass the
+/// wrapped backend's own.
 pub struct TimedBackend<'a> {
     pub inner: &'a dyn Backend,
-    times: std::sync::Mutex<[MethodTime; 3]>,
+    times: std::sync::Mutex<[MethodTime; 4]>,
 }
 
 impl<'a> TimedBackend<'a> {
@@ -140,13 +142,15 @@ impl<'a> TimedBackend<'a> {
         }
     }
 
-    /// (`lm_normal_equations`, `texel_errors`, `projection`).
-    pub fn times(&self) -> [(&'static str, MethodTime); 3] {
+    /// (`lm_normal_equations`, `texel_errors`, `projection` with `projection_weights`,
+    /// `normal_fit`); `normal_fit`'s evaluations are texels.
+    pub fn times(&self) -> [(&'static str, MethodTime); 4] {
         let t = *self.times.lock().expect("not poisoned");
         [
             ("lm_normal_equations", t[0]),
             ("texel_errors", t[1]),
             ("projection", t[2]),
+            ("normal_fit", t[3]),
         ]
     }
 
@@ -177,8 +181,27 @@ impl Backend for TimedBackend<'_> {
         self.inner.adapter()
     }
 
+    fn gpu(&self) -> Option<&crate::gpu::GpuBackend> {
+        self.inner.gpu()
+    }
+
     fn cost_precision(&self) -> f64 {
         self.inner.cost_precision()
+    }
+
+    fn normal_fit(
+        &self,
+        problems: &crate::normal_fit::NormalProblems,
+        basis: &[ClusterParams],
+        options: &crate::normal_fit::NormalFitOptions,
+    ) -> Vec<crate::normal_fit::NormalResult> {
+        let start = Instant::now();
+        let out = self.inner.normal_fit(problems, basis, options);
+        let mut times = self.times.lock().expect("not poisoned");
+        times[3].calls += 1;
+        times[3].seconds += start.elapsed().as_secs_f64();
+        times[3].evaluations += out.len() as u64;
+        out
     }
 
     fn lm_normal_equations(

@@ -735,8 +735,13 @@ fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Resu
     let timed = lumifit::bench::TimedBackend::new(backend.as_ref());
     let (_, outcome, _) = fit_and_write(dir.path(), &timed, &dir.path().join("fit"), quiet)?;
     for (method, t) in timed.times() {
+        let unit = if method == "normal_fit" {
+            "texel fits"
+        } else {
+            "sample evaluations"
+        };
         println!(
-            "backend   {method:<20} {:>5} calls {:>8.2} s  {:>7.1} M sample evaluations/s",
+            "backend   {method:<20} {:>5} calls {:>8.2} s  {:>9.3} M {unit}/s",
             t.calls,
             t.seconds,
             t.evaluations as f64 / t.seconds.max(1e-9) / 1e6
