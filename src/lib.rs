@@ -11,6 +11,8 @@
 pub mod atlas;
 pub mod backend;
 pub mod bench;
+pub mod calibrate;
+pub mod calibration_bench;
 pub mod cluster;
 pub mod compare;
 pub mod evaluate;
@@ -24,6 +26,7 @@ pub mod mesh;
 pub mod pipeline;
 pub mod progress;
 pub mod projection;
+pub mod register;
 pub mod render;
 pub mod resample;
 pub mod samples;

@@ -15,6 +15,42 @@
 use crate::backend::NormalEquations;
 use crate::lafortune::{ChannelParams, MAX_PARAMS};
 
+/// A parameter vector the solver can step: at most [`MAX_PARAMS`] values, each in a box.
+/// Lafortune channels ([`ChannelParams`]) are one; camera poses (`register`) another.
+pub trait LmParameters: Copy {
+    fn count(&self) -> usize;
+    fn values(&self) -> &[f64; MAX_PARAMS];
+    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS];
+    /// Lower and upper bound of parameter `i`.
+    fn bounds(&self, i: usize) -> (f64, f64);
+    /// Project onto the box.
+    fn clamp(&mut self) {
+        for i in 0..self.count() {
+            let (lo, hi) = self.bounds(i);
+            let v = &mut self.values_mut()[i];
+            *v = v.clamp(lo, hi);
+        }
+    }
+    fn is_finite(&self) -> bool {
+        self.values()[..self.count()].iter().all(|v| v.is_finite())
+    }
+}
+
+impl LmParameters for ChannelParams {
+    fn count(&self) -> usize {
+        ChannelParams::count(self)
+    }
+    fn values(&self) -> &[f64; MAX_PARAMS] {
+        &self.p
+    }
+    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS] {
+        &mut self.p
+    }
+    fn bounds(&self, i: usize) -> (f64, f64) {
+        ChannelParams::bounds(i)
+    }
+}
+
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct LmOptions {
     /// Most iterations (evaluations after the first). Default 100.
@@ -142,22 +178,23 @@ pub fn cholesky_solve(
     x[..n].iter().all(|v| v.is_finite()).then_some(x)
 }
 
-struct State {
-    params: ChannelParams,
+struct State<P> {
+    params: P,
     ne: NormalEquations,
     radius: f64,
     decrease_factor: f64,
     summary: Summary,
     done: bool,
     /// The candidate being evaluated this round and its predicted decrease.
-    candidate: Option<(ChannelParams, f64)>,
+    candidate: Option<(P, f64)>,
 }
 
 /// Gradient component i, zeroed where the parameter sits on a bound and descent would
 /// leave the box.
-fn projected_gradient(p: &ChannelParams, g: &[f64; MAX_PARAMS], i: usize) -> f64 {
-    let (lo, hi) = ChannelParams::bounds(i);
-    if (p.p[i] <= lo && g[i] > 0.0) || (p.p[i] >= hi && g[i] < 0.0) {
+fn projected_gradient<P: LmParameters>(p: &P, g: &[f64; MAX_PARAMS], i: usize) -> f64 {
+    let (lo, hi) = p.bounds(i);
+    let v = p.values()[i];
+    if (v <= lo && g[i] > 0.0) || (v >= hi && g[i] < 0.0) {
         0.0
     } else {
         g[i]
@@ -166,19 +203,19 @@ fn projected_gradient(p: &ChannelParams, g: &[f64; MAX_PARAMS], i: usize) -> f64
 
 /// Run LM on every problem. `evaluate(params, active)` returns the normal equations of
 /// each problem at `params` (entries of inactive problems are ignored).
-pub fn solve(
+pub fn solve<P: LmParameters>(
     options: &LmOptions,
-    initial: &[ChannelParams],
-    mut evaluate: impl FnMut(&[ChannelParams], &[bool]) -> Vec<NormalEquations>,
-) -> (Vec<ChannelParams>, Vec<Summary>) {
+    initial: &[P],
+    mut evaluate: impl FnMut(&[P], &[bool]) -> Vec<NormalEquations>,
+) -> (Vec<P>, Vec<Summary>) {
     let n_problems = initial.len();
-    let mut start: Vec<ChannelParams> = initial.to_vec();
+    let mut start: Vec<P> = initial.to_vec();
     for p in &mut start {
         p.clamp();
     }
     let all = vec![true; n_problems];
     let first = evaluate(&start, &all);
-    let mut states: Vec<State> = start
+    let mut states: Vec<State<P>> = start
         .iter()
         .zip(first)
         .map(|(p, ne)| {
@@ -217,7 +254,7 @@ pub fn solve(
         if !active.iter().any(|&a| a) {
             break;
         }
-        let candidates: Vec<ChannelParams> = states
+        let candidates: Vec<P> = states
             .iter()
             .map(|s| s.candidate.map_or(s.params, |c| c.0))
             .collect();
@@ -235,7 +272,7 @@ pub fn solve(
 }
 
 /// Compute the next candidate of one problem, or stop it.
-fn propose(options: &LmOptions, s: &mut State) {
+fn propose<P: LmParameters>(options: &LmOptions, s: &mut State<P>) {
     let n = s.params.count();
     let g = s.ne.jtr;
     let max_grad = (0..n)
@@ -258,7 +295,7 @@ fn propose(options: &LmOptions, s: &mut State) {
         let ok = match step {
             Some(delta) => {
                 for i in 0..n {
-                    cand.p[i] += delta[i];
+                    cand.values_mut()[i] += delta[i];
                 }
                 cand.clamp();
                 cand.is_finite()
@@ -277,9 +314,9 @@ fn propose(options: &LmOptions, s: &mut State) {
         let mut param_norm = 0.0;
         let mut delta = [0.0; MAX_PARAMS];
         for i in 0..n {
-            delta[i] = cand.p[i] - s.params.p[i];
+            delta[i] = cand.values()[i] - s.params.values()[i];
             step_norm += delta[i] * delta[i];
-            param_norm += s.params.p[i] * s.params.p[i];
+            param_norm += s.params.values()[i] * s.params.values()[i];
         }
         let (step_norm, param_norm) = (step_norm.sqrt(), param_norm.sqrt());
         if step_norm <= options.parameter_tolerance * (param_norm + options.parameter_tolerance) {
@@ -308,7 +345,7 @@ fn propose(options: &LmOptions, s: &mut State) {
 }
 
 /// Shrink the trust region after a rejected step; false when the problem stopped.
-fn reject(options: &LmOptions, s: &mut State) -> bool {
+fn reject<P>(options: &LmOptions, s: &mut State<P>) -> bool {
     s.summary.rejected_steps += 1;
     s.radius /= s.decrease_factor;
     s.decrease_factor *= 2.0;
@@ -321,10 +358,10 @@ fn reject(options: &LmOptions, s: &mut State) -> bool {
 }
 
 /// Accept or reject an evaluated candidate.
-fn judge(
+fn judge<P: LmParameters>(
     options: &LmOptions,
-    s: &mut State,
-    cand: ChannelParams,
+    s: &mut State<P>,
+    cand: P,
     predicted: f64,
     ne: NormalEquations,
 ) {

@@ -44,6 +44,49 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         options: SynthOptions,
+        #[command(flatten)]
+        calibration: CalibrationSynthArgs,
+    },
+    /// Light positions from photographs of mirror spheres (a calibration JSON); writes
+    /// them into a scan.json's lights.
+    CalibrateLights {
+        calibration: PathBuf,
+        /// scan.json (or its folder) whose lights get the positions.
+        #[arg(long)]
+        scan: Option<PathBuf>,
+        /// Where the report (positions, rays, residuals, skips) goes as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Place the cameras: validate gantry poses, pose from 2D-3D points, or silhouette
+    /// registration; writes the refined world_to_camera into scan.json.
+    Register {
+        scan: PathBuf,
+        #[arg(long, value_enum)]
+        method: lumifit::register::Method,
+        /// Correspondences per camera (method points).
+        #[arg(long)]
+        points: Option<PathBuf>,
+        /// Let LM refine the focal length too (method points).
+        #[arg(long)]
+        focal_free: bool,
+        /// Object masks as CAMERA_ID.png (default SCAN/silhouettes).
+        #[arg(long)]
+        masks: Option<PathBuf>,
+        /// Without a mask: object = brightest photograph above this fraction of its
+        /// 99.9th percentile.
+        #[arg(long, default_value_t = 0.01)]
+        threshold: f32,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+        /// Report only; leave scan.json as it is.
+        #[arg(long)]
+        dry_run: bool,
+        /// Where the per-camera report goes as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        #[command(flatten)]
+        load: LoadArgs,
     },
     /// Summarise a scan before fitting, and draw registration and coverage pictures.
     Inspect {
@@ -163,6 +206,30 @@ enum BenchCommand {
         #[arg(long, value_delimiter = ',', value_enum, default_values = ["cpu", "gpu"])]
         backends: Vec<BackendChoice>,
     },
+    /// Calibration figures: lights from mirror spheres, poses from points and from
+    /// silhouettes, and a full fit after registration against one with the true poses.
+    Calibrate {
+        #[command(flatten)]
+        options: SynthOptions,
+        /// Image noise of the mirror-sphere photographs (comma-separated).
+        #[arg(long, value_delimiter = ',', default_values_t = [0.0f32, 0.02])]
+        light_noise: Vec<f32>,
+        #[arg(long, default_value_t = 12)]
+        points: usize,
+        #[arg(long, default_value_t = 0.5)]
+        point_noise: f64,
+        /// Pose perturbation: degrees and fraction of the distance.
+        #[arg(long, default_value = "2,0.02", value_parser = parse_pair)]
+        perturb: (f64, f64),
+        /// Skip the two full fits.
+        #[arg(long)]
+        no_fit: bool,
+        /// Skip the mirror spheres.
+        #[arg(long)]
+        no_lights: bool,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+    },
     /// fit-samples on generated samples of the peers' two-lobe material.
     FitSamples {
         #[arg(long, default_value_t = 1_000_000)]
@@ -174,6 +241,57 @@ enum BenchCommand {
         #[arg(long, value_enum, default_value = "auto")]
         backend: BackendChoice,
     },
+}
+
+#[derive(Args)]
+struct CalibrationSynthArgs {
+    /// Also write photographs of mirror spheres under the scan's lights into
+    /// OUT/calibration (calibration.json for calibrate-lights).
+    #[arg(long)]
+    mirror_spheres: bool,
+    /// Perturb the camera poses by DEG degrees and FRAC of their distance (true poses in
+    /// ground_truth/cameras.json, object masks in silhouettes/).
+    #[arg(long, value_name = "DEG,FRAC", value_parser = parse_pair)]
+    perturb_poses: Option<(f64, f64)>,
+}
+
+fn parse_pair(s: &str) -> std::result::Result<(f64, f64), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected two numbers A,B, got \"{s}\""))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x >= 0.0)
+            .ok_or_else(|| format!("\"{v}\" is not a finite number >= 0"))
+    };
+    Ok((parse(a)?, parse(b)?))
+}
+
+/// A silhouette renderer for `register`: the GPU render pass, or the CPU reference.
+fn silhouette_context(choice: BackendChoice) -> Result<Option<GpuContext>> {
+    match choice {
+        BackendChoice::Cpu => Ok(None),
+        BackendChoice::Gpu => Ok(Some(GpuContext::new(adapter_choice())?)),
+        BackendChoice::Auto => match GpuContext::new(adapter_choice()) {
+            Ok(ctx) => Ok(Some(ctx)),
+            Err(e) => {
+                eprintln!("warning: {e}; rendering silhouettes on the CPU");
+                Ok(None)
+            }
+        },
+    }
+}
+
+fn silhouette_renderer<'a>(
+    ctx: Option<&'a GpuContext>,
+    mesh: &'a lumifit::mesh::Mesh,
+) -> Box<dyn lumifit::register::SilhouetteRenderer + 'a> {
+    match ctx {
+        Some(ctx) => Box::new(lumifit::gpu::silhouette::GpuSilhouette::new(ctx, mesh)),
+        None => Box::new(lumifit::register::CpuSilhouette(mesh)),
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -289,8 +407,13 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Synth { out, options } => {
+        Command::Synth {
+            out,
+            options,
+            calibration,
+        } => {
             let summary = synthesise(&options, &out, cli.quiet)?;
+            synth_calibration(&options, &calibration, &out)?;
             println!(
                 "wrote {} ({} images, {} triangles, {} covered texels) in {:.1} s ({:.1} s rendering)",
                 out.display(),
@@ -300,6 +423,78 @@ fn run(cli: Cli) -> Result<()> {
                 summary.total_seconds,
                 summary.render_seconds
             );
+        }
+        Command::CalibrateLights {
+            calibration,
+            scan,
+            report,
+        } => calibrate_lights_command(&calibration, scan.as_deref(), report.as_deref(), cli.quiet)?,
+        Command::Register {
+            scan,
+            method,
+            points,
+            focal_free,
+            masks,
+            threshold,
+            backend: choice,
+            dry_run,
+            report,
+            load,
+        } => {
+            let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
+            let ctx =
+                if method == lumifit::register::Method::Points && choice == BackendChoice::Auto {
+                    // Silhouettes only report the mismatch here: no warning without a GPU.
+                    GpuContext::new(adapter_choice()).ok()
+                } else {
+                    silhouette_context(choice)?
+                };
+            let renderer = silhouette_renderer(ctx.as_ref(), &scan.mesh);
+            let bar = lumifit::progress::bar(cli.quiet, scan.cameras.len() as u64, "registering");
+            let reports = lumifit::register::register_scan(
+                &scan,
+                method,
+                points.as_deref(),
+                focal_free,
+                &lumifit::register::MaskSource {
+                    dir: masks,
+                    threshold,
+                },
+                renderer.as_ref(),
+                &Default::default(),
+                |done, _| bar.set_position(done as u64),
+            )?;
+            bar.finish_and_clear();
+            println!("silhouettes on {}", renderer.name());
+            for r in &reports {
+                let xor = |v: Option<usize>| v.map_or("-".to_string(), |x| x.to_string());
+                let extra = r.points.as_ref().map_or(String::new(), |p| {
+                    format!(
+                        ", {} points: RMS {:.3} px linear, {:.3} px refined, fx {:.2}",
+                        p.points, p.linear_rms_px, p.refined_rms_px, p.fx
+                    )
+                });
+                println!(
+                    "{:<10} silhouette mismatch {} -> {} of {} object pixels ({} images: {}){extra}",
+                    r.camera,
+                    xor(r.xor_before),
+                    xor(r.xor_after),
+                    xor(r.mask_pixels),
+                    r.images.len(),
+                    r.images.join(", ")
+                );
+            }
+            if let Some(path) = report {
+                lumifit::export::write_json(&path, &reports)?;
+            }
+            if method != lumifit::register::Method::Gantry && !dry_run {
+                lumifit::register::write_registration(&scan.json_path, &reports)?;
+                println!(
+                    "wrote the poses of {} cameras into {}",
+                    reports.len(),
+                    scan.json_path.display()
+                );
+            }
         }
         Command::Inspect {
             scan,
@@ -461,6 +656,35 @@ fn run(cli: Cli) -> Result<()> {
                 repeat,
                 backends,
             } => bench_kernels(&samples, lobes, clusters, per_texel, repeat, &backends)?,
+            BenchCommand::Calibrate {
+                options,
+                light_noise,
+                points,
+                point_noise,
+                perturb,
+                no_fit,
+                no_lights,
+                backend: choice,
+            } => {
+                let fit_backend = backend(choice, adapter_choice())?;
+                let ctx = silhouette_context(choice)?;
+                let bench = lumifit::calibration_bench::CalibrateBench {
+                    synth: options,
+                    light_noise,
+                    points,
+                    point_noise_px: point_noise,
+                    degrees: perturb.0,
+                    fraction: perturb.1,
+                    fit: !no_fit,
+                    lights: !no_lights,
+                };
+                lumifit::calibration_bench::run(
+                    &bench,
+                    fit_backend.as_ref(),
+                    ctx.as_ref(),
+                    cli.quiet,
+                )?;
+            }
         },
     }
     Ok(())
@@ -473,6 +697,94 @@ fn synthesise(options: &SynthOptions, out: &Path, quiet: bool) -> Result<synth::
         .with_context(|| format!("writing the synthetic scan to {}", out.display()))?;
     bar.finish_and_clear();
     Ok(summary)
+}
+
+/// `synth --mirror-spheres` and `--perturb-poses`, after the scan is written.
+fn synth_calibration(
+    options: &SynthOptions,
+    args: &CalibrationSynthArgs,
+    out: &Path,
+) -> Result<()> {
+    if !args.mirror_spheres && args.perturb_poses.is_none() {
+        return Ok(());
+    }
+    let scene = synth::SynthScene::build(options)?;
+    if args.mirror_spheres {
+        let radius = scene
+            .mesh
+            .positions
+            .iter()
+            .map(|p| p.length())
+            .fold(0.0, f32::max);
+        let rig = synth::calibration::MirrorRig {
+            noise: options.noise,
+            seed: options.seed,
+            ..Default::default()
+        };
+        let dir = out.join("calibration");
+        let file =
+            synth::calibration::write_mirror_spheres(&dir, &scene.scan, radius as f64, &rig)?;
+        println!(
+            "wrote {} mirror-sphere photographs and {}",
+            file.images.len(),
+            dir.join("calibration.json").display()
+        );
+    }
+    if let Some((degrees, fraction)) = args.perturb_poses {
+        synth::calibration::perturb_scan(out, &scene.mesh, degrees, fraction, options.seed)?;
+        println!(
+            "perturbed the camera poses by {degrees}° and {fraction} of their distance (true poses in ground_truth/cameras.json, object masks in silhouettes/)"
+        );
+    }
+    Ok(())
+}
+
+fn calibrate_lights_command(
+    calibration: &Path,
+    scan: Option<&Path>,
+    report: Option<&Path>,
+    quiet: bool,
+) -> Result<()> {
+    let (file, dir) = lumifit::calibrate::load_calibration(calibration)?;
+    let bar = lumifit::progress::bar(quiet, file.images.len() as u64, "finding highlights");
+    let cal = lumifit::calibrate::calibrate_lights(&file, &dir, &Default::default(), |done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    for l in &cal.lights {
+        println!(
+            "{:<10} position [{:.5}, {:.5}, {:.5}] from {} rays, residual RMS {:.5}, max {:.5}",
+            l.light,
+            l.position[0],
+            l.position[1],
+            l.position[2],
+            l.rays,
+            l.residual_rms,
+            l.residual_max
+        );
+    }
+    let s = &cal.skipped;
+    println!(
+        "skipped (photograph, sphere) pairs: {} sphere not visible, {} no highlight, {} grazing; {} outlier rays left out",
+        s.sphere_not_visible, s.no_highlight, s.grazing, s.outliers
+    );
+    if let Some(path) = report {
+        lumifit::export::write_json(path, &cal)?;
+    }
+    if let Some(scan) = scan {
+        let json = if scan.is_dir() {
+            scan.join("scan.json")
+        } else {
+            scan.to_path_buf()
+        };
+        lumifit::calibrate::update_scan_lights(&json, &cal, &file.intensities)?;
+        println!(
+            "wrote {} light positions into {}",
+            cal.lights.len(),
+            json.display()
+        );
+    }
+    Ok(())
 }
 
 fn print_fit(outcome: &lumifit::fit::FitOutcome) {

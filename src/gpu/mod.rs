@@ -14,6 +14,7 @@
 //! `lm_normal_equations`.
 
 pub mod shaders;
+pub mod silhouette;
 
 use bytemuck::{Pod, Zeroable};
 use std::sync::Mutex;

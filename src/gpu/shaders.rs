@@ -5,6 +5,8 @@ pub const LAFORTUNE: &str = include_str!("../../shaders/lafortune.wgsl");
 pub const LM_NORMAL_EQUATIONS: &str = include_str!("../../shaders/lm_normal_equations.wgsl");
 pub const TEXEL_ERRORS: &str = include_str!("../../shaders/texel_errors.wgsl");
 pub const PROJECTION: &str = include_str!("../../shaders/projection.wgsl");
+/// Stands alone (no Lafortune model): the silhouette render pass of `register`.
+pub const SILHOUETTE: &str = include_str!("../../shaders/silhouette.wgsl");
 
 /// Every stage as it is compiled: (name, full source).
 pub fn stages() -> Vec<(&'static str, String)> {
@@ -15,6 +17,7 @@ pub fn stages() -> Vec<(&'static str, String)> {
     ]
     .into_iter()
     .map(|(name, src)| (name, format!("{LAFORTUNE}\n{src}")))
+    .chain(std::iter::once(("silhouette", SILHOUETTE.to_string())))
     .collect()
 }
 
@@ -81,6 +84,18 @@ mod tests {
         assert_eq!(
             layouter[handle].size as usize,
             std::mem::size_of::<crate::gpu::GpuSegment>()
+        );
+        let module = validate("silhouette", SILHOUETTE).unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let (handle, _) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some("SilhouetteCamera"))
+            .unwrap();
+        assert_eq!(
+            layouter[handle].size as usize,
+            std::mem::size_of::<crate::gpu::silhouette::GpuSilhouetteCamera>()
         );
     }
 }

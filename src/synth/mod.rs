@@ -5,6 +5,7 @@
 //! (so an evaluation compares like with like) and `layout.json` (how materials were laid
 //! out, and the generator options).
 
+pub mod calibration;
 pub mod check;
 pub mod scenes;
 

@@ -1,0 +1,322 @@
+//! calibrate-lights and register on synthetic inputs with known truth, the GPU
+//! silhouette against its CPU reference, and bad input.
+
+mod common;
+
+use glam::DVec3;
+use lumifit::calibrate::{calibrate_lights, load_calibration, update_scan_lights};
+use lumifit::gpu::silhouette::GpuSilhouette;
+use lumifit::gpu::GpuContext;
+use lumifit::register::{
+    mean_reprojection_error, register_scan, silhouette, write_registration, CpuSilhouette,
+    Intrinsics, MaskSource, Method, Pose, SilhouetteOptions, SilhouetteRenderer,
+};
+use lumifit::scan::{Scan, ScanFile, ScanLoadOptions};
+use lumifit::synth::calibration::{perturb_scan, true_poses, write_mirror_spheres, MirrorRig};
+use lumifit::synth::{SynthOptions, SynthScene};
+
+fn gpu() -> GpuContext {
+    GpuContext::new(None).unwrap_or_else(|e| {
+        panic!("GPU tests need a Vulkan adapter: {e}. On Debian: apt-get install mesa-vulkan-drivers (lavapipe)")
+    })
+}
+
+fn small_scan() -> SynthOptions {
+    SynthOptions {
+        views: 3,
+        lights: 4,
+        lights_per_view: 1,
+        width: 160,
+        height: 120,
+        atlas: 32,
+        spp: 1,
+        ..common::tiny_options()
+    }
+}
+
+#[test]
+fn mirror_spheres_give_the_lights_and_update_the_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = small_scan();
+    let scan_dir = common::write_scan(&options, &dir.path().join("scan"));
+    let scene = SynthScene::build(&options).unwrap();
+    let rig = MirrorRig::default();
+    let cal_dir = dir.path().join("calibration");
+    write_mirror_spheres(&cal_dir, &scene.scan, 1.09, &rig).unwrap();
+    let (file, base) = load_calibration(&cal_dir.join("calibration.json")).unwrap();
+    let cal = calibrate_lights(&file, &base, &Default::default(), |_, _| {}).unwrap();
+    assert_eq!(cal.lights.len(), 4);
+    for l in &cal.lights {
+        let truth = DVec3::from_array(scene.scan.lights[&l.light].position);
+        let err = DVec3::from_array(l.position).distance(truth) / truth.length();
+        // Four lights only (fewer rays than the bench's sixteen): 1% of the distance.
+        assert!(
+            err < 0.01,
+            "light {} off by {:.3}% ({:?})",
+            l.light,
+            100.0 * err,
+            l
+        );
+        assert!(l.rays >= 2);
+    }
+    // Move a light, add a user field: calibration restores the position, keeps the rest.
+    common::edit_json(&scan_dir, |v| {
+        v["lights"]["light00"]["position"] = serde_json::json!([9.0, 9.0, 9.0]);
+        v["lights"]["light00"]["note"] = serde_json::json!("bulb A");
+        v["operator"] = serde_json::json!("kept");
+    });
+    update_scan_lights(&scan_dir.join("scan.json"), &cal, &file.intensities).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(scan_dir.join("scan.json")).unwrap())
+            .unwrap();
+    assert_eq!(v["operator"], "kept");
+    assert_eq!(v["lights"]["light00"]["note"], "bulb A");
+    let p: Vec<f64> = serde_json::from_value(v["lights"]["light00"]["position"].clone()).unwrap();
+    let truth = scene.scan.lights["light00"].position;
+    assert!((p[0] - truth[0]).abs() < 0.1, "{p:?} vs {truth:?}");
+    Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+}
+
+#[test]
+fn a_light_without_rays_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = SynthScene::build(&small_scan()).unwrap();
+    let rig = MirrorRig {
+        cameras: 2,
+        width: 160,
+        height: 120,
+        spp: 1,
+        ..MirrorRig::default()
+    };
+    let mut file = write_mirror_spheres(dir.path(), &scene.scan, 1.09, &rig).unwrap();
+    // Only one photograph of light01 and only one sphere: one ray cannot place a light.
+    file.images
+        .retain(|i| i.light != "light01" || i.camera == "calib00");
+    file.spheres.truncate(1);
+    match calibrate_lights(&file, dir.path(), &Default::default(), |_, _| {}) {
+        Err(e) => assert!(e.to_string().contains("light"), "{e}"),
+        Ok(c) => panic!("expected an error, got {:?}", c.lights),
+    }
+}
+
+#[test]
+fn gpu_silhouette_matches_the_cpu_reference() {
+    let ctx = gpu();
+    let scene = SynthScene::build(&SynthOptions {
+        scene: lumifit::synth::SceneKind::Torus,
+        ..small_scan()
+    })
+    .unwrap();
+    let renderer = GpuSilhouette::new(&ctx, &scene.mesh);
+    for (id, cam) in &scene.scan.cameras {
+        let k = Intrinsics {
+            width: 320,
+            height: 240,
+            ..Intrinsics::from_camera(cam)
+        };
+        let k = Intrinsics {
+            cx: cam.cx * 2.0,
+            cy: cam.cy * 2.0,
+            fx: cam.fx * 2.0,
+            fy: cam.fy * 2.0,
+            ..k
+        };
+        let pose = Pose::from_rows(&cam.world_to_camera);
+        let cpu = silhouette(&scene.mesh, &k, &pose);
+        let gpu = renderer.silhouette(&k, &pose);
+        let differ: Vec<usize> = (0..cpu.inside.len())
+            .filter(|&i| cpu.inside[i] != gpu.inside[i])
+            .collect();
+        // f32 vertex transform on the GPU against f64 here, and the rasteriser's tie rule
+        // on edges through pixel centres: a few pixels of the outline may differ.
+        let allowed = (cpu.count() as f64).sqrt() as usize / 4 + 2;
+        assert!(
+            cpu.count() > 1000,
+            "{id}: silhouette of {} pixels",
+            cpu.count()
+        );
+        assert!(
+            differ.len() <= allowed,
+            "{id}: {} of {} pixels differ (allowed {allowed}); first at {:?}",
+            differ.len(),
+            cpu.count(),
+            differ
+                .iter()
+                .take(5)
+                .map(|i| (i % 320, i / 320))
+                .collect::<Vec<_>>()
+        );
+    }
+}
+
+#[test]
+fn silhouette_registration_undoes_a_known_perturbation() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = SynthOptions {
+        scene: lumifit::synth::SceneKind::Torus,
+        width: 160,
+        height: 120,
+        ..small_scan()
+    };
+    let scan_dir = common::write_scan(&options, dir.path());
+    let scene = SynthScene::build(&options).unwrap();
+    perturb_scan(&scan_dir, &scene.mesh, 2.0, 0.02, 3).unwrap();
+    let truth = true_poses(&scan_dir).unwrap();
+    let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+    let file: ScanFile =
+        serde_json::from_str(&std::fs::read_to_string(&scan.json_path).unwrap()).unwrap();
+    let renderer = CpuSilhouette(&scan.mesh);
+    let reports = register_scan(
+        &scan,
+        Method::Silhouette,
+        None,
+        false,
+        &MaskSource {
+            dir: None,
+            threshold: 0.01,
+        },
+        &renderer,
+        &SilhouetteOptions::default(),
+        |_, _| {},
+    )
+    .unwrap();
+    let vertices: Vec<DVec3> = scan.mesh.positions.iter().map(|p| p.as_dvec3()).collect();
+    for r in &reports {
+        let k = Intrinsics::from_camera(&file.cameras[&r.camera]);
+        let start = Pose::from_rows(&file.cameras[&r.camera].world_to_camera);
+        let (before, _) = mean_reprojection_error(&k, &truth[&r.camera], &start, &vertices);
+        let (after, _) = mean_reprojection_error(&k, &truth[&r.camera], &r.pose, &vertices);
+        assert!(
+            before > 1.0,
+            "{}: the perturbation moved vertices {before} px",
+            r.camera
+        );
+        assert!(
+            after < 0.5 * before,
+            "{}: reprojection error {before:.2} px -> {after:.2} px ({r:?})",
+            r.camera
+        );
+        assert!(r.xor_after.unwrap() < r.xor_before.unwrap());
+    }
+    write_registration(&scan.json_path, &reports).unwrap();
+    let reloaded = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+    assert_eq!(reloaded.cameras.len(), reports.len());
+}
+
+#[test]
+fn register_bad_input_names_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = common::write_scan(&small_scan(), dir.path());
+    let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+    let renderer = CpuSilhouette(&scan.mesh);
+    let run = |method, points: Option<&std::path::Path>| {
+        register_scan(
+            &scan,
+            method,
+            points,
+            false,
+            &MaskSource {
+                dir: None,
+                threshold: 0.01,
+            },
+            &renderer,
+            &SilhouetteOptions::default(),
+            |_, _| {},
+        )
+    };
+    let e = run(Method::Points, None).unwrap_err().to_string();
+    assert!(e.contains("--points"), "{e}");
+    // Five points: too few for the linear pose.
+    let pts = dir.path().join("points.json");
+    let list: Vec<_> = (0..5)
+        .map(|i| serde_json::json!({"pixel": [10.0 + i as f64, 20.0], "point": [0.1 * i as f64, 0.0, 0.3]}))
+        .collect();
+    std::fs::write(
+        &pts,
+        serde_json::json!({"cameras": {"cam00": list}}).to_string(),
+    )
+    .unwrap();
+    let e = run(Method::Points, Some(&pts)).unwrap_err().to_string();
+    assert!(e.contains("points.json") && e.contains("at least 6"), "{e}");
+    std::fs::write(&pts, r#"{"cameras": {"nope": []}}"#).unwrap();
+    let e = run(Method::Points, Some(&pts)).unwrap_err().to_string();
+    assert!(e.contains("\"nope\""), "{e}");
+    // Gantry: nothing changes, the mismatch is reported from thresholded photographs.
+    let reports = run(Method::Gantry, None).unwrap();
+    assert!(reports.iter().all(|r| r.xor_before == r.xor_after));
+}
+
+fn lumifit(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_lumifit"))
+        .arg("--quiet")
+        .args(args)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("lumifit runs")
+}
+
+#[test]
+fn cli_synth_perturb_then_register_writes_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("scan");
+    let o = lumifit(&[
+        "synth",
+        "--out",
+        out.to_str().unwrap(),
+        "--scene",
+        "torus",
+        "--views",
+        "2",
+        "--lights",
+        "2",
+        "--lights-per-view",
+        "1",
+        "--width",
+        "96",
+        "--height",
+        "72",
+        "--atlas",
+        "16",
+        "--spp",
+        "1",
+        "--perturb-poses",
+        "2,0.02",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("ground_truth/cameras.json").is_file());
+    assert!(out.join("silhouettes/cam00.png").is_file());
+    let before = std::fs::read_to_string(out.join("scan.json")).unwrap();
+    let o = lumifit(&[
+        "register",
+        out.to_str().unwrap(),
+        "--method",
+        "silhouette",
+        "--backend",
+        "cpu",
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        stdout.contains("cam00") && stdout.contains("silhouette mismatch"),
+        "{stdout}"
+    );
+    let after = std::fs::read_to_string(out.join("scan.json")).unwrap();
+    assert_ne!(before, after, "the poses were written");
+    Scan::load(&out, ScanLoadOptions::default()).unwrap();
+    // Bad input: a calibration file that does not exist, and one of the wrong format.
+    let missing = dir.path().join("nope.json");
+    let o = lumifit(&["calibrate-lights", missing.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope.json"));
+    std::fs::write(
+        &missing,
+        r#"{"format": "other", "cameras": {}, "spheres": [], "images": []}"#,
+    )
+    .unwrap();
+    let o = lumifit(&["calibrate-lights", missing.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("nope.json") && err.contains("lumifit-light-calibration/1"),
+        "{err}"
+    );
+}
