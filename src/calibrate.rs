@@ -8,8 +8,10 @@
 //! minified twice and dimmer, so it carries less — and its position is the
 //! energy-weighted centroid of the blob grown by one pixel (the antialiased rim belongs to
 //! it). The viewing ray through that sub-pixel position is reflected at the sphere; each
-//! light's position is the point nearest (least squares) to all its reflected rays, over
-//! all spheres and views, and its residual is the distance of those rays from it.
+//! light's position is the point nearest (least squares, weight cos² of the view at the
+//! sphere) to all its reflected rays, over all spheres and views, solved again without
+//! rays farther than `outlier_factor` times the median (counted), and its residual is the
+//! distance of those rays from it.
 
 use glam::{DMat3, DVec2, DVec3};
 use serde::{Deserialize, Serialize};

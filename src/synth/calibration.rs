@@ -266,8 +266,10 @@ pub fn write_mirror_spheres(
     Ok(calibration)
 }
 
-/// The object mask of every camera at its true pose: a pixel is object when at least
-/// half of its 2x2 stratified rays hit the mesh. Row 0 at the top, PNG per camera id.
+/// The object mask of every camera at its true pose: a pixel is object when most of its
+/// 3x3 stratified rays hit the mesh (coverage above one half, as a segmentation at 50%
+/// would say; an odd count has no ties, which would bias the outline). Row 0 at the top,
+/// PNG per camera id.
 pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(), SynthError> {
     let bvh = MeshBvh::build(mesh);
     for (id, cam) in &scan.cameras {
@@ -283,7 +285,11 @@ pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(),
             .for_each(|(y, row)| {
                 for (x, out) in row.iter_mut().enumerate() {
                     let mut hits = 0;
-                    for (sx, sy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)] {
+                    for s in 0..9 {
+                        let (sx, sy) = (
+                            (s % 3) as f64 / 3.0 + 1.0 / 6.0,
+                            (s / 3) as f64 / 3.0 + 1.0 / 6.0,
+                        );
                         let px = DVec2::new(x as f64 + sx, y as f64 + sy);
                         let d = DVec3::new((px.x - k.cx) / k.fx, (px.y - k.cy) / k.fy, 1.0);
                         let d = (pose.rotation.transpose() * d).normalize().as_vec3();
@@ -291,7 +297,7 @@ pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(),
                             hits += 1;
                         }
                     }
-                    if hits >= 2 {
+                    if hits >= 5 {
                         *out = [255; 3];
                     }
                 }
