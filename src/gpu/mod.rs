@@ -14,6 +14,7 @@
 
 pub mod normal_fit;
 pub mod shaders;
+pub mod silhouette;
 pub mod visibility;
 
 use bytemuck::{Pod, Zeroable};

@@ -6,6 +6,8 @@ pub const LM_NORMAL_EQUATIONS: &str = include_str!("../../shaders/lm_normal_equa
 pub const TEXEL_ERRORS: &str = include_str!("../../shaders/texel_errors.wgsl");
 pub const PROJECTION: &str = include_str!("../../shaders/projection.wgsl");
 pub const NORMAL_FIT: &str = include_str!("../../shaders/normal_fit.wgsl");
+/// Stands alone (no Lafortune model): the silhouette render pass of `register`.
+pub const SILHOUETTE: &str = include_str!("../../shaders/silhouette.wgsl");
 
 /// Every stage as it is compiled: (name, full source).
 pub fn stages() -> Vec<(&'static str, String)> {
@@ -17,6 +19,7 @@ pub fn stages() -> Vec<(&'static str, String)> {
     ]
     .into_iter()
     .map(|(name, src)| (name, format!("{LAFORTUNE}\n{src}")))
+    .chain(std::iter::once(("silhouette", SILHOUETTE.to_string())))
     .collect()
 }
 
@@ -83,6 +86,18 @@ mod tests {
         assert_eq!(
             layouter[handle].size as usize,
             std::mem::size_of::<crate::gpu::GpuSegment>()
+        );
+        let module = validate("silhouette", SILHOUETTE).unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let (handle, _) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some("SilhouetteCamera"))
+            .unwrap();
+        assert_eq!(
+            layouter[handle].size as usize,
+            std::mem::size_of::<crate::gpu::silhouette::GpuSilhouetteCamera>()
         );
     }
 
