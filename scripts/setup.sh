@@ -8,8 +8,16 @@
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}" # quiets Mesa's warnings
 
 lumifit_have_vulkan_driver() {
-    ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json 2>/dev/null | grep -q . &&
-        ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1'
+    # Written for callers under `set -o pipefail`: an unmatched glob or a reader that
+    # stops early must not count as a missing driver.
+    local icd
+    for icd in /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json; do
+        if [ -e "$icd" ]; then
+            ldconfig -p 2>/dev/null | grep 'libvulkan\.so\.1' >/dev/null
+            return
+        fi
+    done
+    return 1
 }
 
 if ! lumifit_have_vulkan_driver; then

@@ -93,14 +93,8 @@ fn add_channel(q: ProjectionSums, g: SampleGeometry, b: f32, channel: u32) -> Pr
     return out;
 }
 
-@compute @workgroup_size(64)
-fn projection(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let entry = gid.x + gid.y * 65535u * 64u;
-    if (entry >= u.entries) {
-        return;
-    }
-    let k = u.basis;
-    let texel = entries[entry];
+// The sums over a segment's samples, all channels.
+fn texel_sums(texel: Segment) -> ProjectionSums {
     let z = vec4<f32>(0.0);
     var q = ProjectionSums(z, z, z, z, z, z, z, z, z, z, z, z, z, z, 0.0);
     for (var s = texel.start; s < texel.start + texel.count; s++) {
@@ -110,6 +104,18 @@ fn projection(@builtin(global_invocation_id) gid: vec3<u32>) {
         next = add_channel(next, g, smp.g, 1u);
         q = add_channel(next, g, smp.b, 2u);
     }
+    return q;
+}
+
+@compute @workgroup_size(64)
+fn projection(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let entry = gid.x + gid.y * 65535u * 64u;
+    if (entry >= u.entries) {
+        return;
+    }
+    let k = u.basis;
+    let texel = entries[entry];
+    let q = texel_sums(texel);
     let stride = k * k + k + 1u;
     let base = entry * stride;
     put_gram(base, 0u, 0u, q.ll0);
@@ -226,15 +232,7 @@ fn projection_nnls(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let k = u.basis;
     let texel = entries[entry];
-    let z = vec4<f32>(0.0);
-    var q = ProjectionSums(z, z, z, z, z, z, z, z, z, z, z, z, z, z, 0.0);
-    for (var s = texel.start; s < texel.start + texel.count; s++) {
-        let smp = fetch_sample(s);
-        let g = sample_geometry(smp);
-        var next = add_channel(q, g, smp.r, 0u);
-        next = add_channel(next, g, smp.g, 1u);
-        q = add_channel(next, g, smp.b, 2u);
-    }
+    let q = texel_sums(texel);
     // Regularised system over the m equations; columns beyond k are the identity.
     let m = 3.0 * f32(texel.count);
     let lambda = RIDGE * q.btb / m;

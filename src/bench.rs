@@ -43,7 +43,7 @@ pub fn perturbed(materials: &[Lafortune]) -> Vec<ClusterParams> {
 /// The first call's time, and the best of the calls after it: at least `repeats` and
 /// for at least a second, so short calls are timed warm (lavapipe's first few
 /// dispatches of a process run at half speed).
-fn time_calls(repeats: usize, mut call: impl FnMut()) -> (f64, f64) {
+fn time_calls(repeats: usize, call: &mut dyn FnMut()) -> (f64, f64) {
     let t = Instant::now();
     call();
     let first = t.elapsed().as_secs_f64();
@@ -77,43 +77,30 @@ pub fn kernel_throughput(
         params,
     };
     let samples = data.sample_count();
-    let (first, best) = time_calls(repeats, || {
-        std::hint::black_box(backend.lm_normal_equations(data, &job));
-    });
-    let lm = KernelFigures {
-        kernel: "lm_normal_equations",
-        backend: backend.name(),
-        samples,
-        clusters: k,
-        first_call_seconds: first,
-        seconds: best,
-        samples_per_second: samples as f64 / best,
+    // `per_sample`: how many BRDFs each sample is evaluated against.
+    let figures = |kernel: &'static str, per_sample: usize, call: &mut dyn FnMut()| {
+        let (first, best) = time_calls(repeats, call);
+        KernelFigures {
+            kernel,
+            backend: backend.name(),
+            samples,
+            clusters: k,
+            first_call_seconds: first,
+            seconds: best,
+            samples_per_second: (samples * per_sample) as f64 / best,
+        }
     };
-    let (first, best) = time_calls(repeats, || {
-        std::hint::black_box(backend.texel_errors(data, &texels, params));
-    });
-    let errors = KernelFigures {
-        kernel: "texel_errors",
-        backend: backend.name(),
-        samples,
-        clusters: k,
-        first_call_seconds: first,
-        seconds: best,
-        samples_per_second: (samples * k) as f64 / best,
-    };
-    let (first, best) = time_calls(repeats, || {
-        std::hint::black_box(backend.projection(data, &texels, params));
-    });
-    let projection = KernelFigures {
-        kernel: "projection",
-        backend: backend.name(),
-        samples,
-        clusters: k,
-        first_call_seconds: first,
-        seconds: best,
-        samples_per_second: (samples * k) as f64 / best,
-    };
-    [lm, errors, projection]
+    [
+        figures("lm_normal_equations", 1, &mut || {
+            std::hint::black_box(backend.lm_normal_equations(data, &job));
+        }),
+        figures("texel_errors", k, &mut || {
+            std::hint::black_box(backend.texel_errors(data, &texels, params));
+        }),
+        figures("projection", k, &mut || {
+            std::hint::black_box(backend.projection(data, &texels, params));
+        }),
+    ]
 }
 
 /// Calls, seconds and sample evaluations of one [`Backend`] method.

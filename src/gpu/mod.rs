@@ -750,35 +750,12 @@ impl GpuBackend {
     /// Run the encoder and read `buffer` back as f32.
     fn read_back(
         &self,
-        mut encoder: wgpu::CommandEncoder,
+        encoder: wgpu::CommandEncoder,
         buffer: &wgpu::Buffer,
         words: usize,
     ) -> Vec<f32> {
-        let size = (words.max(1) * 4) as u64;
-        let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("read back"),
-            size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
-        self.ctx.queue.submit(Some(encoder.finish()));
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send(r);
-        });
-        self.ctx
-            .device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .expect("GPU device lost while waiting");
-        rx.recv()
-            .expect("map callback ran")
-            .expect("GPU buffer mapping failed");
-        let view = staging.get_mapped_range(..).expect("mapped");
-        let out = bytemuck::cast_slice::<u8, f32>(&view)[..words].to_vec();
-        drop(view);
-        staging.unmap();
-        out
+        let bytes = read_back_bytes(&self.ctx, encoder, buffer, (words * 4) as u64);
+        bytemuck::pod_collect_to_vec(&bytes)
     }
 
     /// Run a per-piece kernel (texel_errors, projection) over every chunk's pieces, in
@@ -878,6 +855,40 @@ impl GpuBackend {
         }
         out
     }
+}
+
+/// Submit `encoder`, copy `buffer[..bytes]` back and return it (the one read-back path
+/// of every GPU stage).
+pub(crate) fn read_back_bytes(
+    ctx: &GpuContext,
+    mut encoder: wgpu::CommandEncoder,
+    buffer: &wgpu::Buffer,
+    bytes: u64,
+) -> Vec<u8> {
+    let size = bytes.max(4).next_multiple_of(4);
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("read back"),
+        size,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+    ctx.queue.submit(Some(encoder.finish()));
+    let (tx, rx) = std::sync::mpsc::channel();
+    staging.map_async(wgpu::MapMode::Read, .., move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .expect("GPU device lost while waiting");
+    rx.recv()
+        .expect("map callback ran")
+        .expect("GPU buffer mapping failed");
+    let view = staging.get_mapped_range(..).expect("mapped");
+    let out = view[..bytes as usize].to_vec();
+    drop(view);
+    staging.unmap();
+    out
 }
 
 fn params_words(params: &[ClusterParams]) -> Vec<f32> {

@@ -506,34 +506,11 @@ impl<'a> GpuResampler<'a> {
     /// Submit `encoder`, copy `buffer[..bytes]` back and return it.
     fn read_back(
         &self,
-        mut encoder: wgpu::CommandEncoder,
+        encoder: wgpu::CommandEncoder,
         buffer: &wgpu::Buffer,
         bytes: u64,
     ) -> Vec<u8> {
-        let size = bytes.max(4).next_multiple_of(4);
-        let staging = self.empty(
-            "read back",
-            size,
-            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        );
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
-        self.ctx.queue.submit(Some(encoder.finish()));
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send(r);
-        });
-        self.ctx
-            .device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .expect("GPU device lost while waiting");
-        rx.recv()
-            .expect("map callback ran")
-            .expect("GPU buffer mapping failed");
-        let view = staging.get_mapped_range(..).expect("mapped");
-        let out = view[..bytes as usize].to_vec();
-        drop(view);
-        staging.unmap();
-        out
+        super::read_back_bytes(self.ctx, encoder, buffer, bytes)
     }
 
     fn encoder(&self) -> wgpu::CommandEncoder {
