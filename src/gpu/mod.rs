@@ -406,16 +406,7 @@ impl GpuBackend {
     pub fn new(ctx: GpuContext) -> GpuBackend {
         let device = &ctx.device;
         let stages = shaders::stages();
-        let module = |name: &str| {
-            let (_, source) = stages
-                .iter()
-                .find(|(n, _)| *n == name)
-                .expect("known stage");
-            device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(name),
-                source: wgpu::ShaderSource::Wgsl(source.as_str().into()),
-            })
-        };
+        let module = |name: &str| shader_module(device, &stages, name);
         let lm = module("lm_normal_equations");
         let errors = module("texel_errors");
         let projection = module("projection");
@@ -855,6 +846,22 @@ impl GpuBackend {
         }
         out
     }
+}
+
+/// The compiled module of stage `name` among `stages` ((name, full source) pairs).
+pub(crate) fn shader_module(
+    device: &wgpu::Device,
+    stages: &[(&str, String)],
+    name: &str,
+) -> wgpu::ShaderModule {
+    let (_, source) = stages
+        .iter()
+        .find(|(n, _)| *n == name)
+        .expect("known stage");
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(name),
+        source: wgpu::ShaderSource::Wgsl(source.as_str().into()),
+    })
 }
 
 /// Submit `encoder`, copy `buffer[..bytes]` back and return it (the one read-back path

@@ -47,15 +47,7 @@ pub struct NormalFitKernels {
 
 impl NormalFitKernels {
     pub fn new(device: &wgpu::Device) -> NormalFitKernels {
-        let stages = super::shaders::stages();
-        let (_, source) = stages
-            .iter()
-            .find(|(n, _)| *n == "normal_fit")
-            .expect("known stage");
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("normal_fit"),
-            source: wgpu::ShaderSource::Wgsl(source.as_str().into()),
-        });
+        let module = super::shader_module(device, &super::shaders::stages(), "normal_fit");
         use Slot::*;
         let slots = [
             (0, Uniform),

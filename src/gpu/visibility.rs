@@ -343,16 +343,7 @@ impl<'a> GpuResampler<'a> {
     pub fn new(ctx: &'a GpuContext, options: &GpuVisibilityOptions) -> GpuResampler<'a> {
         let device = &ctx.device;
         let stages = stages();
-        let module = |name: &str| {
-            let (_, source) = stages
-                .iter()
-                .find(|(n, _)| *n == name)
-                .expect("known stage");
-            device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(name),
-                source: wgpu::ShaderSource::Wgsl(source.as_str().into()),
-            })
-        };
+        let module = |name: &str| super::shader_module(device, &stages, name);
         let depth_module = module("depth");
         let resample_module = module("resample_image");
         let depth_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
