@@ -84,8 +84,13 @@ pub struct GpuUniforms {
 
 /// Values per (cluster, channel) in `lm_normal_equations`: cost, Jᵀr, JᵀJ upper triangle.
 const SUMS: usize = 1 + MAX_PARAMS + MAX_PARAMS * (MAX_PARAMS + 1) / 2;
-/// Samples per tile of `lm_normal_equations` (one thread per tile and channel).
-const TILE_SAMPLES: u32 = 1024;
+/// Most samples per tile of `lm_normal_equations` (one thread per tile and channel).
+const TILE_SAMPLES: usize = 1024;
+/// Tiles a job aims for at least: small jobs get shorter tiles (down to
+/// [`MIN_TILE_SAMPLES`]) so that their few workgroups spread evenly over the cores, but
+/// not so short that summing the tiles' partials costs more than it saves.
+const TARGET_TILES: usize = 2048;
+const MIN_TILE_SAMPLES: usize = 512;
 /// Samples `tile_sums` takes per loop iteration: tiles are multiples of it.
 const SAMPLE_STEP: usize = 8;
 /// Tiles per `lm_normal_equations` batch: `reduce_tiles` loops over a cluster's tiles,
@@ -953,6 +958,14 @@ impl Backend for GpuBackend {
         // run, cut at texture boundaries; sorted by cluster, as reduce_tiles expects, and
         // in batches under the loop limit.
         let per_texture = self.max_chunk_samples();
+        let job_samples: usize = found
+            .iter()
+            .zip(&users)
+            .map(|(&(u, r), users)| cache.uploads[u].runs[r].len * users.len())
+            .sum();
+        let tile_samples = (job_samples / TARGET_TILES)
+            .next_multiple_of(SAMPLE_STEP)
+            .clamp(MIN_TILE_SAMPLES, TILE_SAMPLES);
         let mut tiles_of: std::collections::BTreeMap<(usize, usize), Vec<GpuTile>> =
             Default::default();
         for (d, &(u, r)) in found.iter().enumerate() {
@@ -962,7 +975,7 @@ impl Backend for GpuBackend {
                 while s < run.start + run.len {
                     let texture = s / per_texture;
                     let end = (run.start + run.len).min((texture + 1) * per_texture);
-                    let count = (end - s).min(TILE_SAMPLES as usize);
+                    let count = (end - s).min(tile_samples);
                     tiles_of.entry((u, texture)).or_default().push(GpuTile {
                         cluster: cluster as u32,
                         start: (s - texture * per_texture) as u32,
