@@ -603,8 +603,8 @@ impl GpuBackend {
         guard
     }
 
-    /// Upload the listed member lists that are not uploaded yet, together; return, per
-    /// list, where it is: (upload, run). Uploads no recent call used are dropped beyond
+    /// Upload the listed member lists (distinct: the caller merges equal ones) that are
+    /// not uploaded yet, together; return, per list, where it is: (upload, run). Uploads no recent call used are dropped beyond
     /// [`SPARE_MEMBER_BYTES`].
     fn ensure_members<'a>(
         &'a self,
@@ -621,13 +621,17 @@ impl GpuBackend {
         }
         cache.calls += 1;
         let call = cache.calls;
+        // One look-up per list (this runs on every LM iteration).
+        let mut found: Vec<Option<(usize, usize)>> =
+            lists.iter().map(|&t| cache.index.get(t).copied()).collect();
+        let upload = cache.uploads.len();
         let mut samples: Vec<GpuSample> = Vec::new();
         let mut runs: Vec<MemberRun> = Vec::new();
-        let mut pending = std::collections::HashSet::new();
-        for &texels in lists {
-            if cache.index.contains_key(texels) || !pending.insert(texels) {
+        for (&texels, place) in lists.iter().zip(&mut found) {
+            if place.is_some() {
                 continue;
             }
+            *place = Some((upload, runs.len()));
             let start = samples.len();
             let mut real = 0u64;
             for &t in texels {
@@ -650,7 +654,6 @@ impl GpuBackend {
             });
         }
         if !runs.is_empty() {
-            let upload = cache.uploads.len();
             for (r, run) in runs.iter().enumerate() {
                 cache.index.insert(run.key.clone(), (upload, r));
             }
@@ -664,8 +667,9 @@ impl GpuBackend {
                 last_used: call,
             });
         }
-        for &texels in lists {
-            let (u, _) = cache.index[texels];
+        let mut found: Vec<(usize, usize)> =
+            found.into_iter().map(|f| f.expect("placed")).collect();
+        for &(u, _) in &found {
             cache.uploads[u].last_used = call;
         }
         // Drop the least recently used uploads this call does not need.
@@ -686,6 +690,16 @@ impl GpuBackend {
                 spare_bytes -= bytes;
                 cutoff = used;
             }
+            // Where each kept upload moves; this call's are all kept.
+            let mut moved = Vec::with_capacity(cache.uploads.len());
+            let mut kept = 0;
+            for u in &cache.uploads {
+                moved.push(kept);
+                kept += usize::from(u.last_used > cutoff);
+            }
+            for place in &mut found {
+                place.0 = moved[place.0];
+            }
             cache.uploads.retain(|u| u.last_used > cutoff);
             let index = cache
                 .uploads
@@ -699,8 +713,11 @@ impl GpuBackend {
                 })
                 .collect();
             cache.index = index;
+            debug_assert!(lists
+                .iter()
+                .zip(&found)
+                .all(|(&l, f)| cache.index.get(l) == Some(f)));
         }
-        let found = lists.iter().map(|&texels| cache.index[texels]).collect();
         (cache, found)
     }
 
