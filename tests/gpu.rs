@@ -464,3 +464,83 @@ fn normal_fit_matches_the_cpu_reference() {
         }
     }
 }
+
+/// Member uploads gathered on the device from the data set's chunks (`gather_samples`)
+/// give bit-identical normal equations to uploads built on the host by the CPU
+/// reference, with chunks and gather pieces shrunk to a few rows so that lumitexels are
+/// cut at source-chunk and output-piece edges; and the device path uploads no member
+/// samples from the host.
+#[test]
+fn member_uploads_gathered_on_the_device_match_the_host_built_ones() {
+    let data = random_lumitexels(2500, 40, 11);
+    assert!(
+        data.sample_count() > 40_000,
+        "spans several 8192-sample chunks"
+    );
+    let make = |on_device: bool| {
+        let ctx = GpuContext::new(None).expect("adapter (see gpu())");
+        let mut g = GpuBackend::new(ctx);
+        g.gather_members_on_gpu = on_device;
+        g.max_chunk_rows = 2;
+        g.max_gather_piece_rows = 1;
+        g
+    };
+    let (device, host) = (make(true), make(false));
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(12);
+    let texels: Vec<u32> = (0..2500).collect();
+    let params: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, 2)).collect();
+    // Clusters of scattered texels: every run gathers from several chunks.
+    let cluster: Vec<u32> = (0..2500).map(|t| (t * 5 % 3) as u32).collect();
+    let job = ClusterJob {
+        texels: &texels,
+        cluster: &cluster,
+        params: &params,
+    };
+    let got = device.lm_normal_equations(&data, &job);
+    let want = host.lm_normal_equations(&data, &job);
+    let uploaded_by_device = device.host_sample_bytes();
+    let uploaded_by_host = host.host_sample_bytes();
+    for k in 0..3 {
+        for c in 0..3 {
+            let (g, w) = (&got[k][c], &want[k][c]);
+            assert_eq!(g.samples, w.samples, "cluster {k} channel {c}: samples");
+            assert_eq!(
+                g.cost.to_bits(),
+                w.cost.to_bits(),
+                "cluster {k} channel {c}: cost {} vs {}",
+                g.cost,
+                w.cost
+            );
+            assert_eq!(g.jtr, w.jtr, "cluster {k} channel {c}: Jᵀr");
+            assert_eq!(g.jtj, w.jtj, "cluster {k} channel {c}: JᵀJ");
+        }
+    }
+    // Both uploaded the data set once (32 bytes a sample); only the host path also
+    // uploaded the member runs.
+    let data_bytes = 32 * data.sample_count() as u64;
+    assert_eq!(
+        uploaded_by_device, data_bytes,
+        "device path uploads only the data set"
+    );
+    assert!(
+        uploaded_by_host > data_bytes,
+        "host path uploads the runs too ({uploaded_by_host} bytes)"
+    );
+    // And against the CPU backend, as the other kernels are checked.
+    let reference = cpu::lm_normal_equations(&data, &job);
+    for k in 0..3 {
+        let (jtj, at, worst) = rel_diff(
+            &got[k][0].jtj.iter().flatten().copied().collect::<Vec<_>>(),
+            &reference[k][0]
+                .jtj
+                .iter()
+                .flatten()
+                .copied()
+                .collect::<Vec<_>>(),
+        );
+        assert!(
+            jtj < 1e-4,
+            "cluster {k}: JᵀJ differs from the CPU by {jtj:e}, worst at {at} by {worst:e}"
+        );
+    }
+}

@@ -66,6 +66,24 @@ pub struct GpuSegment {
     pub count: u32,
 }
 
+/// One copy of `gather_samples` (`GatherSegment` in shaders/gather_samples.wgsl): `count`
+/// samples from `source` in a chunk of the data set to `destination` in an output piece;
+/// `work` is the running total of the dispatch's earlier segments.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct GatherSegment {
+    pub work: u32,
+    pub source: u32,
+    pub destination: u32,
+    pub count: u32,
+}
+
+/// Environment variable choosing how member uploads of `lm_normal_equations` are built:
+/// `gpu` (the default: `gather_samples` copies them on the device from the samples
+/// already there) or `host` (the CPU reference builds them from the lumitexels and
+/// uploads them).
+pub const MEMBER_GATHER_ENV: &str = "LUMIFIT_MEMBER_GATHER";
+
 /// llvmpipe (lavapipe) ends any shader loop after 65535 iterations, counted over the
 /// whole invocation: every kernel bounds its loops well below that.
 pub const LOOP_LIMIT: usize = 65535;
@@ -373,6 +391,16 @@ pub struct GpuBackend {
     /// Where `projection_weights` solves the NNLS (see [`PROJECTION_SOLVE_ENV`]).
     pub solve_projection_on_gpu: bool,
     normal_fit: normal_fit::NormalFitKernels,
+    gather: Kernel,
+    /// Build member uploads on the device (see [`MEMBER_GATHER_ENV`]).
+    pub gather_members_on_gpu: bool,
+    /// Most texture rows per sample chunk (default 8192: 1 GiB) and per gather output
+    /// piece (default: what one storage binding holds). Tests lower them to cross the
+    /// boundaries with small data.
+    pub max_chunk_rows: usize,
+    pub max_gather_piece_rows: usize,
+    /// Sample bytes uploaded from the host so far (see [`GpuBackend::host_sample_bytes`]).
+    host_sample_bytes: std::sync::atomic::AtomicU64,
 }
 
 /// Environment variable choosing where the GPU backend solves the projection's NNLS:
@@ -446,8 +474,20 @@ impl GpuBackend {
                 ),
             })
             .collect();
+        let gather = kernel(
+            device,
+            &module("gather_samples"),
+            "gather_samples",
+            &[(0, Uniform), (1, Samples), (3, Read), (4, Write)],
+            0,
+        );
         GpuBackend {
             normal_fit: normal_fit::NormalFitKernels::new(device),
+            gather,
+            gather_members_on_gpu: std::env::var(MEMBER_GATHER_ENV).map_or(true, |v| v != "host"),
+            host_sample_bytes: Default::default(),
+            max_chunk_rows: 8192,
+            max_gather_piece_rows: usize::MAX,
             kernels,
             uploaded: Mutex::new(None),
             members: Mutex::new(MemberCache::default()),
@@ -505,27 +545,17 @@ impl GpuBackend {
 
     /// Most samples one texture holds: rows up to the adapter's limit, and 1 GiB.
     fn max_chunk_samples(&self) -> usize {
-        let rows = (self.ctx.limits.max_texture_dimension_2d as usize).min(8192);
+        let rows = (self.ctx.limits.max_texture_dimension_2d as usize).min(self.max_chunk_rows);
         rows * SAMPLES_PER_ROW
     }
 
     /// A texture holding `samples` (the last row padded with zero samples).
     fn sample_texture(&self, samples: &[GpuSample]) -> SampleTexture {
-        let rows = samples.len().div_ceil(SAMPLES_PER_ROW).max(1);
-        let texture = self.ctx.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("samples"),
-            size: wgpu::Extent3d {
-                width: 2 * SAMPLES_PER_ROW as u32,
-                height: rows as u32,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
+        self.host_sample_bytes.fetch_add(
+            std::mem::size_of_val(samples) as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        let texture = self.empty_sample_texture(samples.len());
         let write_rows = |first_row: usize, rows: &[GpuSample]| {
             let count = rows.len() / SAMPLES_PER_ROW;
             self.ctx.queue.write_texture(
@@ -568,6 +598,36 @@ impl GpuBackend {
             view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
             _texture: texture,
         }
+    }
+
+    /// A sample texture of `samples` (whole rows), not written yet.
+    fn empty_sample_texture(&self, samples: usize) -> wgpu::Texture {
+        let rows = samples.div_ceil(SAMPLES_PER_ROW).max(1);
+        self.ctx.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("samples"),
+            size: wgpu::Extent3d {
+                width: 2 * SAMPLES_PER_ROW as u32,
+                height: rows as u32,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_DST
+                | wgpu::TextureUsages::COPY_SRC,
+            view_formats: &[],
+        })
+    }
+
+    /// Sample bytes this backend has uploaded from the host: the data set once (unless
+    /// resampling wrote it on the device), member uploads when they are built on the host,
+    /// and the normal fit's samples. A GPU fit on GPU visibility with the member gather
+    /// keeps the first two at zero.
+    pub fn host_sample_bytes(&self) -> u64 {
+        self.host_sample_bytes
+            .load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Upload the lumitexels once; later calls with the same data reuse them.
@@ -625,31 +685,32 @@ impl GpuBackend {
         let mut found: Vec<Option<(usize, usize)>> =
             lists.iter().map(|&t| cache.index.get(t).copied()).collect();
         let upload = cache.uploads.len();
-        let mut samples: Vec<GpuSample> = Vec::new();
+        // The new runs' layout: each list's lumitexels back to back, padded with zero
+        // samples (weight 0, cos_i 0: they add exactly 0) to whole steps, so tile_sums
+        // needs no remainder loop. `copies` are (destination, source, count) per lumitexel.
+        let mut copies: Vec<(usize, usize, usize)> = Vec::new();
+        let mut total = 0usize;
         let mut runs: Vec<MemberRun> = Vec::new();
         for (&texels, place) in lists.iter().zip(&mut found) {
             if place.is_some() {
                 continue;
             }
             *place = Some((upload, runs.len()));
-            let start = samples.len();
+            let start = total;
             let mut real = 0u64;
             for &t in texels {
                 let range = data.range(t as usize);
-                let weight = 1.0 / range.len().max(1) as f32;
+                if !range.is_empty() {
+                    copies.push((total, range.start, range.len()));
+                }
                 real += range.len() as u64;
-                samples.extend(range.map(|s| gpu_sample(data, s, weight)));
+                total += range.len();
             }
-            // Zero samples (weight 0, cos_i 0) add exactly 0: runs of whole steps need no
-            // remainder loop in tile_sums.
-            samples.resize(
-                samples.len().next_multiple_of(SAMPLE_STEP),
-                GpuSample::zeroed(),
-            );
+            total = total.next_multiple_of(SAMPLE_STEP);
             runs.push(MemberRun {
                 key: texels.into(),
                 start,
-                len: samples.len() - start,
+                len: total - start,
                 samples: real,
             });
         }
@@ -657,13 +718,18 @@ impl GpuBackend {
             for (r, run) in runs.iter().enumerate() {
                 cache.index.insert(run.key.clone(), (upload, r));
             }
-            cache.uploads.push(MemberUpload {
-                textures: samples
+            let textures = if self.gather_members_on_gpu {
+                self.gather_samples_on_device(data, &copies, total)
+            } else {
+                gather_samples(data, &copies, total)
                     .chunks(self.max_chunk_samples())
                     .map(|part| self.sample_texture(part))
-                    .collect(),
+                    .collect()
+            };
+            cache.uploads.push(MemberUpload {
+                textures,
                 runs,
-                bytes: samples.len() * std::mem::size_of::<GpuSample>(),
+                bytes: total * std::mem::size_of::<GpuSample>(),
                 last_used: call,
             });
         }
@@ -719,6 +785,133 @@ impl GpuBackend {
                 .all(|(&l, f)| cache.index.get(l) == Some(f)));
         }
         (cache, found)
+    }
+
+    /// The member samples of `copies` ((destination, source, count) per lumitexel, destinations
+    /// in `0..total`) copied by `gather_samples` from the data set's chunks on the device,
+    /// into textures of [`GpuBackend::max_chunk_samples`]; the device twin of
+    /// [`gather_samples`]. Output pieces stay within one storage binding.
+    fn gather_samples_on_device(
+        &self,
+        data: &Lumitexels,
+        copies: &[(usize, usize, usize)],
+        total: usize,
+    ) -> Vec<SampleTexture> {
+        let guard = self.ensure_uploaded(data);
+        let up = guard.as_ref().expect("uploaded");
+        let per_texture = self.max_chunk_samples();
+        let texture_rows = per_texture / SAMPLES_PER_ROW;
+        // Pieces of whole rows that divide a texture, within one storage binding.
+        let mut piece_rows = (self.max_words() / 8 / SAMPLES_PER_ROW)
+            .min(self.max_gather_piece_rows)
+            .clamp(1, texture_rows);
+        while texture_rows % piece_rows != 0 {
+            piece_rows -= 1;
+        }
+        let piece = piece_rows * SAMPLES_PER_ROW;
+        let pieces = total.div_ceil(piece);
+        // Per output piece and source chunk, the segments to copy (cut at both edges).
+        let mut buckets: Vec<std::collections::BTreeMap<usize, Vec<GatherSegment>>> =
+            vec![Default::default(); pieces];
+        for &(destination, source, count) in copies {
+            let (mut t, mut s, mut n) = (destination, source, count);
+            while n > 0 {
+                let c = up.chunks.partition_point(|ch| ch.base + ch.len <= s);
+                let chunk = &up.chunks[c];
+                let p = t / piece;
+                let cut = n.min(chunk.base + chunk.len - s).min((p + 1) * piece - t);
+                let list = buckets[p].entry(c).or_default();
+                let work = list.last().map_or(0, |g| g.work + g.count);
+                list.push(GatherSegment {
+                    work,
+                    source: (s - chunk.base) as u32,
+                    destination: (t - p * piece) as u32,
+                    count: cut as u32,
+                });
+                t += cut;
+                s += cut;
+                n -= cut;
+            }
+        }
+        let textures: Vec<wgpu::Texture> = (0..total.div_ceil(per_texture).max(1))
+            .map(|i| {
+                self.empty_sample_texture(total.saturating_sub(i * per_texture).min(per_texture))
+            })
+            .collect();
+        let gathered = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("gathered samples"),
+            size: (piece.min(total.max(1)).next_multiple_of(SAMPLES_PER_ROW)
+                * std::mem::size_of::<GpuSample>()) as u64,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        for (p, bucket) in buckets.iter().enumerate() {
+            let first = p * piece;
+            let len = piece.min(total - first);
+            let mut encoder = self.encoder();
+            // Padding between runs is never written: it must read as zero samples.
+            encoder.clear_buffer(&gathered, 0, None);
+            for (&c, list) in bucket {
+                let last = list.last().expect("non-empty bucket");
+                let work = (last.work + last.count) as usize;
+                let uniforms = self.uniform(GpuUniforms {
+                    a: list.len() as u32,
+                    b: 0,
+                    c: work as u32,
+                    pad: 0,
+                });
+                let segments = self.storage("gather segments", bytemuck::cast_slice(list));
+                self.dispatch(
+                    &self.gather,
+                    &[
+                        uniforms.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&up.chunks[c].samples.view),
+                        segments.as_entire_binding(),
+                        gathered.as_entire_binding(),
+                    ],
+                    work,
+                    &mut encoder,
+                );
+            }
+            let rows = len.div_ceil(SAMPLES_PER_ROW);
+            encoder.copy_buffer_to_texture(
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &gathered,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(
+                            (SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32,
+                        ),
+                        rows_per_image: Some(rows as u32),
+                    },
+                },
+                wgpu::TexelCopyTextureInfo {
+                    texture: &textures[first / per_texture],
+                    mip_level: 0,
+                    origin: wgpu::Origin3d {
+                        x: 0,
+                        y: ((first % per_texture) / SAMPLES_PER_ROW) as u32,
+                        z: 0,
+                    },
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::Extent3d {
+                    width: 2 * SAMPLES_PER_ROW as u32,
+                    height: rows as u32,
+                    depth_or_array_layers: 1,
+                },
+            );
+            self.ctx.queue.submit(Some(encoder.finish()));
+        }
+        textures
+            .into_iter()
+            .map(|texture| SampleTexture {
+                view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
+                _texture: texture,
+            })
+            .collect()
     }
 
     fn dispatch(
@@ -918,6 +1111,24 @@ pub(crate) fn read_back_bytes(
     drop(view);
     staging.unmap();
     out
+}
+
+/// The CPU reference of `gather_samples` (shaders/gather_samples.wgsl): a member
+/// upload's samples, each lumitexel's `count` samples from `source` placed at `destination`
+/// with weight `1 / count` (copies are whole lumitexels), zero samples between.
+pub fn gather_samples(
+    data: &Lumitexels,
+    copies: &[(usize, usize, usize)],
+    total: usize,
+) -> Vec<GpuSample> {
+    let mut gathered = vec![GpuSample::zeroed(); total];
+    for &(destination, source, count) in copies {
+        let weight = 1.0 / count as f32;
+        for offset in 0..count {
+            gathered[destination + offset] = gpu_sample(data, source + offset, weight);
+        }
+    }
+    gathered
 }
 
 fn params_words(params: &[ClusterParams]) -> Vec<f32> {

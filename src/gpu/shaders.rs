@@ -6,6 +6,7 @@ pub const LM_NORMAL_EQUATIONS: &str = include_str!("../../shaders/lm_normal_equa
 pub const TEXEL_ERRORS: &str = include_str!("../../shaders/texel_errors.wgsl");
 pub const PROJECTION: &str = include_str!("../../shaders/projection.wgsl");
 pub const NORMAL_FIT: &str = include_str!("../../shaders/normal_fit.wgsl");
+pub const GATHER_SAMPLES: &str = include_str!("../../shaders/gather_samples.wgsl");
 /// Stands alone (no Lafortune model): the silhouette render pass of `register`.
 pub const SILHOUETTE: &str = include_str!("../../shaders/silhouette.wgsl");
 
@@ -16,6 +17,7 @@ pub fn stages() -> Vec<(&'static str, String)> {
         ("texel_errors", TEXEL_ERRORS),
         ("projection", PROJECTION),
         ("normal_fit", NORMAL_FIT),
+        ("gather_samples", GATHER_SAMPLES),
     ]
     .into_iter()
     .map(|(name, src)| (name, format!("{LAFORTUNE}\n{src}")))
@@ -170,5 +172,40 @@ mod tests {
             std::mem::size_of::<NormalSample>(),
             std::mem::size_of::<crate::gpu::GpuSample>()
         );
+    }
+}
+
+#[cfg(test)]
+mod gather_tests {
+    use super::*;
+
+    /// The member gather's structs have the sizes naga lays out.
+    #[test]
+    fn gather_layouts_match_naga() {
+        let source = &stages()
+            .into_iter()
+            .find(|(n, _)| *n == "gather_samples")
+            .unwrap()
+            .1;
+        let module = validate("gather_samples", source).unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        for (name, size) in [
+            (
+                "GatherSegment",
+                std::mem::size_of::<crate::gpu::GatherSegment>(),
+            ),
+            (
+                "GatherUniforms",
+                std::mem::size_of::<crate::gpu::GpuUniforms>(),
+            ),
+        ] {
+            let (handle, _) = module
+                .types
+                .iter()
+                .find(|(_, t)| t.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("no struct {name}"));
+            assert_eq!(layouter[handle].size as usize, size, "{name}");
+        }
     }
 }
