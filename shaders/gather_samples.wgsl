@@ -1,7 +1,9 @@
 // gather_samples: a member upload of lm_normal_equations built on the device from the
 // samples already there (the data set's chunk textures), so that a GPU fit never sends
 // samples back up. The CPU reference is `gather_samples` in src/gpu/mod.rs, which builds
-// the same run from the lumitexels.
+// the same run from the lumitexels. gather_normal_samples makes the normal fit's samples
+// the same way: the directions in the texel's frame, as `NormalProblems::build` (its CPU
+// reference, src/normal_fit.rs) makes them.
 //
 // One thread per sample to copy. The copies are GatherSegments (a lumitexel's samples,
 // or the part of them in this source chunk and output piece), sorted by `work`, the
@@ -24,6 +26,11 @@ struct GatherSegment {
     source: u32,
     destination: u32,
     count: u32,
+    // gather_normal_samples: the index of the segment's texel frame.
+    frame: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> u: GatherUniforms;
@@ -32,15 +39,13 @@ struct GatherSegment {
 @group(0) @binding(2) var<storage, read> params: array<f32>;
 @group(0) @binding(3) var<storage, read> segments: array<GatherSegment>;
 @group(0) @binding(4) var<storage, read_write> gathered: array<vec4<f32>>;
+// gather_normal_samples only: per frame the tangent, bitangent and mesh normal (xyz), and
+// the samples' directions (w_i and the image, w_o) in the samples' layout.
+@group(0) @binding(5) var<storage, read> frames: array<vec4<f32>>;
+@group(0) @binding(6) var extras: texture_2d<f32>;
 
-@compute @workgroup_size(64)
-fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
-    let w = id.x + id.y * 65535u * 64u;
-    if w >= u.work {
-        return;
-    }
-    let work = u.first_work + w;
-    // The last segment whose first work item is at or before `work`.
+// The segment of work item `work`, found by binary search.
+fn find_segment(work: u32) -> u32 {
     var lo = 0u;
     var hi = u.segments;
     while hi - lo > 1u {
@@ -51,6 +56,17 @@ fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
             hi = mid;
         }
     }
+    return lo;
+}
+
+@compute @workgroup_size(64)
+fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
+    let w = id.x + id.y * 65535u * 64u;
+    if w >= u.work {
+        return;
+    }
+    let work = u.first_work + w;
+    let lo = find_segment(work);
     let segment = segments[lo];
     let offset = work - segment.work;
     if offset >= segment.count {
@@ -62,4 +78,31 @@ fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
     let destination = segment.destination + offset;
     gathered[2u * destination] = textureLoad(samples, vec2<u32>(x, y), 0);
     gathered[2u * destination + 1u] = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
+}
+
+@compute @workgroup_size(64)
+fn gather_normal_samples(@builtin(global_invocation_id) id: vec3<u32>) {
+    let w = id.x + id.y * 65535u * 64u;
+    if w >= u.work {
+        return;
+    }
+    let work = u.first_work + w;
+    let segment = segments[find_segment(work)];
+    let offset = work - segment.work;
+    if offset >= segment.count {
+        return;
+    }
+    let s = segment.source + offset;
+    let x = (s % SAMPLES_PER_ROW) * 2u;
+    let y = s / SAMPLES_PER_ROW;
+    let value = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
+    let w_i = textureLoad(extras, vec2<u32>(x, y), 0).xyz;
+    let w_o = textureLoad(extras, vec2<u32>(x + 1u, y), 0).xyz;
+    let tangent = frames[3u * segment.frame].xyz;
+    let bitangent = frames[3u * segment.frame + 1u].xyz;
+    let normal = frames[3u * segment.frame + 2u].xyz;
+    let destination = segment.destination + offset;
+    // NormalSample: w_i in the frame, w_o's tangent-plane part (its z follows), the value.
+    gathered[2u * destination] = vec4<f32>(dot(w_i, tangent), dot(w_i, bitangent), dot(w_i, normal), dot(w_o, tangent));
+    gathered[2u * destination + 1u] = vec4<f32>(dot(w_o, bitangent), value.x, value.y, value.z);
 }

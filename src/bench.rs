@@ -176,6 +176,14 @@ impl Backend for TimedBackend<'_> {
         self.inner.cost_precision()
     }
 
+    fn relit(
+        &self,
+        data: &crate::resample::Lumitexels,
+        normals: &[glam::Vec3],
+    ) -> crate::resample::Lumitexels {
+        self.inner.relit(data, normals)
+    }
+
     fn normal_fit(
         &self,
         problems: &crate::normal_fit::NormalProblems,

@@ -172,6 +172,18 @@ pub struct NormalProblems {
     /// `entries × k` blend weights.
     pub weights: Vec<f32>,
     pub samples: Vec<NormalSample>,
+    /// Where the samples came from, for a GPU backend that holds the data set: its
+    /// identity, and per problem the first sample in it and the frame (T, B, N; xyz of
+    /// each). The GPU then makes the samples on the device instead of uploading them.
+    pub source: Option<ProblemSource>,
+}
+
+/// See [`NormalProblems::source`].
+#[derive(Clone, Debug, Default)]
+pub struct ProblemSource {
+    pub data: (usize, usize, usize, u64),
+    pub first_sample: Vec<u32>,
+    pub frames: Vec<[[f32; 4]; 3]>,
 }
 
 impl NormalProblems {
@@ -190,8 +202,16 @@ impl NormalProblems {
             k,
             ..Default::default()
         };
+        let mut source = ProblemSource {
+            data: crate::gpu::data_key(data),
+            ..Default::default()
+        };
         for &t in texels {
             let [tangent, bitangent, normal] = frame(t);
+            source.first_sample.push(data.offsets[t as usize]);
+            source
+                .frames
+                .push([tangent, bitangent, normal].map(|v| v.extend(0.0).to_array()));
             let local = |w: [f32; 3]| {
                 let w = Vec3::from_array(w);
                 [w.dot(tangent), w.dot(bitangent), w.dot(normal)]
@@ -230,6 +250,7 @@ impl NormalProblems {
             p.weights.extend_from_slice(&w);
             p.texels.push(t);
         }
+        p.source = Some(source);
         p
     }
 
@@ -680,7 +701,7 @@ pub fn refine(
             tilt_sum += angle_degrees(normals[t], atlas.texels[t].normal);
         }
         r.mean_tilt_degrees = tilt_sum / problems.len().max(1) as f64;
-        lumitexels = relit(data, &normals);
+        lumitexels = backend.relit(data, &normals);
         if options.refit_basis && k > 0 {
             progress(&format!(
                 "normal fit round {}: refitting the basis",
@@ -894,6 +915,7 @@ mod tests {
             }],
             weights,
             samples,
+            source: None,
         }
     }
 

@@ -85,7 +85,7 @@ pub fn prepare_on(
             )?;
             bar.finish_and_clear();
             if let Some(g) = gpu {
-                g.adopt_samples(&out.lumitexels, out.textures);
+                g.adopt_samples(&out.lumitexels, out.textures, out.extras);
             }
             (out.lumitexels, out.stats, Some(out.shadow_map_size))
         }

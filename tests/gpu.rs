@@ -480,7 +480,7 @@ fn member_uploads_gathered_on_the_device_match_the_host_built_ones() {
     let make = |on_device: bool| {
         let ctx = GpuContext::new(None).expect("adapter (see gpu())");
         let mut g = GpuBackend::new(ctx);
-        g.gather_members_on_gpu = on_device;
+        g.samples_on_device = on_device;
         g.max_chunk_rows = 2;
         g.max_gather_piece_rows = 1;
         g
@@ -543,4 +543,109 @@ fn member_uploads_gathered_on_the_device_match_the_host_built_ones() {
             "cluster {k}: JᵀJ differs from the CPU by {jtj:e}, worst at {at} by {worst:e}"
         );
     }
+}
+
+/// `relit` and `gather_normal_samples` make on the device what the CPU references make
+/// on the host, across chunk and piece edges: texel errors on the device's relit copy
+/// match the CPU backend's on the host's within the `texel_errors` tolerance (3e-5), and
+/// the normal fit on device-made samples finds the normals it finds on uploaded ones;
+/// neither uploads samples beyond the data set and its directions.
+#[test]
+fn relit_and_normal_samples_made_on_the_device_match_the_host() {
+    use lumifit::normal_fit::{angle_degrees, NormalFitOptions, NormalProblems};
+    let data = random_lumitexels(2500, 40, 31);
+    let n = data.sample_count() as u64;
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(32);
+    // Per texel a turned frame and a tilted shading normal in it.
+    let frames: Vec<[glam::Vec3; 3]> = (0..2500)
+        .map(|_| {
+            let q = glam::Quat::from_euler(
+                glam::EulerRot::XYZ,
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(0.0..std::f32::consts::TAU),
+            );
+            [q * glam::Vec3::X, q * glam::Vec3::Y, q * glam::Vec3::Z]
+        })
+        .collect();
+    let normals: Vec<glam::Vec3> = frames
+        .iter()
+        .map(|f| (f[2] + 0.2 * f[0] * rng.random_range(-1.0..1.0f32)).normalize())
+        .collect();
+    let mut g = GpuBackend::new(GpuContext::new(None).expect("adapter (see gpu())"));
+    g.max_chunk_rows = 2;
+    g.max_gather_piece_rows = 1;
+    let relit = g.relit(&data, &normals);
+    assert_eq!(
+        g.host_sample_bytes(),
+        2 * 32 * n,
+        "the data set and its directions, once"
+    );
+    let texels: Vec<u32> = (0..2500).collect();
+    let params: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, 2)).collect();
+    let got = g.texel_errors(&relit, &texels, &params);
+    let want = cpu::CpuBackend.texel_errors(&relit, &texels, &params);
+    let (diff, at, worst) = rel_diff(&got, &want);
+    assert!(
+        diff < 3e-5,
+        "texel errors on the relit samples differ by {diff:e}, worst at entry {at} by {worst:e}"
+    );
+    assert_eq!(
+        g.host_sample_bytes(),
+        2 * 32 * n,
+        "relit samples were uploaded"
+    );
+    // Normal fits of the relit texels' problems, samples made on the device and uploaded.
+    let basis = &params;
+    let weights: Vec<Vec<f32>> = (0..2500)
+        .map(|_| (0..3).map(|_| rng.random_range(0.0..1.0f32)).collect())
+        .collect();
+    let with_samples: Vec<u32> = texels
+        .iter()
+        .copied()
+        .filter(|&t| data.samples_of(t as usize) >= 6)
+        .collect();
+    let problems = NormalProblems::build(
+        &data,
+        &with_samples,
+        |t| frames[t as usize],
+        |t| weights[t as usize].clone(),
+        |_| [0.0, 0.0],
+        3,
+        1e-3,
+    );
+    let options = NormalFitOptions::default();
+    let on_device = g.normal_fit(&problems, basis, &options);
+    assert_eq!(
+        g.host_sample_bytes(),
+        2 * 32 * n,
+        "normal-fit samples were uploaded"
+    );
+    let uploaded = NormalProblems {
+        source: None,
+        ..problems.clone()
+    };
+    let from_host = g.normal_fit(&uploaded, basis, &options);
+    assert!(g.host_sample_bytes() > 2 * 32 * n);
+    let tilt = |r: &lumifit::normal_fit::NormalResult| glam::Vec3::new(r.a, r.b, 1.0).normalize();
+    let diffs: Vec<f64> = on_device
+        .iter()
+        .zip(&from_host)
+        .map(|(a, b)| angle_degrees(tilt(a), tilt(b)))
+        .collect();
+    let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+    let max = diffs.iter().copied().fold(0.0, f64::max);
+    println!("device-made vs uploaded normal-fit samples: mean {mean:.2e} deg, max {max:.2e} deg over {} texels", diffs.len());
+    assert!(
+        mean < 1e-3 && max < 0.5,
+        "normals differ by {mean:e} deg on average, {max:e} at most"
+    );
+    let moved = on_device
+        .iter()
+        .filter(|r| r.a != 0.0 || r.b != 0.0)
+        .count();
+    assert!(
+        moved > diffs.len() / 2,
+        "the fits moved the normals ({moved})"
+    );
 }

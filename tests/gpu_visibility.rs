@@ -276,3 +276,57 @@ fn a_light_inside_the_bounds_is_an_error_naming_the_scan() {
         "{msg}"
     );
 }
+
+/// A GPU fit on GPU visibility, normal fitting included, uploads no sample from the host:
+/// resampling leaves the samples and their directions on the device, and the member
+/// uploads, the relit samples and the normal fit's samples are made there. The same fit
+/// with those made on the host and uploaded (the CPU references) gives the same result.
+#[test]
+fn a_gpu_fit_on_gpu_visibility_uploads_no_samples_from_the_host() {
+    use lumifit::fit::{fit_scan, FitOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let options = SynthOptions {
+        views: 8,
+        width: 320,
+        height: 240,
+        atlas: 96,
+        ..Default::default()
+    };
+    common::write_scan(&options, dir.path());
+    let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
+    let backend = |on_device: bool| {
+        let mut g = GpuBackend::new(GpuContext::new(None).expect("adapter (see gpu())"));
+        g.samples_on_device = on_device;
+        g
+    };
+    let (device, host) = (backend(true), backend(false));
+    let fit = FitOptions::default();
+    assert!(fit.normal_fit, "normal fitting is part of the default fit");
+    let (on_device, prepared) = fit_scan(&scan, &device, &fit, 0.0, true).unwrap();
+    assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
+    assert_eq!(
+        device.host_sample_bytes(),
+        0,
+        "a GPU fit on GPU visibility uploaded samples from the host"
+    );
+    let (on_host, _) = fit_scan(&scan, &host, &fit, 0.0, true).unwrap();
+    let uploaded = host.host_sample_bytes();
+    println!(
+        "host-made samples: {uploaded} bytes uploaded for {} samples",
+        prepared.lumitexels.sample_count()
+    );
+    assert!(uploaded > 0, "the host path uploads what it makes");
+    assert_eq!(on_device.materials.len(), on_host.materials.len());
+    let e = lumifit::compare::fit_difference(&on_host, &on_device, &prepared);
+    println!(
+        "device-made vs host-made samples: per-texel BRDF difference {:.4}%, assignment {:.4}",
+        100.0 * e.overall,
+        e.assignment_accuracy
+    );
+    assert!(
+        e.overall <= 0.005,
+        "fits differ by {:.3}%",
+        100.0 * e.overall
+    );
+    assert!(e.assignment_accuracy >= 0.99);
+}

@@ -174,6 +174,13 @@ pub trait Backend: Sync {
         )
     }
 
+    /// `data` with the cosines taken against per-texel shading normals
+    /// ([`crate::normal_fit::relit`], the CPU reference). The GPU backend also relights
+    /// its copy on the device, so later calls on the result upload nothing.
+    fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels {
+        crate::normal_fit::relit(data, normals)
+    }
+
     /// Per-texel normal refinement ([`crate::normal_fit`]); the CPU reference by default.
     fn normal_fit(
         &self,

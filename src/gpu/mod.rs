@@ -76,13 +76,16 @@ pub struct GatherSegment {
     pub source: u32,
     pub destination: u32,
     pub count: u32,
+    /// `gather_normal_samples`: the segment's texel frame.
+    pub frame: u32,
+    pub pad: [u32; 3],
 }
 
-/// Environment variable choosing how member uploads of `lm_normal_equations` are built:
-/// `gpu` (the default: `gather_samples` copies them on the device from the samples
-/// already there) or `host` (the CPU reference builds them from the lumitexels and
-/// uploads them).
-pub const MEMBER_GATHER_ENV: &str = "LUMIFIT_MEMBER_GATHER";
+/// Environment variable choosing where the samples a GPU fit derives from its data set
+/// are made: `device` (the default: `gather_samples` copies LM member uploads and `relit`
+/// relights the samples on the device, from the samples already there) or `host` (the
+/// CPU references make them from the lumitexels, and they are uploaded).
+pub const SAMPLES_ENV: &str = "LUMIFIT_SAMPLES";
 
 /// llvmpipe (lavapipe) ends any shader loop after 65535 iterations, counted over the
 /// whole invocation: every kernel bounds its loops well below that.
@@ -324,11 +327,31 @@ struct Chunk {
     base: usize,
     len: usize,
     samples: SampleTexture,
+    /// The same samples' directions (`SampleExtra` of shaders/resample_image.wgsl: w_i and
+    /// image, w_o), for relighting and the normal fit; shared by a data set and its
+    /// relit copies. None until needed when the data came from the host.
+    extras: Option<std::sync::Arc<SampleTexture>>,
 }
 
 struct Uploaded {
     key: (usize, usize, usize, u64),
     chunks: Vec<Chunk>,
+}
+
+/// Data sets kept on the device, most recently used last: the normal fit alternates
+/// between the lumitexels and their relit copy.
+const KEPT_DATA_SETS: usize = 2;
+
+/// One data set on the device, held locked while a call uses it.
+struct UploadedGuard<'a> {
+    guard: std::sync::MutexGuard<'a, Vec<Uploaded>>,
+}
+
+impl std::ops::Deref for UploadedGuard<'_> {
+    type Target = Uploaded;
+    fn deref(&self) -> &Uploaded {
+        self.guard.last().expect("ensured")
+    }
 }
 
 /// Member lists (each a cluster's lumitexels, in job order) uploaded together as
@@ -386,14 +409,16 @@ pub struct GpuBackend {
     pub ctx: GpuContext,
     /// Index = lobes (0..=MAX_LOBES).
     kernels: Vec<Kernels>,
-    uploaded: Mutex<Option<Uploaded>>,
+    uploaded: Mutex<Vec<Uploaded>>,
     members: Mutex<MemberCache>,
     /// Where `projection_weights` solves the NNLS (see [`PROJECTION_SOLVE_ENV`]).
     pub solve_projection_on_gpu: bool,
     normal_fit: normal_fit::NormalFitKernels,
     gather: Kernel,
-    /// Build member uploads on the device (see [`MEMBER_GATHER_ENV`]).
-    pub gather_members_on_gpu: bool,
+    gather_normal: Kernel,
+    relit: Kernel,
+    /// Derive samples on the device (see [`SAMPLES_ENV`]).
+    pub samples_on_device: bool,
     /// Most texture rows per sample chunk (default 8192: 1 GiB) and per gather output
     /// piece (default: what one storage binding holds). Tests lower them to cross the
     /// boundaries with small data.
@@ -411,7 +436,8 @@ pub const PROJECTION_SOLVE_ENV: &str = "LUMIFIT_PROJECTION_SOLVE";
 /// Most basis BRDFs `projection_nnls` solves (more go the normal-equation way).
 const NNLS_BASIS: usize = 4;
 
-fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
+/// A data set's identity on the device (see [`crate::normal_fit::ProblemSource`]).
+pub fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
     // Cheap identity of a data set: address, sizes, and a sample of its values.
     let mut h: u64 = 1469598103934665603;
     let n = data.r.len();
@@ -481,15 +507,45 @@ impl GpuBackend {
             &[(0, Uniform), (1, Samples), (3, Read), (4, Write)],
             0,
         );
+        let gather_normal = kernel(
+            device,
+            &module("gather_samples"),
+            "gather_normal_samples",
+            &[
+                (0, Uniform),
+                (1, Samples),
+                (3, Read),
+                (4, Write),
+                (5, Read),
+                (6, Samples),
+            ],
+            0,
+        );
+        let relit = kernel(
+            device,
+            &module("relit"),
+            "relit",
+            &[
+                (0, Uniform),
+                (1, Samples),
+                (3, Samples),
+                (4, Write),
+                (5, Read),
+                (6, Read),
+            ],
+            0,
+        );
         GpuBackend {
             normal_fit: normal_fit::NormalFitKernels::new(device),
             gather,
-            gather_members_on_gpu: std::env::var(MEMBER_GATHER_ENV).map_or(true, |v| v != "host"),
+            gather_normal,
+            relit,
+            samples_on_device: std::env::var(SAMPLES_ENV).map_or(true, |v| v != "host"),
             host_sample_bytes: Default::default(),
             max_chunk_rows: 8192,
             max_gather_piece_rows: usize::MAX,
             kernels,
-            uploaded: Mutex::new(None),
+            uploaded: Mutex::new(Vec::new()),
             members: Mutex::new(MemberCache::default()),
             solve_projection_on_gpu: std::env::var(PROJECTION_SOLVE_ENV)
                 .map_or(true, |v| v != "cpu"),
@@ -631,13 +687,14 @@ impl GpuBackend {
     }
 
     /// Upload the lumitexels once; later calls with the same data reuse them.
-    fn ensure_uploaded(&self, data: &Lumitexels) -> std::sync::MutexGuard<'_, Option<Uploaded>> {
+    fn ensure_uploaded(&self, data: &Lumitexels) -> UploadedGuard<'_> {
         let key = data_key(data);
         let mut guard = self.uploaded.lock().expect("not poisoned");
-        if guard.as_ref().is_some_and(|u| u.key == key) {
-            return guard;
+        if let Some(at) = guard.iter().position(|u| u.key == key) {
+            let up = guard.remove(at);
+            guard.push(up);
+            return UploadedGuard { guard };
         }
-        *guard = None;
         let mut weight = vec![0f32; data.sample_count()];
         for t in 0..data.texel_count() {
             let range = data.range(t);
@@ -656,11 +713,62 @@ impl GpuBackend {
                     base,
                     len,
                     samples: self.sample_texture(&samples),
+                    extras: None,
                 }
             })
             .collect();
-        *guard = Some(Uploaded { key, chunks });
-        guard
+        Self::keep(&mut guard, Uploaded { key, chunks });
+        UploadedGuard { guard }
+    }
+
+    /// The data set with identity `key`, if it is on the device with its directions.
+    fn resident_with_extras(&self, key: (usize, usize, usize, u64)) -> Option<UploadedGuard<'_>> {
+        let mut guard = self.uploaded.lock().expect("not poisoned");
+        let at = guard
+            .iter()
+            .position(|u| u.key == key && u.chunks.iter().all(|c| c.extras.is_some()))?;
+        let up = guard.remove(at);
+        guard.push(up);
+        Some(UploadedGuard { guard })
+    }
+
+    /// Keep `up` as the most recent data set, dropping the oldest beyond
+    /// [`KEPT_DATA_SETS`].
+    fn keep(kept: &mut Vec<Uploaded>, up: Uploaded) {
+        kept.retain(|u| u.key != up.key);
+        if kept.len() >= KEPT_DATA_SETS {
+            kept.remove(0);
+        }
+        kept.push(up);
+    }
+
+    /// As [`GpuBackend::ensure_uploaded`], with the samples' directions on the device too
+    /// (uploaded from `data` when resampling did not leave them there).
+    fn ensure_extras(&self, data: &Lumitexels) -> UploadedGuard<'_> {
+        let mut up = self.ensure_uploaded(data);
+        let last = up.guard.last_mut().expect("ensured");
+        for chunk in &mut last.chunks {
+            if chunk.extras.is_some() {
+                continue;
+            }
+            let extras: Vec<GpuSample> = (chunk.base..chunk.base + chunk.len)
+                .map(|s| {
+                    let (w_i, w_o) = (data.w_i[s], data.w_o[s]);
+                    GpuSample {
+                        cos_i: w_i[0],
+                        cos_o: w_i[1],
+                        cos_io: w_i[2],
+                        weight: f32::from_bits(data.image[s]),
+                        r: w_o[0],
+                        g: w_o[1],
+                        b: w_o[2],
+                        pad: 0.0,
+                    }
+                })
+                .collect();
+            chunk.extras = Some(std::sync::Arc::new(self.sample_texture(&extras)));
+        }
+        up
     }
 
     /// Upload the listed member lists (distinct: the caller merges equal ones) that are
@@ -718,7 +826,7 @@ impl GpuBackend {
             for (r, run) in runs.iter().enumerate() {
                 cache.index.insert(run.key.clone(), (upload, r));
             }
-            let textures = if self.gather_members_on_gpu {
+            let textures = if self.samples_on_device {
                 self.gather_samples_on_device(data, &copies, total)
             } else {
                 gather_samples(data, &copies, total)
@@ -798,14 +906,28 @@ impl GpuBackend {
         total: usize,
     ) -> Vec<SampleTexture> {
         let guard = self.ensure_uploaded(data);
-        let up = guard.as_ref().expect("uploaded");
+        let copies: Vec<(usize, usize, usize, u32)> =
+            copies.iter().map(|&(d, s, n)| (d, s, n, 0)).collect();
+        self.gather_on_device(&guard, &copies, total, None)
+    }
+
+    /// `copies` ((destination, source, count, frame)) from `up` into sample textures of
+    /// `total` samples: plain copies (`gather_samples`), or with `frames` the normal fit's
+    /// samples in those frames (`gather_normal_samples`; `up` must hold the directions).
+    fn gather_on_device(
+        &self,
+        up: &Uploaded,
+        copies: &[(usize, usize, usize, u32)],
+        total: usize,
+        frames: Option<&wgpu::Buffer>,
+    ) -> Vec<SampleTexture> {
         let per_texture = self.max_chunk_samples();
         let texture_rows = per_texture / SAMPLES_PER_ROW;
         // Pieces of whole rows that divide a texture, within one storage binding.
         let mut piece_rows = (self.max_words() / 8 / SAMPLES_PER_ROW)
             .min(self.max_gather_piece_rows)
             .clamp(1, texture_rows);
-        while texture_rows % piece_rows != 0 {
+        while !texture_rows.is_multiple_of(piece_rows) {
             piece_rows -= 1;
         }
         let piece = piece_rows * SAMPLES_PER_ROW;
@@ -813,7 +935,7 @@ impl GpuBackend {
         // Per output piece and source chunk, the segments to copy (cut at both edges).
         let mut buckets: Vec<std::collections::BTreeMap<usize, Vec<GatherSegment>>> =
             vec![Default::default(); pieces];
-        for &(destination, source, count) in copies {
+        for &(destination, source, count, frame) in copies {
             let (mut t, mut s, mut n) = (destination, source, count);
             while n > 0 {
                 let c = up.chunks.partition_point(|ch| ch.base + ch.len <= s);
@@ -827,6 +949,8 @@ impl GpuBackend {
                     source: (s - chunk.base) as u32,
                     destination: (t - p * piece) as u32,
                     count: cut as u32,
+                    frame,
+                    pad: [0; 3],
                 });
                 t += cut;
                 s += cut;
@@ -863,17 +987,25 @@ impl GpuBackend {
                     pad: 0,
                 });
                 let segments = self.storage("gather segments", bytemuck::cast_slice(list));
-                self.dispatch(
-                    &self.gather,
-                    &[
-                        uniforms.as_entire_binding(),
-                        wgpu::BindingResource::TextureView(&up.chunks[c].samples.view),
-                        segments.as_entire_binding(),
-                        gathered.as_entire_binding(),
-                    ],
-                    work,
-                    &mut encoder,
-                );
+                let mut bindings = vec![
+                    uniforms.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&up.chunks[c].samples.view),
+                    segments.as_entire_binding(),
+                    gathered.as_entire_binding(),
+                ];
+                let kernel = match frames {
+                    None => &self.gather,
+                    Some(frames) => {
+                        bindings.push(frames.as_entire_binding());
+                        let extras = up.chunks[c]
+                            .extras
+                            .as_ref()
+                            .expect("directions on the device");
+                        bindings.push(wgpu::BindingResource::TextureView(&extras.view));
+                        &self.gather_normal
+                    }
+                };
+                self.dispatch(kernel, &bindings, work, &mut encoder);
             }
             let rows = len.div_ceil(SAMPLES_PER_ROW);
             encoder.copy_buffer_to_texture(
@@ -912,6 +1044,106 @@ impl GpuBackend {
                 _texture: texture,
             })
             .collect()
+    }
+
+    /// The device's copy of `out`, the relit `data` (see [`crate::normal_fit::relit`]):
+    /// `relit` recomputes the cosines from the samples and directions on the device, and
+    /// the result is kept as `out`'s upload, sharing `data`'s directions.
+    fn relit_on_device(&self, data: &Lumitexels, normals: &[glam::Vec3], out: &Lumitexels) {
+        let mut guard = self.ensure_extras(data);
+        let texels = data.texel_count();
+        if texels == 0 || data.sample_count() == 0 {
+            return;
+        }
+        let offsets = self.storage("offsets", bytemuck::cast_slice(&data.offsets));
+        let normals: Vec<[f32; 4]> = normals.iter().map(|n| [n.x, n.y, n.z, 0.0]).collect();
+        let normals = self.storage("normals", bytemuck::cast_slice(&normals));
+        let piece = (self.max_words() / 8 / SAMPLES_PER_ROW).max(1) * SAMPLES_PER_ROW;
+        let largest = guard.chunks.iter().map(|c| c.len).max().unwrap_or(1);
+        let buffer = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("relit samples"),
+            size: (piece.min(largest.next_multiple_of(SAMPLES_PER_ROW))
+                * std::mem::size_of::<GpuSample>()) as u64,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut chunks = Vec::with_capacity(guard.chunks.len());
+        for chunk in &guard.chunks {
+            let extras = chunk.extras.as_ref().expect("ensured");
+            let texture = self.empty_sample_texture(chunk.len);
+            for first in (0..chunk.len).step_by(piece) {
+                let count = piece.min(chunk.len - first);
+                let uniforms = self.uniform(GpuUniforms {
+                    a: first as u32,
+                    b: count as u32,
+                    c: chunk.base as u32,
+                    pad: texels as u32,
+                });
+                let mut encoder = self.encoder();
+                // The last row's tail must read as zero samples, not an earlier piece.
+                encoder.clear_buffer(&buffer, 0, None);
+                self.dispatch(
+                    &self.relit,
+                    &[
+                        uniforms.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&chunk.samples.view),
+                        wgpu::BindingResource::TextureView(&extras.view),
+                        buffer.as_entire_binding(),
+                        offsets.as_entire_binding(),
+                        normals.as_entire_binding(),
+                    ],
+                    count,
+                    &mut encoder,
+                );
+                let rows = count.div_ceil(SAMPLES_PER_ROW);
+                encoder.copy_buffer_to_texture(
+                    wgpu::TexelCopyBufferInfo {
+                        buffer: &buffer,
+                        layout: wgpu::TexelCopyBufferLayout {
+                            offset: 0,
+                            bytes_per_row: Some(
+                                (SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32,
+                            ),
+                            rows_per_image: Some(rows as u32),
+                        },
+                    },
+                    wgpu::TexelCopyTextureInfo {
+                        texture: &texture,
+                        mip_level: 0,
+                        origin: wgpu::Origin3d {
+                            x: 0,
+                            y: (first / SAMPLES_PER_ROW) as u32,
+                            z: 0,
+                        },
+                        aspect: wgpu::TextureAspect::All,
+                    },
+                    wgpu::Extent3d {
+                        width: 2 * SAMPLES_PER_ROW as u32,
+                        height: rows as u32,
+                        depth_or_array_layers: 1,
+                    },
+                );
+                self.ctx.queue.submit(Some(encoder.finish()));
+            }
+            chunks.push(Chunk {
+                base: chunk.base,
+                len: chunk.len,
+                samples: SampleTexture {
+                    view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
+                    _texture: texture,
+                },
+                extras: Some(extras.clone()),
+            });
+        }
+        Self::keep(
+            &mut guard.guard,
+            Uploaded {
+                key: data_key(out),
+                chunks,
+            },
+        );
     }
 
     fn dispatch(
@@ -1374,7 +1606,7 @@ impl Backend for GpuBackend {
         }
         let lobes = candidates[0][0].lobes;
         let guard = self.ensure_uploaded(data);
-        let up = guard.as_ref().expect("uploaded");
+        let up: &Uploaded = &guard;
         let params = self.storage("params", bytemuck::cast_slice(&params_words(candidates)));
         let per_chunk = Self::pieces(up, data, texels, SEGMENT_SAMPLES as usize);
         self.run_pieces(
@@ -1394,6 +1626,14 @@ impl Backend for GpuBackend {
             },
         );
         crate::backend::divide_by_sample_counts(&mut out, data, texels, k);
+        out
+    }
+
+    fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels {
+        let out = crate::normal_fit::relit(data, normals);
+        if self.samples_on_device {
+            self.relit_on_device(data, normals, &out);
+        }
         out
     }
 
@@ -1429,7 +1669,7 @@ impl Backend for GpuBackend {
         }
         let lobes = basis[0][0].lobes;
         let guard = self.ensure_uploaded(data);
-        let up = guard.as_ref().expect("uploaded");
+        let up: &Uploaded = &guard;
         let params = self.storage("params", bytemuck::cast_slice(&params_words(basis)));
         // Loop iterations per sample in the kernel: pieces stay under LOOP_LIMIT.
         let (kernel, per_sample) = if k <= VECTOR_BASIS {
@@ -1484,7 +1724,7 @@ impl Backend for GpuBackend {
         }
         let lobes = basis[0][0].lobes;
         let guard = self.ensure_uploaded(data);
-        let up = guard.as_ref().expect("uploaded");
+        let up: &Uploaded = &guard;
         let params = self.storage("params", bytemuck::cast_slice(&params_words(basis)));
         // A texel is solved whole: one piece, under the loop limit with the 15 supports.
         let max_piece = LOOP_LIMIT / 2 - 16;

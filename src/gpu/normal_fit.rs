@@ -107,18 +107,40 @@ pub fn normal_fit(
             return;
         }
         info.batches += 1;
-        // The batch's samples contiguous, its texels pointing into them.
+        // The batch's samples contiguous, its texels pointing into them: made on the
+        // device from the data set there when it is (gather_normal_samples), else
+        // uploaded from the problems.
+        let resident = problems
+            .source
+            .as_ref()
+            .filter(|_| gpu.samples_on_device)
+            .and_then(|source| Some((source, gpu.resident_with_extras(source.data)?)));
         let mut samples: Vec<GpuSample> = Vec::new();
+        let mut copies = Vec::new();
+        let mut frames: Vec<[[f32; 4]; 3]> = Vec::new();
+        let mut batch_len = 0usize;
         let mut entries = Vec::with_capacity(batch.len());
         let mut weights = Vec::with_capacity(batch.len() * k);
         for &i in batch.iter() {
             let mut e = problems.entries[i];
             let from = e.start as usize;
             let to = from + e.count as usize;
-            e.start = samples.len() as u32;
-            samples.extend_from_slice(bytemuck::cast_slice::<_, GpuSample>(
-                &problems.samples[from..to],
-            ));
+            e.start = batch_len as u32;
+            match &resident {
+                Some((source, _)) => {
+                    copies.push((
+                        batch_len,
+                        source.first_sample[i] as usize,
+                        e.count as usize,
+                        frames.len() as u32,
+                    ));
+                    frames.push(source.frames[i]);
+                }
+                None => samples.extend_from_slice(bytemuck::cast_slice::<_, GpuSample>(
+                    &problems.samples[from..to],
+                )),
+            }
+            batch_len += e.count as usize;
             entries.push(e);
             weights.extend_from_slice(&problems.weights[i * k..(i + 1) * k]);
         }
@@ -150,7 +172,15 @@ pub fn normal_fit(
                 contents: bytemuck::bytes_of(&uniforms),
                 usage: wgpu::BufferUsages::UNIFORM,
             });
-        let texture = gpu.sample_texture(&samples);
+        let texture = match resident {
+            Some((_, up)) => {
+                let frames = gpu.storage("normal frames", bytemuck::cast_slice(&frames));
+                let mut textures = gpu.gather_on_device(&up, &copies, batch_len, Some(&frames));
+                debug_assert_eq!(textures.len(), 1, "a batch fits one texture");
+                textures.swap_remove(0)
+            }
+            None => gpu.sample_texture(&samples),
+        };
         let texels = gpu.storage("normal texels", bytemuck::cast_slice(&entries));
         let weights = gpu.storage("normal weights", bytemuck::cast_slice(&weights));
         let words = entries.len() * 8;

@@ -7,6 +7,7 @@ pub const TEXEL_ERRORS: &str = include_str!("../../shaders/texel_errors.wgsl");
 pub const PROJECTION: &str = include_str!("../../shaders/projection.wgsl");
 pub const NORMAL_FIT: &str = include_str!("../../shaders/normal_fit.wgsl");
 pub const GATHER_SAMPLES: &str = include_str!("../../shaders/gather_samples.wgsl");
+pub const RELIT: &str = include_str!("../../shaders/relit.wgsl");
 /// Stands alone (no Lafortune model): the silhouette render pass of `register`.
 pub const SILHOUETTE: &str = include_str!("../../shaders/silhouette.wgsl");
 
@@ -18,6 +19,7 @@ pub fn stages() -> Vec<(&'static str, String)> {
         ("projection", PROJECTION),
         ("normal_fit", NORMAL_FIT),
         ("gather_samples", GATHER_SAMPLES),
+        ("relit", RELIT),
     ]
     .into_iter()
     .map(|(name, src)| (name, format!("{LAFORTUNE}\n{src}")))

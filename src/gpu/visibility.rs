@@ -280,6 +280,9 @@ pub struct GpuResampled {
     pub shadow_map_size: u32,
     /// The samples as the GPU backend's sample textures: (first sample, samples, texture).
     pub textures: Vec<(usize, usize, wgpu::Texture)>,
+    /// Their directions (`SampleExtra`: w_i and image, w_o) in the same layout, one
+    /// texture per chunk: what relighting and the normal fit read on the device.
+    pub extras: Vec<wgpu::Texture>,
 }
 
 const WORKGROUP: u32 = 64;
@@ -913,8 +916,20 @@ impl<'a> GpuResampler<'a> {
                         "samples",
                         (2 * SAMPLES_PER_ROW as u32, rows, 1),
                         wgpu::TextureFormat::Rgba32Float,
-                        T::TEXTURE_BINDING | T::COPY_DST,
+                        T::TEXTURE_BINDING | T::COPY_DST | T::COPY_SRC,
                     ),
+                )
+            })
+            .collect();
+        let extras: Vec<wgpu::Texture> = textures
+            .iter()
+            .map(|(_, len, _)| {
+                let rows = len.div_ceil(SAMPLES_PER_ROW).max(1) as u32;
+                self.texture(
+                    "sample extras",
+                    (2 * SAMPLES_PER_ROW as u32, rows, 1),
+                    wgpu::TextureFormat::Rgba32Float,
+                    T::TEXTURE_BINDING | T::COPY_DST,
                 )
             })
             .collect();
@@ -979,39 +994,46 @@ impl<'a> GpuResampler<'a> {
             while row < first_row + rows {
                 let chunk = row / chunk_rows;
                 let in_chunk = (chunk_rows - row % chunk_rows).min(first_row + rows - row);
-                encoder.copy_buffer_to_texture(
-                    wgpu::TexelCopyBufferInfo {
-                        buffer: &samples_buffer,
-                        layout: wgpu::TexelCopyBufferLayout {
-                            offset: ((row - first_row) * row_bytes) as u64,
-                            bytes_per_row: Some(row_bytes as u32),
-                            rows_per_image: Some(in_chunk as u32),
+                for (buffer, texture) in [
+                    (&samples_buffer, &textures[chunk].2),
+                    (&extras_buffer, &extras[chunk]),
+                ] {
+                    encoder.copy_buffer_to_texture(
+                        wgpu::TexelCopyBufferInfo {
+                            buffer,
+                            layout: wgpu::TexelCopyBufferLayout {
+                                offset: ((row - first_row) * row_bytes) as u64,
+                                bytes_per_row: Some(row_bytes as u32),
+                                rows_per_image: Some(in_chunk as u32),
+                            },
                         },
-                    },
-                    wgpu::TexelCopyTextureInfo {
-                        texture: &textures[chunk].2,
-                        mip_level: 0,
-                        origin: wgpu::Origin3d {
-                            x: 0,
-                            y: (row % chunk_rows) as u32,
-                            z: 0,
+                        wgpu::TexelCopyTextureInfo {
+                            texture,
+                            mip_level: 0,
+                            origin: wgpu::Origin3d {
+                                x: 0,
+                                y: (row % chunk_rows) as u32,
+                                z: 0,
+                            },
+                            aspect: wgpu::TextureAspect::All,
                         },
-                        aspect: wgpu::TextureAspect::All,
-                    },
-                    wgpu::Extent3d {
-                        width: 2 * SAMPLES_PER_ROW as u32,
-                        height: in_chunk as u32,
-                        depth_or_array_layers: 1,
-                    },
-                );
+                        wgpu::Extent3d {
+                            width: 2 * SAMPLES_PER_ROW as u32,
+                            height: in_chunk as u32,
+                            depth_or_array_layers: 1,
+                        },
+                    );
+                }
                 row += in_chunk;
             }
             self.ctx.queue.submit(Some(encoder.finish()));
+            // The host's copy, for what runs on the host (previews, the CPU references,
+            // compare); the device's kernels read the textures written above.
             let samples = self.read_back(self.encoder(), &samples_buffer, (len * 32) as u64);
-            let extras = self.read_back(self.encoder(), &extras_buffer, (len * 32) as u64);
+            let extra_bytes = self.read_back(self.encoder(), &extras_buffer, (len * 32) as u64);
             for (s, e) in bytemuck::cast_slice::<u8, GpuSample>(&samples)
                 .iter()
-                .zip(bytemuck::cast_slice::<u8, GpuSampleExtra>(&extras))
+                .zip(bytemuck::cast_slice::<u8, GpuSampleExtra>(&extra_bytes))
             {
                 lt.image.push(e.image);
                 lt.w_i.push(e.w_i);
@@ -1044,6 +1066,7 @@ impl<'a> GpuResampler<'a> {
             stats,
             shadow_map_size: shadow_size,
             textures,
+            extras,
         })
     }
 }
@@ -1066,25 +1089,37 @@ pub fn rejection_of(code: u8) -> Rejection {
 
 impl GpuBackend {
     /// Take samples that are already on this device, in the backend's layout (written by
-    /// `resample_image`), as the upload of `data`: `texel_errors` and `projection` then
-    /// read them without uploading `data` again.
-    pub fn adopt_samples(&self, data: &Lumitexels, textures: Vec<(usize, usize, wgpu::Texture)>) {
+    /// `resample_image`), as the upload of `data`, with their directions (`extras`, one
+    /// texture per chunk): the kernels then read them without uploading `data` again.
+    pub fn adopt_samples(
+        &self,
+        data: &Lumitexels,
+        textures: Vec<(usize, usize, wgpu::Texture)>,
+        extras: Vec<wgpu::Texture>,
+    ) {
+        let view = |texture: wgpu::Texture| SampleTexture {
+            view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
+            _texture: texture,
+        };
         let chunks = textures
             .into_iter()
-            .filter(|(_, len, _)| *len > 0)
-            .map(|(base, len, texture)| Chunk {
+            .zip(extras)
+            .filter(|((_, len, _), _)| *len > 0)
+            .map(|((base, len, texture), extras)| Chunk {
                 base,
                 len,
-                samples: SampleTexture {
-                    view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
-                    _texture: texture,
-                },
+                samples: view(texture),
+                extras: Some(std::sync::Arc::new(view(extras))),
             })
             .collect();
-        *self.uploaded.lock().expect("not poisoned") = Some(Uploaded {
-            key: super::data_key(data),
-            chunks,
-        });
+        let mut kept = self.uploaded.lock().expect("not poisoned");
+        GpuBackend::keep(
+            &mut kept,
+            Uploaded {
+                key: super::data_key(data),
+                chunks,
+            },
+        );
     }
 }
 
