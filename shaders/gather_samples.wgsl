@@ -5,10 +5,13 @@
 // the same way: the directions in the texel's frame, as `NormalProblems::build` (its CPU
 // reference, src/normal_fit.rs) makes them.
 //
-// One thread per sample to copy. The copies are GatherSegments (a lumitexel's samples,
-// or the part of them in this source chunk and output piece), sorted by `work`, the
-// running total of their lengths: a thread finds its segment by binary search. Padding
-// between runs is never written, so it stays the zero sample the buffer was cleared to.
+// One thread per GATHER_RUN consecutive samples to copy. The copies are GatherSegments (a
+// lumitexel's samples, or the part of them in this source chunk and output piece), sorted
+// by `work`, the running total of their lengths: a thread finds the segment of its first
+// sample by binary search and walks on from there (storage loads with per-thread indexes
+// are scalar loops on llvmpipe: one search per sample made the gather slower than
+// building the runs on the host). Padding between runs is never written, so it stays the
+// zero sample the buffer was cleared to.
 
 struct GatherUniforms {
     // Segments in this dispatch, and the first work item of this dispatch.
@@ -59,50 +62,65 @@ fn find_segment(work: u32) -> u32 {
     return lo;
 }
 
+const GATHER_RUN: u32 = 16u;
+
 @compute @workgroup_size(64)
 fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
-    let w = id.x + id.y * 65535u * 64u;
-    if w >= u.work {
+    let first = (id.x + id.y * 65535u * 64u) * GATHER_RUN;
+    if first >= u.work {
         return;
     }
-    let work = u.first_work + w;
-    let lo = find_segment(work);
-    let segment = segments[lo];
-    let offset = work - segment.work;
-    if offset >= segment.count {
-        return;
+    var lo = find_segment(u.first_work + first);
+    var segment = segments[lo];
+    for (var k = 0u; k < GATHER_RUN; k++) {
+        let work = u.first_work + first + k;
+        if work >= u.first_work + u.work {
+            break;
+        }
+        while work - segment.work >= segment.count {
+            lo += 1u;
+            segment = segments[lo];
+        }
+        let offset = work - segment.work;
+        let s = segment.source + offset;
+        let x = (s % SAMPLES_PER_ROW) * 2u;
+        let y = s / SAMPLES_PER_ROW;
+        let destination = segment.destination + offset;
+        gathered[2u * destination] = textureLoad(samples, vec2<u32>(x, y), 0);
+        gathered[2u * destination + 1u] = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
     }
-    let s = segment.source + offset;
-    let x = (s % SAMPLES_PER_ROW) * 2u;
-    let y = s / SAMPLES_PER_ROW;
-    let destination = segment.destination + offset;
-    gathered[2u * destination] = textureLoad(samples, vec2<u32>(x, y), 0);
-    gathered[2u * destination + 1u] = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
 }
 
 @compute @workgroup_size(64)
 fn gather_normal_samples(@builtin(global_invocation_id) id: vec3<u32>) {
-    let w = id.x + id.y * 65535u * 64u;
-    if w >= u.work {
+    let first = (id.x + id.y * 65535u * 64u) * GATHER_RUN;
+    if first >= u.work {
         return;
     }
-    let work = u.first_work + w;
-    let segment = segments[find_segment(work)];
-    let offset = work - segment.work;
-    if offset >= segment.count {
-        return;
+    var lo = find_segment(u.first_work + first);
+    var segment = segments[lo];
+    for (var k = 0u; k < GATHER_RUN; k++) {
+        let work = u.first_work + first + k;
+        if work >= u.first_work + u.work {
+            break;
+        }
+        while work - segment.work >= segment.count {
+            lo += 1u;
+            segment = segments[lo];
+        }
+        let offset = work - segment.work;
+        let s = segment.source + offset;
+        let x = (s % SAMPLES_PER_ROW) * 2u;
+        let y = s / SAMPLES_PER_ROW;
+        let value = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
+        let w_i = textureLoad(extras, vec2<u32>(x, y), 0).xyz;
+        let w_o = textureLoad(extras, vec2<u32>(x + 1u, y), 0).xyz;
+        let tangent = frames[3u * segment.frame].xyz;
+        let bitangent = frames[3u * segment.frame + 1u].xyz;
+        let normal = frames[3u * segment.frame + 2u].xyz;
+        let destination = segment.destination + offset;
+        // NormalSample: w_i in the frame, w_o's tangent-plane part (its z follows), the value.
+        gathered[2u * destination] = vec4<f32>(dot(w_i, tangent), dot(w_i, bitangent), dot(w_i, normal), dot(w_o, tangent));
+        gathered[2u * destination + 1u] = vec4<f32>(dot(w_o, bitangent), value.x, value.y, value.z);
     }
-    let s = segment.source + offset;
-    let x = (s % SAMPLES_PER_ROW) * 2u;
-    let y = s / SAMPLES_PER_ROW;
-    let value = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
-    let w_i = textureLoad(extras, vec2<u32>(x, y), 0).xyz;
-    let w_o = textureLoad(extras, vec2<u32>(x + 1u, y), 0).xyz;
-    let tangent = frames[3u * segment.frame].xyz;
-    let bitangent = frames[3u * segment.frame + 1u].xyz;
-    let normal = frames[3u * segment.frame + 2u].xyz;
-    let destination = segment.destination + offset;
-    // NormalSample: w_i in the frame, w_o's tangent-plane part (its z follows), the value.
-    gathered[2u * destination] = vec4<f32>(dot(w_i, tangent), dot(w_i, bitangent), dot(w_i, normal), dot(w_o, tangent));
-    gathered[2u * destination + 1u] = vec4<f32>(dot(w_o, bitangent), value.x, value.y, value.z);
 }

@@ -1066,6 +1066,30 @@ fn bench_fit(options: &SynthOptions, choice: BackendChoice, quiet: bool) -> Resu
         outcome.report.counts.texels_fitted,
         outcome.report.counts.samples
     );
+    if let Some(gpu) = backend.gpu() {
+        println!(
+            "uploads   {:.1} MiB of samples from the host ({} on the device; {}={})",
+            gpu.host_sample_bytes() as f64 / (1 << 20) as f64,
+            if gpu.samples_on_device {
+                "member runs, relit and normal-fit samples made"
+            } else {
+                "nothing derived"
+            },
+            lumifit::gpu::SAMPLES_ENV,
+            if gpu.samples_on_device {
+                "device"
+            } else {
+                "host"
+            },
+        );
+        let (seconds, samples) = gpu.member_uploads();
+        println!(
+            "members   {:.2} M samples of LM member runs made in {seconds:.2} s ({:.1} M/s, on the {})",
+            samples as f64 / 1e6,
+            samples as f64 / seconds.max(1e-9) / 1e6,
+            if gpu.samples_on_device { "device" } else { "host, uploaded" },
+        );
+    }
     println!("peak RSS  {:.0} MiB", peak_rss_mib());
     Ok(())
 }
@@ -1148,6 +1172,29 @@ fn bench_kernels(
                 );
             }
             rates.push(figures.each_ref().map(|f| f.samples_per_second));
+        }
+        // LM member runs of `clusters` scattered lists (as after a split), made on the
+        // device from the samples there or on the host and uploaded.
+        if let Some(gpu) = backends.iter().find_map(|b| b.gpu()) {
+            let mut lists = vec![Vec::new(); clusters];
+            for t in 0..data.texel_count() as u32 {
+                lists[(t as usize * 7) % clusters].push(t);
+            }
+            let lists: Vec<&[u32]> = lists.iter().map(|l| l.as_slice()).collect();
+            let n = data.sample_count() as f64;
+            let best = |on_device: bool| {
+                (0..repeat.max(1))
+                    .map(|_| gpu.time_member_runs(&data, &lists, on_device))
+                    .fold(f64::INFINITY, f64::min)
+            };
+            let (device, host) = (best(true), best(false));
+            println!(
+                "  {:<20} device {device:.4} s ({:.2} M samples/s), host + upload {host:.4} s ({:.2} M samples/s): {:.2}x",
+                "member runs",
+                n / device / 1e6,
+                n / host / 1e6,
+                host / device
+            );
         }
         for (i, b) in backends.iter().enumerate().skip(1) {
             println!(

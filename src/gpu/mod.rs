@@ -81,6 +81,9 @@ pub struct GatherSegment {
     pub pad: [u32; 3],
 }
 
+/// Samples per `gather_samples` thread (GATHER_RUN in shaders/gather_samples.wgsl).
+const GATHER_RUN: usize = 16;
+
 /// Environment variable choosing where the samples a GPU fit derives from its data set
 /// are made: `device` (the default: `gather_samples` copies LM member uploads and `relit`
 /// relights the samples on the device, from the samples already there) or `host` (the
@@ -426,6 +429,9 @@ pub struct GpuBackend {
     pub max_gather_piece_rows: usize,
     /// Sample bytes uploaded from the host so far (see [`GpuBackend::host_sample_bytes`]).
     host_sample_bytes: std::sync::atomic::AtomicU64,
+    /// Time spent making member runs, and their samples (see [`GpuBackend::member_uploads`]).
+    member_upload_nanos: std::sync::atomic::AtomicU64,
+    member_upload_samples: std::sync::atomic::AtomicU64,
 }
 
 /// Environment variable choosing where the GPU backend solves the projection's NNLS:
@@ -542,6 +548,8 @@ impl GpuBackend {
             relit,
             samples_on_device: std::env::var(SAMPLES_ENV).map_or(true, |v| v != "host"),
             host_sample_bytes: Default::default(),
+            member_upload_nanos: Default::default(),
+            member_upload_samples: Default::default(),
             max_chunk_rows: 8192,
             max_gather_piece_rows: usize::MAX,
             kernels,
@@ -686,6 +694,15 @@ impl GpuBackend {
             .load(std::sync::atomic::Ordering::Relaxed)
     }
 
+    /// LM member runs made so far: (seconds, samples), on the device or the host.
+    pub fn member_uploads(&self) -> (f64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        (
+            self.member_upload_nanos.load(Relaxed) as f64 * 1e-9,
+            self.member_upload_samples.load(Relaxed),
+        )
+    }
+
     /// Upload the lumitexels once; later calls with the same data reuse them.
     fn ensure_uploaded(&self, data: &Lumitexels) -> UploadedGuard<'_> {
         let key = data_key(data);
@@ -779,6 +796,26 @@ impl GpuBackend {
         data: &Lumitexels,
         lists: &[&[u32]],
     ) -> (std::sync::MutexGuard<'a, MemberCache>, Vec<(usize, usize)>) {
+        self.ensure_members_on(data, lists, self.samples_on_device)
+    }
+
+    /// Seconds to make the member runs of `lists` from scratch, on the device
+    /// (`gather_samples`) or on the host and uploaded (`bench kernels`). The data set is
+    /// uploaded first and not timed.
+    pub fn time_member_runs(&self, data: &Lumitexels, lists: &[&[u32]], on_device: bool) -> f64 {
+        drop(self.ensure_uploaded(data));
+        *self.members.lock().expect("not poisoned") = MemberCache::default();
+        let started = std::time::Instant::now();
+        drop(self.ensure_members_on(data, lists, on_device));
+        started.elapsed().as_secs_f64()
+    }
+
+    fn ensure_members_on<'a>(
+        &'a self,
+        data: &Lumitexels,
+        lists: &[&[u32]],
+        on_device: bool,
+    ) -> (std::sync::MutexGuard<'a, MemberCache>, Vec<(usize, usize)>) {
         let mut cache = self.members.lock().expect("not poisoned");
         let data_key = data_key(data);
         if cache.data != Some(data_key) {
@@ -826,7 +863,8 @@ impl GpuBackend {
             for (r, run) in runs.iter().enumerate() {
                 cache.index.insert(run.key.clone(), (upload, r));
             }
-            let textures = if self.samples_on_device {
+            let started = std::time::Instant::now();
+            let textures = if on_device {
                 self.gather_samples_on_device(data, &copies, total)
             } else {
                 gather_samples(data, &copies, total)
@@ -834,6 +872,17 @@ impl GpuBackend {
                     .map(|part| self.sample_texture(part))
                     .collect()
             };
+            // Wait for the copies, so the time is theirs (the next dispatch waits anyway).
+            self.ctx
+                .device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .expect("GPU device lost while waiting");
+            self.member_upload_nanos.fetch_add(
+                started.elapsed().as_nanos() as u64,
+                std::sync::atomic::Ordering::Relaxed,
+            );
+            self.member_upload_samples
+                .fetch_add(total as u64, std::sync::atomic::Ordering::Relaxed);
             cache.uploads.push(MemberUpload {
                 textures,
                 runs,
@@ -1005,7 +1054,7 @@ impl GpuBackend {
                         &self.gather_normal
                     }
                 };
-                self.dispatch(kernel, &bindings, work, &mut encoder);
+                self.dispatch(kernel, &bindings, work.div_ceil(GATHER_RUN), &mut encoder);
             }
             let rows = len.div_ceil(SAMPLES_PER_ROW);
             encoder.copy_buffer_to_texture(
