@@ -11,8 +11,8 @@ use std::time::Instant;
 use crate::backend::Backend;
 use crate::calibrate::{calibrate_lights, HighlightOptions};
 use crate::register::{
-    mean_reprojection_error, pose_from_points, register_scan, write_registration, Correspondence,
-    Intrinsics, MaskSource, Method, Pose, SilhouetteOptions, SilhouetteRenderer,
+    mean_reprojection_error, pose_from_points, refine_pose, register_scan, write_registration,
+    Correspondence, Intrinsics, MaskSource, Method, Pose, SilhouetteOptions, SilhouetteRenderer,
 };
 use crate::scan::{Scan, ScanLoadOptions};
 use crate::synth::calibration::{perturb_scan, true_poses, write_mirror_spheres, MirrorRig};
@@ -130,24 +130,44 @@ pub fn run(
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(bench.synth.seed ^ 0xC0FFEE);
     let normal = rand_distr::Normal::new(0.0, bench.point_noise_px.max(1e-300))?;
     let mut point_errors = Vec::new();
+    let mut seen_errors = Vec::new();
+    let mut from_truth = Vec::new();
+    let bvh = crate::visibility::MeshBvh::build(&scene.mesh);
     for cam in scene.scan.cameras.values() {
         let k = Intrinsics::from_camera(cam);
         let truth = Pose::from_rows(&cam.world_to_camera);
         let centre = truth.centre();
-        // Markers the camera sees (facing it, inside the image), spread over the object as
-        // a person places them: farthest-point sampling from a random first one.
+        // The vertices the camera sees: facing it, not hidden by the object (the ray
+        // from the camera meets the mesh first within 0.1% of the distance), in the image.
+        let visible = |p: DVec3, n: DVec3, min_cos: f64| {
+            let to_camera = centre - p;
+            let distance = to_camera.length();
+            n.dot(to_camera / distance) > min_cos
+                && k.project(&truth, p).is_some_and(|px| {
+                    px.x >= 0.0 && px.y >= 0.0 && px.x < k.width as f64 && px.y < k.height as f64
+                })
+                && bvh
+                    .closest_hit(
+                        centre.as_vec3(),
+                        (-to_camera / distance).as_vec3(),
+                        0.0,
+                        f32::INFINITY,
+                    )
+                    .is_none_or(|h| h.t as f64 >= distance * 0.999)
+        };
+        let in_view: Vec<DVec3> = vertices
+            .iter()
+            .zip(&scene.mesh.normals)
+            .filter(|(p, n)| visible(**p, n.as_dvec3(), 0.0))
+            .map(|(p, _)| *p)
+            .collect();
+        // Markers where a person can place and find them (seen at less than 78° from the
+        // normal), spread over the visible surface: farthest-point sampling from a random
+        // first one.
         let seen: Vec<DVec3> = vertices
             .iter()
             .zip(&scene.mesh.normals)
-            .filter(|(p, n)| {
-                n.as_dvec3().dot((centre - **p).normalize()) > 0.2
-                    && k.project(&truth, **p).is_some_and(|px| {
-                        px.x >= 0.0
-                            && px.y >= 0.0
-                            && px.x < k.width as f64
-                            && px.y < k.height as f64
-                    })
-            })
+            .filter(|(p, n)| visible(**p, n.as_dvec3(), 0.2))
             .map(|(p, _)| *p)
             .collect();
         let mut chosen = vec![seen[rng.random_range(0..seen.len())]];
@@ -184,15 +204,26 @@ pub fn run(
         }
         let fit = pose_from_points(&k, &list, false).map_err(anyhow::Error::msg)?;
         point_errors.push(mean_reprojection_error(&k, &truth, &fit.pose, &vertices).0);
+        seen_errors.push(mean_reprojection_error(&k, &truth, &fit.pose, &in_view).0);
+        // Whether LM found the least-squares (maximum-likelihood) pose: LM started at the
+        // true pose on the same data must end at the same pose.
+        let ml = refine_pose(&k, &truth, &list, false);
+        from_truth.push(mean_reprojection_error(&k, &ml.pose, &fit.pose, &vertices).0);
     }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let worst = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
     println!(
-        "points     {} cameras, {} correspondences each with {} px noise: mean reprojection error of the {} mesh vertices {:.3} px (mean over cameras), worst camera {:.3} px",
+        "points     {} cameras, {} correspondences each with {} px noise: mean reprojection error of the {} mesh vertices {:.3} px (mean over cameras), worst camera {:.3} px; of the vertices each camera sees {:.3} px (worst {:.3}); LM from the DLT pose vs LM from the true pose: {:.2e} px apart (worst {:.2e})",
         point_errors.len(),
         bench.points,
         bench.point_noise_px,
         vertices.len(),
-        point_errors.iter().sum::<f64>() / point_errors.len() as f64,
-        point_errors.iter().copied().fold(0.0, f64::max)
+        mean(&point_errors),
+        worst(&point_errors),
+        mean(&seen_errors),
+        worst(&seen_errors),
+        mean(&from_truth),
+        worst(&from_truth),
     );
 
     // 3. Silhouette registration of a perturbed scan.

@@ -503,12 +503,15 @@ fn run(cli: Cli) -> Result<()> {
                         p.points, p.linear_rms_px, p.refined_rms_px, p.fx
                     )
                 });
+                let aa = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.1}"));
                 println!(
-                    "{:<10} silhouette mismatch {} -> {} of {} object pixels ({} images: {}){extra}",
+                    "{:<10} silhouette mismatch {} -> {} of {} object pixels (anti-aliased {} -> {}) ({} images: {}){extra}",
                     r.camera,
                     xor(r.xor_before),
                     xor(r.xor_after),
                     xor(r.mask_pixels),
+                    aa(r.mismatch_before),
+                    aa(r.mismatch_after),
                     r.images.len(),
                     r.images.join(", ")
                 );

@@ -103,6 +103,21 @@ impl Intrinsics {
             .then(|| DVec2::new(self.fx * q.x / q.z + self.cx, self.fy * q.y / q.z + self.cy))
     }
 
+    /// The same camera at `factor` times the resolution: pixel `(x, y)` of `self` is
+    /// covered by the `factor`×`factor` pixels from `(factor x, factor y)`, whose centres
+    /// are a stratified grid over it.
+    pub fn supersampled(&self, factor: u32) -> Intrinsics {
+        let s = factor as f64;
+        Intrinsics {
+            width: self.width * factor,
+            height: self.height * factor,
+            fx: self.fx * s,
+            fy: self.fy * s,
+            cx: self.cx * s,
+            cy: self.cy * s,
+        }
+    }
+
     /// The same camera at `1/factor` of the resolution (coarse levels of the search).
     pub fn scaled(&self, factor: u32) -> Intrinsics {
         let s = 1.0 / factor as f64;
@@ -463,6 +478,16 @@ pub fn pose_from_points(
         return Err("a free focal length needs at least 7 correspondences".into());
     }
     let linear = dlt_pose(k, points)?;
+    Ok(refine_pose(k, &linear, points, focal_free))
+}
+
+/// LM on the reprojection error from the pose `linear` (`linear_rms_px` is its error).
+pub fn refine_pose(
+    k: &Intrinsics,
+    linear: &Pose,
+    points: &[Correspondence],
+    focal_free: bool,
+) -> PointsPose {
     let mut start = PoseParams {
         focal_free,
         p: [0.0; MAX_PARAMS],
@@ -519,7 +544,7 @@ pub fn pose_from_points(
     } else {
         (k.fx, k.fy)
     };
-    Ok(PointsPose {
+    PointsPose {
         pose,
         world_to_camera: pose.to_rows(),
         fx,
@@ -528,7 +553,7 @@ pub fn pose_from_points(
         linear_rms_px: linear_rms,
         refined_rms_px: refined_rms,
         lm: summaries[0],
-    })
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -580,6 +605,77 @@ impl Mask {
             height: h,
             inside,
         }
+    }
+}
+
+/// The fraction of each pixel's area the object covers, in [0, 1], row 0 at the top: an
+/// anti-aliased silhouette. The XOR area of binary masks is piecewise constant in the
+/// pose (it changes only when an edge crosses a pixel centre), so a search on it stops
+/// anywhere within about a pixel; the L1 distance of coverages changes with every
+/// sub-pixel move of the outline.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Coverage {
+    pub width: usize,
+    pub height: usize,
+    pub values: Vec<f32>,
+}
+
+impl Coverage {
+    /// A binary mask as coverage 0 or 1.
+    pub fn from_mask(m: &Mask) -> Coverage {
+        Coverage {
+            width: m.width,
+            height: m.height,
+            values: m.inside.iter().map(|&b| f32::from(u8::from(b))).collect(),
+        }
+    }
+
+    /// The mean of every `factor`×`factor` block (partial blocks at the right and bottom
+    /// edges: of the pixels they have) of a binary mask rendered at `factor` times the
+    /// resolution, or of a finer coverage.
+    pub fn box_filtered(fine: &Coverage, factor: usize) -> Coverage {
+        if factor == 1 {
+            return fine.clone();
+        }
+        let (w, h) = (fine.width.div_ceil(factor), fine.height.div_ceil(factor));
+        let mut sum = vec![0.0f32; w * h];
+        let mut count = vec![0u32; w * h];
+        for y in 0..fine.height {
+            let row = &fine.values[y * fine.width..(y + 1) * fine.width];
+            let out = (y / factor) * w;
+            for (x, v) in row.iter().enumerate() {
+                sum[out + x / factor] += v;
+                count[out + x / factor] += 1;
+            }
+        }
+        Coverage {
+            width: w,
+            height: h,
+            values: sum.iter().zip(&count).map(|(s, &n)| s / n as f32).collect(),
+        }
+    }
+
+    /// Sum over pixels of |self - other|: the anti-aliased XOR area, in pixels.
+    pub fn mismatch(&self, other: &Coverage) -> f64 {
+        self.values
+            .iter()
+            .zip(&other.values)
+            .map(|(a, b)| (a - b).abs() as f64)
+            .sum()
+    }
+
+    /// The pixels more than half covered.
+    pub fn thresholded(&self) -> Mask {
+        Mask {
+            width: self.width,
+            height: self.height,
+            inside: self.values.iter().map(|&v| v > 0.5).collect(),
+        }
+    }
+
+    /// Covered area in pixels.
+    pub fn area(&self) -> f64 {
+        self.values.iter().map(|&v| v as f64).sum()
     }
 }
 
@@ -655,6 +751,15 @@ pub fn silhouette(mesh: &Mesh, k: &Intrinsics, pose: &Pose) -> Mask {
 pub trait SilhouetteRenderer {
     fn name(&self) -> String;
     fn silhouette(&self, k: &Intrinsics, pose: &Pose) -> Mask;
+
+    /// The anti-aliased silhouette: the binary silhouette at `supersample` times the
+    /// resolution, box-filtered (`supersample`² stratified samples a pixel). Both
+    /// renderers share this, so GPU and CPU coverage differ exactly where their binary
+    /// silhouettes do.
+    fn coverage(&self, k: &Intrinsics, pose: &Pose, supersample: u32) -> Coverage {
+        let fine = self.silhouette(&k.supersampled(supersample.max(1)), pose);
+        Coverage::box_filtered(&Coverage::from_mask(&fine), supersample.max(1) as usize)
+    }
 }
 
 /// [`silhouette`] as a renderer.
@@ -766,10 +871,13 @@ pub struct SilhouetteOptions {
     /// parameter is scaled so that one unit moves the silhouette by about a pixel).
     /// Default 6; each finer level starts at half the previous level's step.
     pub initial_step_px: f64,
-    /// Most XOR evaluations per level and restart. Default 400.
+    /// Most mismatch evaluations per level and restart. Default 400.
     pub max_evaluations: usize,
     /// Simplex runs at the finest level (a restart escapes a collapsed simplex). Default 3.
     pub restarts: usize,
+    /// Samples per pixel side of the anti-aliased silhouettes (see [`Coverage`]); 1 is
+    /// the binary XOR. Default 4 (16 samples a pixel).
+    pub supersample: u32,
 }
 
 impl Default for SilhouetteOptions {
@@ -779,6 +887,7 @@ impl Default for SilhouetteOptions {
             initial_step_px: 6.0,
             max_evaluations: 400,
             restarts: 3,
+            supersample: 4,
         }
     }
 }
@@ -788,11 +897,12 @@ impl Default for SilhouetteOptions {
 pub struct SilhouetteFit {
     #[serde(skip)]
     pub pose: Pose,
-    /// XOR area in pixels at the start and at the end, and as a fraction of the mask.
-    pub initial_xor: usize,
-    pub final_xor: usize,
-    pub final_xor_fraction: f64,
-    pub mask_pixels: usize,
+    /// The minimised mismatch (anti-aliased XOR area, pixels) at the start and the end,
+    /// and the end's as a fraction of the object's area.
+    pub initial_mismatch: f64,
+    pub final_mismatch: f64,
+    pub final_mismatch_fraction: f64,
+    pub mask_area: f64,
     pub evaluations: usize,
 }
 
@@ -822,27 +932,29 @@ fn pose_at(start: &Pose, k: &Intrinsics, o: DVec3, depth: f64, radius: f64, x: &
     }
 }
 
-/// Minimise the XOR of the mesh's silhouette and `mask` over the pose, coarse to fine.
+/// Minimise the mismatch of the mesh's anti-aliased silhouette and the object coverage
+/// `mask` over the pose, coarse to fine.
 pub fn register_silhouette(
     renderer: &dyn SilhouetteRenderer,
     mesh: &Mesh,
     k: &Intrinsics,
     start: &Pose,
-    mask: &Mask,
+    mask: &Coverage,
     options: &SilhouetteOptions,
 ) -> SilhouetteFit {
     let (lo, hi) = mesh.bounds();
     let centre = ((lo + hi) * 0.5).as_dvec3();
     let radius = (0.5 * (hi - lo).length() as f64).max(1e-9);
     let depth = start.apply(centre).z.max(radius);
-    let initial_xor = renderer.silhouette(k, start).xor_area(mask);
+    let ss = options.supersample.max(1);
+    let initial_mismatch = renderer.coverage(k, start, ss).mismatch(mask);
     let mut x = vec![0.0; 6];
     let mut step = options.initial_step_px;
     let mut evaluations = 1;
     let finest = *options.levels.last().unwrap_or(&1);
     for &level in &options.levels {
         let kl = k.scaled(level);
-        let ml = mask.downsampled(level as usize);
+        let ml = Coverage::box_filtered(mask, level as usize);
         let runs = if level == finest {
             options.restarts.max(1)
         } else {
@@ -853,27 +965,27 @@ pub fn register_silhouette(
             let (best, _, used) = downhill_simplex(
                 |p| {
                     let pose = pose_at(start, k, centre, depth, radius, p);
-                    renderer.silhouette(&kl, &pose).xor_area(&ml) as f64
+                    renderer.coverage(&kl, &pose, ss).mismatch(&ml)
                 },
                 &x,
                 &[step; 6],
                 options.max_evaluations,
-                0.02 * level as f64,
+                0.01 * level as f64,
             );
             evaluations += used;
             x = best;
-            step = (step * 0.5).max(0.25 * level as f64);
+            step = (step * 0.5).max(0.1 * level as f64);
         }
     }
     let pose = pose_at(start, k, centre, depth, radius, &x);
-    let final_xor = renderer.silhouette(k, &pose).xor_area(mask);
-    let mask_pixels = mask.count();
+    let final_mismatch = renderer.coverage(k, &pose, ss).mismatch(mask);
+    let mask_area = mask.area();
     SilhouetteFit {
         pose,
-        initial_xor,
-        final_xor,
-        final_xor_fraction: final_xor as f64 / mask_pixels.max(1) as f64,
-        mask_pixels,
+        initial_mismatch,
+        final_mismatch,
+        final_mismatch_fraction: final_mismatch / mask_area.max(1.0),
+        mask_area,
         evaluations: evaluations + 1,
     }
 }
@@ -881,9 +993,13 @@ pub fn register_silhouette(
 // ---------------------------------------------------------------------------------------
 // Object masks
 
-/// How the object mask of a camera is found: a PNG (nonzero = object), or where no PNG
+/// How the object mask of a camera is found: an 8-bit PNG whose value / 255 (the largest
+/// colour channel) is the fraction of the pixel the object covers (a 0/255 mask is
+/// binary; partial values at the outline, as a matting or an anti-aliased segmentation
+/// gives, let the search place the outline to a fraction of a pixel), or where no PNG
 /// exists, the pixels where the brightest of the camera's photographs (luminance, max
-/// over the images of that camera) exceeds `threshold` times its 99.9th percentile.
+/// over the images of that camera) exceeds `threshold` times its 99.9th percentile
+/// (coverage 0 or 1).
 #[derive(Clone, Debug)]
 pub struct MaskSource {
     /// Folder with `CAMERA_ID.png`; default `SCAN/silhouettes`.
@@ -892,12 +1008,49 @@ pub struct MaskSource {
     pub threshold: f32,
 }
 
-/// The object mask of camera `camera` of `scan`, and where it came from.
+/// An 8-bit (or 16-bit, stripped to 8) PNG as coverage: the largest colour channel / 255.
+pub fn read_coverage(path: &Path) -> Result<Coverage, ScanError> {
+    let png_error = |source| ScanError::Png {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(|source| ScanError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = decoder.read_info().map_err(png_error)?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).map_err(png_error)?;
+    let (channels, colour) = match info.color_type {
+        png::ColorType::Grayscale => (1, 1),
+        png::ColorType::GrayscaleAlpha => (2, 1),
+        png::ColorType::Rgb => (3, 3),
+        png::ColorType::Rgba => (4, 3),
+        png::ColorType::Indexed => {
+            return Err(ScanError::Invalid {
+                path: path.to_path_buf(),
+                problem: "indexed PNG masks are not supported after expansion".into(),
+            })
+        }
+    };
+    Ok(Coverage {
+        width: info.width as usize,
+        height: info.height as usize,
+        values: buf[..info.buffer_size()]
+            .chunks_exact(channels)
+            .map(|px| px[..colour].iter().copied().max().unwrap_or(0) as f32 / 255.0)
+            .collect(),
+    })
+}
+
+/// The object coverage of camera `camera` of `scan`, and where it came from.
 pub fn object_mask(
     scan: &crate::scan::Scan,
     camera: usize,
     source: &MaskSource,
-) -> Result<(Mask, String), RegisterError> {
+) -> Result<(Coverage, String), RegisterError> {
     let cam = &scan.cameras[camera];
     let dir = source
         .dir
@@ -905,7 +1058,8 @@ pub fn object_mask(
         .unwrap_or_else(|| scan.dir.join("silhouettes"));
     let png = dir.join(format!("{}.png", cam.id));
     if png.is_file() {
-        let (w, h, inside) = crate::scan::read_mask(&png)?;
+        let coverage = read_coverage(&png)?;
+        let (w, h) = (coverage.width, coverage.height);
         if w != cam.width as usize || h != cam.height as usize {
             return Err(RegisterError::Invalid {
                 path: png,
@@ -915,14 +1069,7 @@ pub fn object_mask(
                 ),
             });
         }
-        return Ok((
-            Mask {
-                width: w,
-                height: h,
-                inside,
-            },
-            png.display().to_string(),
-        ));
+        return Ok((coverage, png.display().to_string()));
     }
     let images: Vec<usize> = (0..scan.images.len())
         .filter(|&i| scan.images[i].camera == camera)
@@ -954,10 +1101,13 @@ pub fn object_mask(
     let p999 = sorted[((n as f64 * 0.999) as usize).min(n - 1)];
     let cut = source.threshold * p999;
     Ok((
-        Mask {
+        Coverage {
             width: cam.width as usize,
             height: cam.height as usize,
-            inside: brightest.iter().map(|&b| b > cut && cut > 0.0).collect(),
+            values: brightest
+                .iter()
+                .map(|&b| f32::from(u8::from(b > cut && cut > 0.0)))
+                .collect(),
         },
         format!(
             "threshold {} x 99.9th percentile of {} photograph(s)",
@@ -1163,6 +1313,86 @@ mod tests {
         );
     }
 
+    /// A unit sphere's silhouette from 4 units away, panned by `px` pixels.
+    fn sphere_view(px: f64) -> (Mesh, Intrinsics, Pose) {
+        let mesh = crate::synth::scenes::bumpy_sphere(96, 48);
+        let k = Intrinsics {
+            width: 80,
+            height: 60,
+            fx: 120.0,
+            fy: 120.0,
+            cx: 40.3,
+            cy: 29.8,
+        };
+        // Moved sideways by px / fx of its depth: the image shifts by px.
+        let pose = Pose {
+            rotation: DMat3::IDENTITY,
+            translation: DVec3::new(px * 4.0 / k.fx, 0.0, 4.0),
+        };
+        (mesh, k, pose)
+    }
+
+    #[test]
+    fn coverage_is_the_box_filter_of_the_supersampled_silhouette() {
+        let (mesh, k, pose) = sphere_view(0.0);
+        let cpu = CpuSilhouette(&mesh);
+        let fine = silhouette(&mesh, &k.supersampled(4), &pose);
+        let c = cpu.coverage(&k, &pose, 4);
+        assert_eq!((c.width, c.height), (80, 60));
+        // Area is kept: the coverage sums to the fine pixel count / 16.
+        assert!((c.area() - fine.count() as f64 / 16.0).abs() < 1e-3);
+        // Inside pixels are 1, far pixels 0, outline pixels in between.
+        assert_eq!(c.values[30 * 80 + 40], 1.0);
+        assert_eq!(c.values[0], 0.0);
+        let partial = c.values.iter().filter(|v| **v > 0.0 && **v < 1.0).count();
+        assert!(partial > 50, "{partial} outline pixels");
+        // At 1 sample a pixel it is the binary silhouette.
+        assert_eq!(
+            cpu.coverage(&k, &pose, 1).thresholded(),
+            silhouette(&mesh, &k, &pose)
+        );
+        // Box filtering a coverage again averages blocks, partial blocks of what they have.
+        let coarse = Coverage::box_filtered(&c, 3);
+        assert_eq!((coarse.width, coarse.height), (27, 20));
+        let block: f32 = (0..3)
+            .flat_map(|y| (0..3).map(move |x| (x, y)))
+            .map(|(x, y)| c.values[(27 + y) * 80 + 54 + x])
+            .sum();
+        assert!((coarse.values[9 * 27 + 18] - block / 9.0).abs() < 1e-6);
+        assert_eq!(coarse.values[26], c.values[78] * 0.5 + c.values[79] * 0.5);
+    }
+
+    #[test]
+    fn anti_aliased_mismatch_grows_with_every_sub_pixel_shift() {
+        // The binary XOR moves in steps (an edge must cross a pixel centre); the coverage
+        // mismatch against the unshifted view rises with each twentieth of a pixel, in
+        // proportion to the shift.
+        let (mesh, k, pose) = sphere_view(0.0);
+        let cpu = CpuSilhouette(&mesh);
+        let reference = cpu.coverage(&k, &pose, 4);
+        let mut last = -1.0;
+        let mut first = 0.0;
+        for i in 1..=10 {
+            let (_, _, shifted) = sphere_view(0.05 * i as f64);
+            let m = cpu.coverage(&k, &shifted, 4).mismatch(&reference);
+            assert!(
+                m > last,
+                "shift {} px: mismatch {m} after {last}",
+                0.05 * i as f64
+            );
+            last = m;
+            if i == 1 {
+                first = m;
+            }
+        }
+        // A disc of radius r shifted by s differs in about 4 r s: r is 31 px here.
+        assert!((40.0..85.0).contains(&last), "{last}");
+        assert!(
+            (last / first - 10.0).abs() < 3.0,
+            "{first} at 0.05 px, {last} at 0.5 px"
+        );
+    }
+
     #[test]
     fn eigen_and_polar_decompositions() {
         let a = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 1.0];
@@ -1212,10 +1442,15 @@ pub struct CameraReport {
     /// The photographs taken with it.
     pub images: Vec<String>,
     pub method: Method,
-    /// Silhouette mismatch (XOR area, pixels) before and after, where a mask exists.
+    /// Silhouette mismatch (XOR area, pixels, of the binary silhouette and the mask at
+    /// half coverage) before and after, where a mask exists.
     pub xor_before: Option<usize>,
     pub xor_after: Option<usize>,
     pub mask_pixels: Option<usize>,
+    /// The same with anti-aliased silhouettes against the mask's coverage (the quantity
+    /// `silhouette` minimises; [`SilhouetteOptions::supersample`]), in pixels.
+    pub mismatch_before: Option<f64>,
+    pub mismatch_after: Option<f64>,
     pub mask_source: Option<String>,
     pub points: Option<PointsPose>,
     pub silhouette_evaluations: Option<usize>,
@@ -1297,7 +1532,9 @@ pub fn register_scan(
             method,
             xor_before: None,
             xor_after: None,
-            mask_pixels: mask.as_ref().map(|(m, _)| m.count()),
+            mask_pixels: mask.as_ref().map(|(m, _)| m.thresholded().count()),
+            mismatch_before: None,
+            mismatch_after: None,
             mask_source: mask.as_ref().map(|(_, s)| s.clone()),
             points: None,
             silhouette_evaluations: None,
@@ -1334,8 +1571,16 @@ pub fn register_scan(
                 Some((fx, fy)) => Intrinsics { fx, fy, ..k },
                 None => k,
             };
-            report.xor_before = Some(renderer.silhouette(&k, &start).xor_area(m));
-            report.xor_after = Some(renderer.silhouette(&k_after, &report.pose).xor_area(m));
+            let binary = m.thresholded();
+            report.xor_before = Some(renderer.silhouette(&k, &start).xor_area(&binary));
+            report.xor_after = Some(
+                renderer
+                    .silhouette(&k_after, &report.pose)
+                    .xor_area(&binary),
+            );
+            let ss = options.supersample;
+            report.mismatch_before = Some(renderer.coverage(&k, &start, ss).mismatch(m));
+            report.mismatch_after = Some(renderer.coverage(&k_after, &report.pose, ss).mismatch(m));
         }
         reports.push(report);
         on_camera(index + 1, scan.cameras.len());

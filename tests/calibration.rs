@@ -150,10 +150,86 @@ fn gpu_silhouette_matches_the_cpu_reference() {
 }
 
 #[test]
+fn gpu_coverage_matches_the_cpu_reference() {
+    let ctx = gpu();
+    let scene = SynthScene::build(&SynthOptions {
+        scene: lumifit::synth::SceneKind::Lumpy,
+        ..small_scan()
+    })
+    .unwrap();
+    let renderer = GpuSilhouette::new(&ctx, &scene.mesh);
+    let cpu = CpuSilhouette(&scene.mesh);
+    for (id, cam) in &scene.scan.cameras {
+        let k = Intrinsics::from_camera(cam);
+        let pose = Pose::from_rows(&cam.world_to_camera);
+        let a = cpu.coverage(&k, &pose, 4);
+        let b = renderer.coverage(&k, &pose, 4);
+        let (worst, at) = (0..a.values.len())
+            .map(|i| ((a.values[i] - b.values[i]).abs(), i))
+            .fold((0.0f32, 0), |m, x| if x.0 > m.0 { x } else { m });
+        let total = a.mismatch(&b);
+        // The binary renders differ on a few sub-pixels of the outline (f32 against f64,
+        // tie rules); each is 1/16 of a pixel here: at most 2 in one pixel, and in all at
+        // most about a pixel per 100 of the outline.
+        let outline = a.values.iter().filter(|v| **v > 0.0 && **v < 1.0).count();
+        assert!(a.area() > 3000.0, "{id}: area {}", a.area());
+        assert!(
+            worst <= 2.0 / 16.0 + 1e-6 && total <= 0.01 * outline as f64 + 0.25,
+            "{id}: coverage differs by {total:.4} px in all over {outline} outline pixels, most {worst} at ({}, {}): cpu {} gpu {}",
+            at % a.width,
+            at / a.width,
+            a.values[at],
+            b.values[at]
+        );
+    }
+}
+
+#[test]
+fn an_orbit_about_the_object_changes_the_outline() {
+    // Orbit every camera by 3° about the object's centre (it keeps looking at it): the
+    // vertices move by pixels, and so must the outline, or silhouettes cannot place the
+    // camera (a perfect sphere's would not change at all).
+    for scene in [
+        lumifit::synth::SceneKind::Bumpy,
+        lumifit::synth::SceneKind::Lumpy,
+    ] {
+        let built = SynthScene::build(&SynthOptions {
+            scene,
+            width: 320,
+            height: 240,
+            views: 6,
+            ..small_scan()
+        })
+        .unwrap();
+        let cpu = CpuSilhouette(&built.mesh);
+        let vertices: Vec<DVec3> = built.mesh.positions.iter().map(|p| p.as_dvec3()).collect();
+        for (id, cam) in &built.scan.cameras {
+            let k = Intrinsics::from_camera(cam);
+            let pose = Pose::from_rows(&cam.world_to_camera);
+            let axis = pose.rotation.transpose() * DVec3::X;
+            let turn = lumifit::register::rotation_exp(axis * 3f64.to_radians());
+            let orbited = Pose {
+                rotation: pose.rotation * turn.transpose(),
+                translation: pose.translation,
+            };
+            let (moved, _) = mean_reprojection_error(&k, &pose, &orbited, &vertices);
+            let mismatch = cpu
+                .coverage(&k, &orbited, 4)
+                .mismatch(&cpu.coverage(&k, &pose, 4));
+            assert!(
+                moved > 1.5 && mismatch > 20.0 * moved,
+                "{scene:?} {id}: a 3° orbit moved the vertices {moved:.2} px and the outline by {mismatch:.1} px"
+            );
+        }
+    }
+}
+
+#[test]
 fn silhouette_registration_undoes_a_known_perturbation() {
+    // The lumpy scene: its outline pins all six pose parameters (see the test above).
     let dir = tempfile::tempdir().unwrap();
     let options = SynthOptions {
-        scene: lumifit::synth::SceneKind::Torus,
+        scene: lumifit::synth::SceneKind::Lumpy,
         width: 160,
         height: 120,
         ..small_scan()
@@ -191,12 +267,14 @@ fn silhouette_registration_undoes_a_known_perturbation() {
             "{}: the perturbation moved vertices {before} px",
             r.camera
         );
+        // Sub-pixel: anti-aliased silhouettes against the masks' partial coverage.
         assert!(
-            after < 0.5 * before,
+            after < 0.3,
             "{}: reprojection error {before:.2} px -> {after:.2} px ({r:?})",
             r.camera
         );
         assert!(r.xor_after.unwrap() < r.xor_before.unwrap());
+        assert!(r.mismatch_after.unwrap() < 0.1 * r.mismatch_before.unwrap());
     }
     write_registration(&scan.json_path, &reports).unwrap();
     let reloaded = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();

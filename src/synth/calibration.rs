@@ -266,10 +266,11 @@ pub fn write_mirror_spheres(
     Ok(calibration)
 }
 
-/// The object mask of every camera at its true pose: a pixel is object when most of its
-/// 3x3 stratified rays hit the mesh (coverage above one half, as a segmentation at 50%
-/// would say; an odd count has no ties, which would bias the outline). Row 0 at the top,
-/// PNG per camera id.
+/// The object coverage of every camera at its true pose, as an 8-bit gray PNG per camera
+/// id (value / 255 = the fraction of the pixel the object covers, as an anti-aliased
+/// segmentation would give), row 0 at the top. Every pixel is probed with 3x3
+/// stratified rays; where those of a pixel or its 8 neighbours disagree (the outline),
+/// the pixel gets a 16x16 grid, which measures its coverage to 1/256.
 pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(), SynthError> {
     let bvh = MeshBvh::build(mesh);
     for (id, cam) in &scan.cameras {
@@ -277,6 +278,28 @@ pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(),
         let pose = Pose::from_rows(&cam.world_to_camera);
         let origin = pose.centre().as_vec3();
         let (w, h) = (cam.width as usize, cam.height as usize);
+        // Fraction of an n x n grid of rays through pixel (x, y) that hit the mesh.
+        let coverage = |x: usize, y: usize, n: usize| {
+            let mut hits = 0;
+            for s in 0..n * n {
+                let (sx, sy) = (
+                    ((s % n) as f64 + 0.5) / n as f64,
+                    ((s / n) as f64 + 0.5) / n as f64,
+                );
+                let px = DVec2::new(x as f64 + sx, y as f64 + sy);
+                let d = DVec3::new((px.x - k.cx) / k.fx, (px.y - k.cy) / k.fy, 1.0);
+                let d = (pose.rotation.transpose() * d).normalize().as_vec3();
+                if bvh.closest_hit(origin, d, 0.0, f32::INFINITY).is_some() {
+                    hits += 1;
+                }
+            }
+            hits as f64 / (n * n) as f64
+        };
+        let first: Vec<f64> = (0..h)
+            .into_par_iter()
+            .flat_map_iter(|y| (0..w).map(move |x| (x, y)).collect::<Vec<_>>())
+            .map(|(x, y)| coverage(x, y, 3))
+            .collect();
         let mut image = RgbImage::new(w, h, [0; 3]);
         image
             .pixels
@@ -284,22 +307,15 @@ pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(),
             .enumerate()
             .for_each(|(y, row)| {
                 for (x, out) in row.iter_mut().enumerate() {
-                    let mut hits = 0;
-                    for s in 0..9 {
-                        let (sx, sy) = (
-                            (s % 3) as f64 / 3.0 + 1.0 / 6.0,
-                            (s / 3) as f64 / 3.0 + 1.0 / 6.0,
-                        );
-                        let px = DVec2::new(x as f64 + sx, y as f64 + sy);
-                        let d = DVec3::new((px.x - k.cx) / k.fx, (px.y - k.cy) / k.fy, 1.0);
-                        let d = (pose.rotation.transpose() * d).normalize().as_vec3();
-                        if bvh.closest_hit(origin, d, 0.0, f32::INFINITY).is_some() {
-                            hits += 1;
-                        }
-                    }
-                    if hits >= 5 {
-                        *out = [255; 3];
-                    }
+                    let here = first[y * w + x];
+                    let outline = (y.saturating_sub(1)..(y + 2).min(h)).any(|yy| {
+                        (x.saturating_sub(1)..(x + 2).min(w)).any(|xx| {
+                            let v = first[yy * w + xx];
+                            v != here || (v > 0.0 && v < 1.0)
+                        })
+                    });
+                    let c = if outline { coverage(x, y, 16) } else { here };
+                    *out = [(255.0 * c).round() as u8; 3];
                 }
             });
         image.write_png(&dir.join(format!("{id}.png")))?;

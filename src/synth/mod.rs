@@ -146,6 +146,7 @@ impl SynthScene {
         let mesh = match options.scene {
             SceneKind::Bumpy | SceneKind::Engraved => scenes::bumpy_sphere(160, 80),
             SceneKind::Torus => scenes::torus(192, 72),
+            SceneKind::Lumpy => scenes::lumpy_sphere(160, 80),
         };
         let layout = MaterialLayout::for_scene(options.scene);
         let radius = mesh

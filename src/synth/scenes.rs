@@ -18,6 +18,10 @@ pub enum SceneKind {
     /// The bumpy sphere's mesh, photographed with fine detail it lacks: small bumps,
     /// grooves and an engraving (the shading normals of a height field on the surface).
     Engraved,
+    /// The bumpy sphere with four large, low-frequency lobes in unrelated directions: an
+    /// outline that pins the camera pose from every side (silhouette registration of a
+    /// near-sphere or a torus about its axis is ill-posed); same atlas and materials.
+    Lumpy,
 }
 
 impl SceneKind {
@@ -26,6 +30,7 @@ impl SceneKind {
             SceneKind::Bumpy => "bumpy",
             SceneKind::Torus => "torus",
             SceneKind::Engraved => "engraved",
+            SceneKind::Lumpy => "lumpy",
         }
     }
 }
@@ -34,6 +39,26 @@ impl SceneKind {
 fn bumpy_radius(d: Vec3) -> f32 {
     1.0 + 0.05 * ((4.0 * d.x + 0.3).sin() * (3.0 * d.y + 1.1).sin())
         + 0.04 * ((5.0 * d.z + 2.0).sin() * (2.0 * d.x).cos())
+}
+
+/// The lumpy scene's lobes: (direction, height, width). A lobe adds
+/// `height * exp((d·c - 1) / width)` to the bumpy radius: smooth, radial (the mesh stays
+/// star-shaped, so the latitude–longitude atlas stays clean), and no two lobes are
+/// opposite or coplanar with the centre, so no rotation maps the outline onto itself.
+const LUMPS: [([f32; 3], f32, f32); 4] = [
+    ([0.8, 0.35, 0.5], 0.30, 0.12),
+    ([-0.6, -0.55, 0.45], 0.22, 0.10),
+    ([0.15, 0.75, -0.65], 0.18, 0.08),
+    ([-0.35, -0.15, -0.9], 0.12, 0.15),
+];
+
+/// Radius of the lumpy object in direction `d` (unit).
+fn lumpy_radius(d: Vec3) -> f32 {
+    bumpy_radius(d)
+        + LUMPS
+            .iter()
+            .map(|(c, h, w)| h * ((d.dot(Vec3::from_array(*c).normalize()) - 1.0) / w).exp())
+            .sum::<f32>()
 }
 
 /// Build a grid mesh where `position(i, j)` is evaluated once per distinct grid point
@@ -46,6 +71,16 @@ fn finish(mut mesh: Mesh) -> Mesh {
 /// Latitude–longitude sphere with bumps. Pole rows are triangle fans whose pole vertex
 /// sits at the middle of each column, so no triangle is degenerate in 3D or in UV.
 pub fn bumpy_sphere(n_lon: usize, n_lat: usize) -> Mesh {
+    radial_sphere(n_lon, n_lat, bumpy_radius)
+}
+
+/// The `lumpy` scene: [`bumpy_sphere`]'s grid and atlas with [`LUMPS`] added.
+pub fn lumpy_sphere(n_lon: usize, n_lat: usize) -> Mesh {
+    radial_sphere(n_lon, n_lat, lumpy_radius)
+}
+
+/// A latitude–longitude sphere whose radius in direction `d` is `radius(d)`.
+fn radial_sphere(n_lon: usize, n_lat: usize, radius: fn(Vec3) -> f32) -> Mesh {
     let dir = |lat: usize, lon: usize| {
         let theta = std::f32::consts::PI * lat as f32 / n_lat as f32;
         let phi = 2.0 * std::f32::consts::PI * (lon % n_lon) as f32 / n_lon as f32;
@@ -57,7 +92,7 @@ pub fn bumpy_sphere(n_lon: usize, n_lat: usize) -> Mesh {
     };
     let point = |lat: usize, lon: usize| {
         let d = dir(lat, lon);
-        d * bumpy_radius(d)
+        d * radius(d)
     };
     let mut positions = Vec::new();
     let mut uvs = Vec::new();
@@ -293,7 +328,7 @@ impl MaterialLayout {
         let materials = basis_materials();
         let k = materials.len();
         let seeds = match kind {
-            SceneKind::Bumpy | SceneKind::Engraved => fibonacci_sphere(12, 0.37)
+            SceneKind::Bumpy | SceneKind::Engraved | SceneKind::Lumpy => fibonacci_sphere(12, 0.37)
                 .into_iter()
                 .enumerate()
                 .map(|(i, d)| (d.to_array(), i % k))
@@ -380,7 +415,7 @@ mod tests {
 
     #[test]
     fn scenes_are_clean_closed_atlases_with_outward_normals() {
-        for mesh in [bumpy_sphere(48, 24), torus(48, 24)] {
+        for mesh in [bumpy_sphere(48, 24), torus(48, 24), lumpy_sphere(48, 24)] {
             assert!(mesh
                 .uvs
                 .iter()
