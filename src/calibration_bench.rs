@@ -315,6 +315,23 @@ pub fn run(
                 backend.name()
             );
             results.push(100.0 * e.overall);
+            if !e.overall.is_finite() {
+                // Say why: a lobe whose peak over the hemisphere, max(|C_xy|, C_z)^n,
+                // overflows where the photographs never sampled it.
+                for (c, m) in outcome.materials.iter().enumerate() {
+                    for (l, lobe) in m.lobes.iter().enumerate() {
+                        for ch in 0..3 {
+                            let peak = lobe.cxy[ch].abs().max(lobe.cz[ch]).powf(lobe.n[ch]);
+                            if peak.is_nan() || peak >= 1e6 {
+                                println!(
+                                    "fit        {label:<11}: cluster {c} lobe {l} channel {ch}: C_xy {:.4}, C_z {:.4}, n {:.1}: peak {peak:.3e}",
+                                    lobe.cxy[ch], lobe.cz[ch], lobe.n[ch]
+                                );
+                            }
+                        }
+                    }
+                }
+            }
         }
         println!(
             "fit        registered minus true poses: {:+.3} percentage points",

@@ -4,8 +4,9 @@
 //! linear pose (DLT on normalised coordinates) refined by LM ([`crate::lm`]) on the
 //! reprojection error, optionally with the focal length free. (c) `silhouette`: the
 //! mesh's silhouette is rendered ([`silhouette`] on the CPU, `gpu::silhouette` on the
-//! GPU), XORed with the photograph's object mask, and the XOR area is minimised over the
-//! six pose parameters by downhill simplex, coarse to fine.
+//! GPU) at 4x the resolution and box-filtered into coverage ([`Coverage`]), its L1
+//! distance to the photograph's object coverage (the anti-aliased XOR area) is minimised
+//! over the six pose parameters by downhill simplex, coarse to fine.
 //!
 //! Poses are `world_to_camera` = `[R | t]` in f64; SPEC camera conventions.
 
@@ -579,32 +580,6 @@ impl Mask {
             .zip(&other.inside)
             .filter(|(a, b)| a != b)
             .count()
-    }
-
-    /// Down-sampled by `factor`: a coarse pixel is inside when most of its fine pixels are.
-    pub fn downsampled(&self, factor: usize) -> Mask {
-        if factor == 1 {
-            return self.clone();
-        }
-        let (w, h) = (self.width.div_ceil(factor), self.height.div_ceil(factor));
-        let mut inside = vec![false; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let (mut n, mut on) = (0, 0);
-                for fy in y * factor..((y + 1) * factor).min(self.height) {
-                    for fx in x * factor..((x + 1) * factor).min(self.width) {
-                        n += 1;
-                        on += usize::from(self.inside[fy * self.width + fx]);
-                    }
-                }
-                inside[y * w + x] = 2 * on > n;
-            }
-        }
-        Mask {
-            width: w,
-            height: h,
-            inside,
-        }
     }
 }
 

@@ -137,34 +137,37 @@ fn test_scene(scene: SceneKind) -> SynthOptions {
 }
 
 #[test]
-fn atlas_of_the_bumpy_scene_has_no_cracks() {
-    let dir = tempfile::tempdir().unwrap();
-    write_scan(
-        &SynthOptions {
-            views: 2,
-            lights_per_view: 1,
-            width: 64,
-            height: 48,
-            ..SynthOptions::default()
-        },
-        dir.path(),
-    );
-    let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let atlas = lumifit::atlas::Atlas::build(&scan.mesh, 256, 256, Default::default());
-    // The latitude-longitude atlas fills the square; the gaps between pole-fan triangles
-    // and the seam at u = 0/1 are closed by border texels.
-    assert_eq!(atlas.texels.len(), 256 * 256);
-    assert!(atlas.border_texels() > 0);
-    let strict = lumifit::atlas::Atlas::build(
-        &scan.mesh,
-        256,
-        256,
-        lumifit::atlas::AtlasOptions { border_reach: 0.0 },
-    );
-    assert!(
-        strict.texels.len() < atlas.texels.len(),
-        "the border rule does work here"
-    );
+fn atlas_of_the_bumpy_and_lumpy_scenes_has_no_cracks() {
+    for scene in [SceneKind::Bumpy, SceneKind::Lumpy] {
+        let dir = tempfile::tempdir().unwrap();
+        write_scan(
+            &SynthOptions {
+                scene,
+                views: 2,
+                lights_per_view: 1,
+                width: 64,
+                height: 48,
+                ..SynthOptions::default()
+            },
+            dir.path(),
+        );
+        let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
+        let atlas = lumifit::atlas::Atlas::build(&scan.mesh, 256, 256, Default::default());
+        // The latitude-longitude atlas fills the square; the gaps between pole-fan
+        // triangles and the seam at u = 0/1 are closed by border texels.
+        assert_eq!(atlas.texels.len(), 256 * 256, "{scene:?}");
+        assert!(atlas.border_texels() > 0);
+        let strict = lumifit::atlas::Atlas::build(
+            &scan.mesh,
+            256,
+            256,
+            lumifit::atlas::AtlasOptions { border_reach: 0.0 },
+        );
+        assert!(
+            strict.texels.len() < atlas.texels.len(),
+            "{scene:?}: the border rule does work here"
+        );
+    }
 }
 
 #[test]

@@ -1,11 +1,12 @@
 //! The mesh's silhouette on the GPU (shaders/silhouette.wgsl), a small render pipeline
 //! on the run's [`GpuContext`]; the CPU reference is [`crate::register::silhouette`].
 //!
-//! The XOR with the object mask is done on the CPU after reading the r8unorm target
-//! back: the target is one byte a pixel (77 kB at 320x240) and the XOR a single pass
-//! over it, while a compute reduction would need a second pass, a mask texture and
-//! atomics per evaluation for the same 4-byte answer; on lavapipe the submission and the
-//! wait dominate either way.
+//! The XOR with the object mask, and the box filter of a supersampled render into
+//! coverage ([`crate::register::SilhouetteRenderer::coverage`], shared with the CPU
+//! reference), run on the CPU after reading the r8unorm target back: the target is one
+//! byte a pixel (1.2 MB at 4x 320x240) and each a single pass over it, while a compute
+//! reduction would need a second pass, a mask texture and atomics per evaluation for the
+//! same 4-byte answer (not measured against one).
 
 use bytemuck::{Pod, Zeroable};
 use std::collections::HashMap;
