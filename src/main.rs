@@ -70,7 +70,8 @@ enum Command {
         /// Let LM refine the focal length too (method points).
         #[arg(long)]
         focal_free: bool,
-        /// Object masks as CAMERA_ID.png (default SCAN/silhouettes).
+        /// Object masks as CAMERA_ID.png, value/255 = the object's coverage of the pixel
+        /// (default SCAN/silhouettes).
         #[arg(long)]
         masks: Option<PathBuf>,
         /// Without a mask: object = brightest photograph above this fraction of its
