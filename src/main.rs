@@ -70,7 +70,8 @@ enum Command {
         /// Let LM refine the focal length too (method points).
         #[arg(long)]
         focal_free: bool,
-        /// Object masks as CAMERA_ID.png (default SCAN/silhouettes).
+        /// Object masks as CAMERA_ID.png, value/255 = the object's coverage of the pixel
+        /// (default SCAN/silhouettes).
         #[arg(long)]
         masks: Option<PathBuf>,
         /// Without a mask: object = brightest photograph above this fraction of its
@@ -503,12 +504,15 @@ fn run(cli: Cli) -> Result<()> {
                         p.points, p.linear_rms_px, p.refined_rms_px, p.fx
                     )
                 });
+                let aa = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.1}"));
                 println!(
-                    "{:<10} silhouette mismatch {} -> {} of {} object pixels ({} images: {}){extra}",
+                    "{:<10} silhouette mismatch {} -> {} of {} object pixels (anti-aliased {} -> {}) ({} images: {}){extra}",
                     r.camera,
                     xor(r.xor_before),
                     xor(r.xor_after),
                     xor(r.mask_pixels),
+                    aa(r.mismatch_before),
+                    aa(r.mismatch_after),
                     r.images.len(),
                     r.images.join(", ")
                 );
