@@ -138,6 +138,13 @@ pub const MAX_PARAMS: usize = 1 + 3 * MAX_LOBES;
 /// lobe, above 10000 it is a mirror the photographs cannot resolve.
 pub const EXPONENT_RANGE: (f64, f64) = (1.0, 10000.0);
 
+/// The largest value a lobe may reach anywhere on the hemisphere. Photographs sample a
+/// few direction pairs: without this, LM could grow a lobe whose peak sits where no
+/// sample looks (a fit with `cz = 2.6`, `n = 8759` peaked above f64's range and made the
+/// BRDF error infinite). A mirror-like lobe of unit albedo (n = 10⁴) peaks near
+/// 1.6·10³, so 10⁶ bounds only what no material does.
+pub const MAX_LOBE_PEAK: f64 = 1e6;
+
 /// One channel's parameters: `[rho_d, cxy_1, cz_1, n_1, cxy_2, ...]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ChannelParams {
@@ -169,6 +176,16 @@ impl ChannelParams {
 
     pub fn is_finite(&self) -> bool {
         self.p[..self.count()].iter().all(|v| v.is_finite())
+    }
+
+    /// Whether every lobe's peak stays within [`MAX_LOBE_PEAK`]. A lobe's base
+    /// `cxy (u_x v_x + u_y v_y) + cz u_z v_z` is at most `max(|cxy|, |cz|)` over the
+    /// hemisphere (reached at a mirror pair), so its peak is at most that to the `n`.
+    pub fn is_admissible(&self) -> bool {
+        (0..self.lobes).all(|k| {
+            let (cxy, cz, n) = (self.p[1 + 3 * k], self.p[2 + 3 * k], self.p[3 + 3 * k]);
+            n * cxy.abs().max(cz.abs()).ln() <= MAX_LOBE_PEAK.ln()
+        })
     }
 }
 

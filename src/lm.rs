@@ -34,6 +34,11 @@ pub trait LmParameters: Copy {
     fn is_finite(&self) -> bool {
         self.values()[..self.count()].iter().all(|v| v.is_finite())
     }
+    /// Constraints beyond the box: a step to parameters that are not admissible is
+    /// rejected (from an admissible point). Default: all are.
+    fn is_admissible(&self) -> bool {
+        true
+    }
 }
 
 impl LmParameters for ChannelParams {
@@ -48,6 +53,9 @@ impl LmParameters for ChannelParams {
     }
     fn bounds(&self, i: usize) -> (f64, f64) {
         ChannelParams::bounds(i)
+    }
+    fn is_admissible(&self) -> bool {
+        ChannelParams::is_admissible(self)
     }
 }
 
@@ -132,6 +140,10 @@ pub struct Summary {
     /// Steps rejected because the parameters or the cost were not finite, or the damped
     /// system could not be factorised.
     pub non_finite_steps: usize,
+    /// Steps rejected because they left the admissible set
+    /// ([`LmParameters::is_admissible`], e.g. a lobe peaking beyond
+    /// [`crate::lafortune::MAX_LOBE_PEAK`]).
+    pub inadmissible_steps: usize,
     pub stop: StopReason,
 }
 
@@ -232,6 +244,7 @@ pub fn solve<P: LmParameters>(
                     accepted_steps: 0,
                     rejected_steps: 0,
                     non_finite_steps: usize::from(!finite),
+                    inadmissible_steps: 0,
                     stop: if ne.samples == 0 {
                         StopReason::NoData
                     } else if ne.cost == 0.0 {
@@ -305,6 +318,13 @@ fn propose<P: LmParameters>(options: &LmOptions, s: &mut State<P>) {
         if !ok {
             // Guard: a singular or non-finite step counts as a rejection.
             s.summary.non_finite_steps += 1;
+            if !reject(options, s) {
+                return;
+            }
+            continue;
+        }
+        if !cand.is_admissible() && s.params.is_admissible() {
+            s.summary.inadmissible_steps += 1;
             if !reject(options, s) {
                 return;
             }
@@ -498,6 +518,46 @@ mod tests {
         );
         assert!(coarse.iterations < exact.iterations, "{coarse:?} {exact:?}");
         assert!(coarse.final_cost < 1e-2 * coarse.initial_cost, "{coarse:?}");
+    }
+
+    /// Samples near one direction pair that a sharper, taller lobe always fits better:
+    /// LM must stop at the admissible set's edge, never step past it.
+    #[test]
+    fn steps_out_of_the_admissible_set_are_rejected() {
+        let mut truth = ChannelParams {
+            lobes: 1,
+            p: [0.0; MAX_PARAMS],
+        };
+        // Far beyond the bound: peak 1.2^400 ≈ 3e31.
+        truth.p[1] = -1.2;
+        truth.p[2] = 1.0;
+        truth.p[3] = 400.0;
+        assert!(!truth.is_admissible());
+        let data: Vec<(SampleGeometry, f64)> = dataset(&truth)
+            .into_iter()
+            .filter(|(_, v)| v.is_finite() && *v < 1e5)
+            .collect();
+        let mut start = truth;
+        start.p[1] = -1.05;
+        start.p[3] = 60.0;
+        assert!(start.is_admissible());
+        let (found, summary) = solve(&LmOptions::default(), &[start], |ps, _| {
+            ps.iter().map(|p| sums(p, &data)).collect()
+        });
+        assert!(found[0].is_admissible(), "{:?}", found[0]);
+        assert!(summary[0].inadmissible_steps > 0, "{:?}", summary[0]);
+        assert!(
+            summary[0].final_cost < summary[0].initial_cost,
+            "{:?}",
+            summary[0]
+        );
+        // The bound is what it says: a lobe of peak just under 1e6 is admissible.
+        let mut edge = start;
+        edge.p[1] = -1.5;
+        edge.p[3] = (crate::lafortune::MAX_LOBE_PEAK.ln() / 1.5f64.ln()) * 0.999;
+        assert!(edge.is_admissible());
+        edge.p[3] *= 1.01;
+        assert!(!edge.is_admissible());
     }
 
     #[test]
