@@ -83,16 +83,56 @@ pub fn first_round_problems(
     )
 }
 
-/// Relative RMS re-rendering error of a written fit on the held-out scan.
-fn heldout_error(fit_dir: &Path, held: &Scan, out: &Path, quiet: bool) -> anyhow::Result<f64> {
+/// Held-out re-rendering error of a fit: the relative RMS over all pixels, and where it
+/// comes from — the share of its squared error in the brightest 1% of the photographs'
+/// object pixels (highlights) and the relative RMS of the other pixels.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RerenderError {
+    pub overall: f64,
+    pub highlight_share: f64,
+    pub without_highlights: f64,
+}
+
+/// Re-render a written fit for the held-out scan and compare with its photographs.
+fn heldout_error(
+    fit_dir: &Path,
+    held: &Scan,
+    out: &Path,
+    quiet: bool,
+) -> anyhow::Result<RerenderError> {
     render_fit(fit_dir, held, out, 4, quiet)?;
     let mut err = RelativeRms::default();
+    // Per object pixel: photograph luminance, squared error, squared photograph value.
+    let mut pixels: Vec<(f32, f64, f64)> = Vec::new();
     for (k, entry) in held.images.iter().enumerate() {
         let photo = held.load_photo(k)?;
         let rendered = crate::scan::read_exr_rgb(&out.join(&entry.name))?;
         err.merge(&image_error(&rendered.rgb, &photo.rgb));
+        for (a, b) in rendered.rgb.iter().zip(&photo.rgb) {
+            let lum = b[0] + b[1] + b[2];
+            if lum > 0.0 || a.iter().any(|&v| v > 0.0) {
+                let num: f64 = (0..3).map(|c| ((a[c] - b[c]) as f64).powi(2)).sum();
+                let den: f64 = (0..3).map(|c| (b[c] as f64).powi(2)).sum();
+                pixels.push((lum, num, den));
+            }
+        }
     }
-    Ok(err.value())
+    pixels.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let top = pixels.len().div_ceil(100);
+    let (mut rest, mut top_num) = (RelativeRms::default(), 0.0);
+    for (i, p) in pixels.iter().enumerate() {
+        if i < top {
+            top_num += p.1;
+        } else {
+            rest.num += p.1;
+            rest.den += p.2;
+        }
+    }
+    Ok(RerenderError {
+        overall: err.value(),
+        highlight_share: top_num / err.num.max(f64::MIN_POSITIVE),
+        without_highlights: rest.value(),
+    })
 }
 
 /// Run the benchmark on `scan_dir` (with `ground_truth/`) and the held-out `held_dir`,
@@ -180,8 +220,40 @@ pub fn run(
     println!(
         "held-out re-rendering error ({} images): without normal fitting {:.3}%, with {:.3}%",
         held.images.len(),
-        100.0 * plain_render,
-        100.0 * fitted_render
+        100.0 * plain_render.overall,
+        100.0 * fitted_render.overall
+    );
+    // The floor at this atlas resolution: the ground truth's own materials, weights
+    // and normals (per texel, interpolated as a fit's are) rendered the same way; the
+    // photographs' detail finer than a texel is not in it.
+    let floor = heldout_error(
+        &scan_dir.join("ground_truth"),
+        &held,
+        &work.join("heldout_render_truth"),
+        quiet,
+    )?;
+    println!(
+        "  the ground truth rendered from its atlas (materials, weights, normals.exr): {:.3}% (brightest 1%: {:.1}% of its squared error; the other pixels {:.3}%)",
+        100.0 * floor.overall,
+        100.0 * floor.highlight_share,
+        100.0 * floor.without_highlights
+    );
+    println!(
+        "  brightest 1% of object pixels: {:.1}% / {:.1}% of the squared error; the other pixels: {:.3}% / {:.3}%",
+        100.0 * plain_render.highlight_share,
+        100.0 * fitted_render.highlight_share,
+        100.0 * plain_render.without_highlights,
+        100.0 * fitted_render.without_highlights
+    );
+    println!(
+        "BRDF error per ground-truth region (without / with): {}",
+        e_plain
+            .per_region
+            .iter()
+            .zip(&e_fitted.per_region)
+            .map(|(a, b)| format!("{:.2}% / {:.2}%", 100.0 * a, 100.0 * b))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
 
     // The kernel on every backend, on the same first-round problems.

@@ -8,8 +8,8 @@
 //! seed's error of the texel (mean over its samples of the channel-summed squared error of
 //! `f cos_i` under the new normal) plus a prior `λ (a² + b²)` that holds the normal near
 //! the mesh normal where the samples cannot place it (no highlight, few lights):
-//! `λ = prior · mean_s |r_s|²`, so it is weak against any sample that sees a highlight or
-//! a shading gradient, and decides only ties. Texels with fewer than `min_samples` samples
+//! `λ = prior · median_s |r_s|²`, so it is weak against any sample that sees a highlight
+//! or a shading gradient, and decides only ties. Texels with fewer than `min_samples` samples
 //! keep the mesh normal (counted). Tilts are kept within `max_tilt_degrees`.
 //!
 //! One texel is one small problem (Gpufit's layout: one fit per GPU thread);
@@ -23,7 +23,10 @@
 //! [`refine`] alternates normal fitting with the rest of the fit for `rounds` rounds:
 //! fit the normals, recompute every sample's `cos_i`, `cos_o` against them, refit each
 //! basis BRDF on its pure texels (the mesh normals blurred the highlights, so the first
-//! basis is too rough), and project again.
+//! basis is too rough), and project again. Texels of a sharp material fit their normal
+//! without their highlight samples ([`NormalProblems::drop_highlights`]): against the
+//! first basis's too-broad lobe, one highlight sample would set the normal wrong by
+//! degrees, and those samples are the ones the basis refit learns the lobe from.
 
 use bytemuck::{Pod, Zeroable};
 use glam::{DVec3, Vec3};
@@ -62,7 +65,7 @@ pub struct NormalFitOptions {
     pub rounds: usize,
     /// Texels with fewer samples keep the mesh normal. Default 6.
     pub min_samples: usize,
-    /// Strength of the pull towards the mesh normal, relative to the texel's mean
+    /// Strength of the pull towards the mesh normal, relative to the texel's median
     /// squared sample. Default 1e-3.
     pub prior: f64,
     /// Largest tilt from the mesh normal. Default 60°.
@@ -74,10 +77,22 @@ pub struct NormalFitOptions {
     /// the start's normal misses leaves LM in a local minimum. Defaults 2 rings, 8°.
     pub search_rings: usize,
     pub search_step_degrees: f64,
+    /// In the first `highlight_rounds` rounds, a texel's normal is fitted without its
+    /// samples brighter than `highlight_ratio` times its median sample (see
+    /// [`NormalProblems::drop_highlights`]; ratio 0: every sample). Defaults 1 round,
+    /// ratio 3. Later rounds fit every sample against the refitted basis: on the smooth
+    /// scene, leaving the bright samples out in every round let some texels' normals
+    /// drift round after round (BRDF error 0.8% → 9%; with one round 1.2%), while on
+    /// the engraved scene it did best (atlas 128: 54% → 22%; with one round 45%).
+    pub highlight_rounds: usize,
+    pub highlight_ratio: f64,
+    /// Only texels mostly of basis BRDFs with a lobe at least this sharp are trimmed so.
+    /// Default 30.
+    pub sharp_exponent: f64,
     /// After the rounds, cluster again on the relit samples and fit one more round with
-    /// the new basis. Default false: on the engraved scene it doubled the fit's time and
-    /// lowered the BRDF error (158% → 134%, see README) but raised the re-rendering error
-    /// (86% → 113%).
+    /// the new basis. Default false: on the engraved scene (atlas 128) it made the sharp
+    /// material's lobe broader (n 60 → 37–43) and the BRDF error higher (23% → 65%):
+    /// the normals of the texels that saw a highlight are still a few degrees off.
     pub recluster: bool,
     /// The per-texel LM. Defaults: 20 iterations, function tolerance 1e-7, parameter
     /// tolerance 1e-6 (tilts of 6e-5°), cost precision 1e-6 (the f32 kernel's sums over
@@ -95,6 +110,9 @@ impl Default for NormalFitOptions {
             refit_basis: true,
             search_rings: 2,
             search_step_degrees: 8.0,
+            highlight_rounds: 1,
+            highlight_ratio: 3.0,
+            sharp_exponent: 30.0,
             recluster: false,
             lm: LmOptions {
                 max_iterations: 20,
@@ -197,13 +215,13 @@ impl NormalProblems {
                 [w.dot(tangent), w.dot(bitangent), w.dot(normal)]
             };
             let range = data.range(t as usize);
-            let mut mean_sq = 0.0f64;
+            let mut squares = Vec::with_capacity(range.len());
             let first = p.samples.len() as u32;
             for s in range.clone() {
                 let wi = local(data.w_i[s]);
                 let wo = local(data.w_o[s]);
                 let r = data.r[s];
-                mean_sq += r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>();
+                squares.push(r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>());
                 p.samples.push(NormalSample {
                     wi_x: wi[0],
                     wi_y: wi[1],
@@ -215,14 +233,17 @@ impl NormalProblems {
                     b: r[2],
                 });
             }
-            mean_sq /= range.len().max(1) as f64;
+            // The median, not the mean: one highlight sample would otherwise make the
+            // prior strong against the rest of the texel's samples.
+            squares.sort_by(f64::total_cmp);
+            let median_sq = squares.get(squares.len() / 2).copied().unwrap_or(0.0);
             let [a, b] = start(t);
             p.entries.push(NormalTexel {
                 start: first,
                 count: range.len() as u32,
                 start_a: a,
                 start_b: b,
-                prior: (prior * mean_sq) as f32,
+                prior: (prior * median_sq) as f32,
                 pad: [0; 3],
             });
             let w = weights(t);
@@ -235,6 +256,59 @@ impl NormalProblems {
 
     pub fn len(&self) -> usize {
         self.entries.len()
+    }
+
+    /// Leave out every sample brighter than `ratio` times the texel's median sample
+    /// (channel means), where at least `keep` samples remain. While the basis is still
+    /// the mesh normals' (its sharp lobes too broad and too low), a highlight sample
+    /// decides a texel's normal by itself — its flank is far steeper than any diffuse
+    /// shading — and a wrong lobe puts the normal where that lobe fits the sample. The
+    /// rest of the samples (the shading under several lights) place it without the lobe.
+    ///
+    /// Only texels whose blend is mostly (by weight) of basis BRDFs with a lobe of
+    /// exponent at least `sharp_exponent` are trimmed: a broad lobe (a rough metal) is
+    /// most of its texels' signal, and a normal error moves it little.
+    pub fn drop_highlights(
+        &mut self,
+        ratio: f64,
+        keep: usize,
+        basis: &[ClusterParams],
+        sharp_exponent: f64,
+    ) -> usize {
+        let sharp: Vec<bool> = basis
+            .iter()
+            .map(|b| {
+                (0..b[0].lobes)
+                    .any(|l| b.iter().map(|c| c.p[3 + 3 * l]).sum::<f64>() / 3.0 >= sharp_exponent)
+            })
+            .collect();
+        let k = self.k;
+        let mut samples = Vec::with_capacity(self.samples.len());
+        let mut dropped = 0;
+        for (i, e) in self.entries.iter_mut().enumerate() {
+            let w = &self.weights[i * k..(i + 1) * k];
+            let total: f32 = w.iter().sum();
+            let sharp_share: f32 = (0..k).filter(|&m| sharp[m]).map(|m| w[m]).sum();
+            let trim = total > 0.0 && sharp_share >= 0.5 * total;
+            let own = &self.samples[e.start as usize..(e.start + e.count) as usize];
+            let value = |s: &NormalSample| (s.r.abs() + s.g.abs() + s.b.abs()) as f64 / 3.0;
+            let mut v: Vec<f64> = own.iter().map(value).collect();
+            v.sort_by(f64::total_cmp);
+            let limit = ratio * v.get(v.len() / 2).copied().unwrap_or(0.0);
+            let stays = |s: &&NormalSample| value(s) <= limit;
+            let kept = own.iter().filter(stays).count();
+            let first = samples.len() as u32;
+            if trim && kept >= keep.max(1) && kept < own.len() {
+                samples.extend(own.iter().filter(stays));
+                dropped += own.len() - kept;
+            } else {
+                samples.extend_from_slice(own);
+            }
+            e.start = first;
+            e.count = samples.len() as u32 - first;
+        }
+        self.samples = samples;
+        dropped
     }
 
     pub fn is_empty(&self) -> bool {
@@ -568,6 +642,9 @@ pub fn relit(data: &Lumitexels, normals: &[Vec3]) -> Lumitexels {
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct RoundReport {
     pub texels_fitted: usize,
+    /// Highlight samples left out of the normal fit (see
+    /// [`NormalProblems::drop_highlights`]).
+    pub highlight_samples_left_out: usize,
     /// Summed texel cost (data term and prior) before and after the normal fit.
     pub cost_before: f64,
     pub cost_after: f64,
@@ -652,7 +729,8 @@ pub fn refine(
     for round in 0..options.rounds {
         let t0 = std::time::Instant::now();
         progress(&format!("normal fit round {}", round + 1));
-        let problems = NormalProblems::build(
+        let mut r = RoundReport::default();
+        let mut problems = NormalProblems::build(
             data,
             &texels,
             |t| frame_of(atlas, t),
@@ -661,11 +739,16 @@ pub fn refine(
             k,
             options.prior,
         );
+        if options.highlight_ratio > 0.0 && round < options.highlight_rounds {
+            r.highlight_samples_left_out = problems.drop_highlights(
+                options.highlight_ratio,
+                options.min_samples,
+                &params,
+                options.sharp_exponent,
+            );
+        }
         let results = backend.normal_fit(&problems, &params, options);
-        let mut r = RoundReport {
-            texels_fitted: problems.len(),
-            ..Default::default()
-        };
+        r.texels_fitted = problems.len();
         let mut tilt_sum = 0.0;
         for (&t, res) in problems.texels.iter().zip(&results) {
             let t = t as usize;
@@ -941,6 +1024,44 @@ mod tests {
         empty.entries[0].count = 0;
         let r = normal_fit(&empty, &basis(), &NormalFitOptions::default())[0];
         assert_eq!(r.stop_reason(), StopReason::NoData);
+    }
+
+    #[test]
+    fn highlights_are_left_out_only_where_the_blend_is_sharp() {
+        // Two texels with the same samples (eight dim, one bright): one of the shiny
+        // plastic (n = 60), one of the rough metal (n = 18).
+        let values = [0.05, 0.06, 0.04, 0.05, 0.07, 0.05, 0.06, 0.05, 0.5];
+        let mut samples = Vec::new();
+        for _ in 0..2 {
+            for v in values {
+                samples.push(sample([0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [v; 3]));
+            }
+        }
+        let entry = |start: u32| NormalTexel {
+            start,
+            count: 9,
+            start_a: 0.0,
+            start_b: 0.0,
+            prior: 0.0,
+            pad: [0; 3],
+        };
+        let problems = NormalProblems {
+            k: 3,
+            texels: vec![0, 1],
+            entries: vec![entry(0), entry(9)],
+            weights: vec![0.1, 0.9, 0.0, 0.1, 0.0, 0.9],
+            samples,
+        };
+        let mut trimmed = problems.clone();
+        assert_eq!(trimmed.drop_highlights(3.0, 6, &basis(), 30.0), 1);
+        assert_eq!(trimmed.entries[0].count, 8);
+        assert!(trimmed.samples[..8].iter().all(|s| s.r < 0.1));
+        assert_eq!((trimmed.entries[1].start, trimmed.entries[1].count), (8, 9));
+        assert_eq!(&trimmed.samples[8..], &problems.samples[9..]);
+        // Too few would remain: the texel keeps every sample.
+        let mut kept = problems.clone();
+        assert_eq!(kept.drop_highlights(3.0, 9, &basis(), 30.0), 0);
+        assert_eq!(kept.samples, problems.samples);
     }
 
     #[test]

@@ -64,9 +64,17 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
     );
     assert!(before.count > 500 && before.mean > 3.0, "{before:?}");
     assert!(after.mean < 0.5 * before.mean, "{after:?} vs {before:?}");
-    // The photographs are explained better: the texels' projected error drops. (The
-    // BRDF error against ground truth is printed, not asserted: it does not drop here,
-    // see README.)
+    // The materials are recovered better with the fitted normals. (Before the sharp
+    // materials' texels fitted their normals without their highlight samples, the
+    // error rose with normal fitting: one highlight sample set a normal wrong against
+    // the first, too-broad lobe, and the basis refit then learnt that lobe again.)
+    assert!(
+        e_fitted.overall < e_plain.overall,
+        "BRDF error {:.3}% with normal fitting, {:.3}% without",
+        100.0 * e_fitted.overall,
+        100.0 * e_plain.overall
+    );
+    // The photographs are explained better: the texels' projected error drops.
     let (err_plain, err_fitted) = (
         plain.projection.total_error(),
         fitted.projection.total_error(),
