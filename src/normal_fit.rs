@@ -90,9 +90,10 @@ pub struct NormalFitOptions {
     /// Default 30.
     pub sharp_exponent: f64,
     /// After the rounds, cluster again on the relit samples and fit one more round with
-    /// the new basis. Default false: on the engraved scene (atlas 128) it made the sharp
-    /// material's lobe broader (n 60 → 37–43) and the BRDF error higher (23% → 65%):
-    /// the normals of the texels that saw a highlight are still a few degrees off.
+    /// the new basis. Default false: in trials on the engraved scene (atlas 128) it made
+    /// the sharp material's lobe broader (n ≈ 60 → 37–43) and the BRDF error higher
+    /// (e.g. 23% → 65%): the normals of the texels that saw a highlight are still a few
+    /// degrees off, and those texels are the ones a new clustering learns the lobe from.
     pub recluster: bool,
     /// The per-texel LM. Defaults: 20 iterations, function tolerance 1e-7, parameter
     /// tolerance 1e-6 (tilts of 6e-5°), cost precision 1e-6 (the f32 kernel's sums over
