@@ -192,8 +192,9 @@ pub struct NormalProblems {
     pub weights: Vec<f32>,
     pub samples: Vec<NormalSample>,
     /// Where the samples came from, for a GPU backend that holds the data set: its
-    /// identity, and per problem the first sample in it and the frame (T, B, N; xyz of
-    /// each). The GPU then makes the samples on the device instead of uploading them.
+    /// identity, and per problem the runs of its samples in it and the frame (T, B, N;
+    /// xyz of each). The GPU then makes the samples on the device instead of uploading
+    /// them.
     pub source: Option<ProblemSource>,
 }
 
@@ -201,7 +202,11 @@ pub struct NormalProblems {
 #[derive(Clone, Debug, Default)]
 pub struct ProblemSource {
     pub data: (usize, usize, usize, u64),
-    pub first_sample: Vec<u32>,
+    /// Problem `i`'s samples are the runs `runs[run_offsets[i]..run_offsets[i + 1]]`,
+    /// each (first sample in the data set, count), in order: one run per lumitexel, more
+    /// where [`NormalProblems::drop_highlights`] left samples out.
+    pub run_offsets: Vec<u32>,
+    pub runs: Vec<[u32; 2]>,
     pub frames: Vec<[[f32; 4]; 3]>,
 }
 
@@ -223,11 +228,15 @@ impl NormalProblems {
         };
         let mut source = ProblemSource {
             data: crate::gpu::data_key(data),
+            run_offsets: vec![0],
             ..Default::default()
         };
         for &t in texels {
             let [tangent, bitangent, normal] = frame(t);
-            source.first_sample.push(data.offsets[t as usize]);
+            source
+                .runs
+                .push([data.offsets[t as usize], data.samples_of(t as usize) as u32]);
+            source.run_offsets.push(source.runs.len() as u32);
             source
                 .frames
                 .push([tangent, bitangent, normal].map(|v| v.extend(0.0).to_array()));
@@ -307,7 +316,40 @@ impl NormalProblems {
         let k = self.k;
         let mut samples = Vec::with_capacity(self.samples.len());
         let mut dropped = 0;
+        // The kept samples' runs in the data set, as the GPU makes them there.
+        let mut runs: Vec<[u32; 2]> = Vec::new();
+        let mut run_offsets = vec![0u32];
+        let mut source = self.source.take();
         for (i, e) in self.entries.iter_mut().enumerate() {
+            let source_of = |j: usize| -> Option<u32> {
+                let src = source.as_ref()?;
+                let (from, to) = (src.run_offsets[i] as usize, src.run_offsets[i + 1] as usize);
+                let mut j = j as u32;
+                for run in &src.runs[from..to] {
+                    if j < run[1] {
+                        return Some(run[0] + j);
+                    }
+                    j -= run[1];
+                }
+                None
+            };
+            // This problem's runs start at `first_run`; a kept sample right after the
+            // last one extends its run.
+            let first_run = runs.len();
+            let mut push_source = |j: usize| {
+                if let Some(at) = source_of(j) {
+                    let extends = runs.len() > first_run && {
+                        let last = runs[runs.len() - 1];
+                        last[0] + last[1] == at
+                    };
+                    if extends {
+                        let n = runs.len();
+                        runs[n - 1][1] += 1;
+                    } else {
+                        runs.push([at, 1]);
+                    }
+                }
+            };
             let w = &self.weights[i * k..(i + 1) * k];
             let total: f32 = w.iter().sum();
             let sharp_share: f32 = (0..k).filter(|&m| sharp[m]).map(|m| w[m]).sum();
@@ -321,15 +363,29 @@ impl NormalProblems {
             let kept = own.iter().filter(stays).count();
             let first = samples.len() as u32;
             if trim && kept >= keep.max(1) && kept < own.len() {
-                samples.extend(own.iter().filter(stays));
+                for (j, s) in own.iter().enumerate() {
+                    if stays(&s) {
+                        samples.push(*s);
+                        push_source(j);
+                    }
+                }
                 dropped += own.len() - kept;
             } else {
                 samples.extend_from_slice(own);
+                for j in 0..own.len() {
+                    push_source(j);
+                }
             }
+            run_offsets.push(runs.len() as u32);
             e.start = first;
             e.count = samples.len() as u32 - first;
         }
         self.samples = samples;
+        if let Some(src) = &mut source {
+            src.runs = runs;
+            src.run_offsets = run_offsets;
+        }
+        self.source = source;
         dropped
     }
 

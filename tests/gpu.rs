@@ -605,7 +605,7 @@ fn relit_and_normal_samples_made_on_the_device_match_the_host() {
         .copied()
         .filter(|&t| data.samples_of(t as usize) >= 6)
         .collect();
-    let problems = NormalProblems::build(
+    let mut problems = NormalProblems::build(
         &data,
         &with_samples,
         |t| frames[t as usize],
@@ -614,6 +614,10 @@ fn relit_and_normal_samples_made_on_the_device_match_the_host() {
         3,
         1e-3,
     );
+    // Highlights left out (every texel counts as sharp here): the device must make the
+    // kept samples only, from runs with gaps.
+    let dropped = problems.drop_highlights(1.5, 6, basis, 0.0);
+    assert!(dropped > 1000, "some samples left out ({dropped})");
     let options = NormalFitOptions::default();
     let on_device = g.normal_fit(&problems, basis, &options);
     assert_eq!(

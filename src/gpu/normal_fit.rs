@@ -128,12 +128,13 @@ pub fn normal_fit(
             e.start = batch_len as u32;
             match &resident {
                 Some((source, _)) => {
-                    copies.push((
-                        batch_len,
-                        source.first_sample[i] as usize,
-                        e.count as usize,
-                        frames.len() as u32,
-                    ));
+                    let runs = source.run_offsets[i] as usize..source.run_offsets[i + 1] as usize;
+                    let mut at = batch_len;
+                    for &[first, count] in &source.runs[runs] {
+                        copies.push((at, first as usize, count as usize, frames.len() as u32));
+                        at += count as usize;
+                    }
+                    debug_assert_eq!(at - batch_len, e.count as usize, "runs cover the samples");
                     frames.push(source.frames[i]);
                 }
                 None => samples.extend_from_slice(bytemuck::cast_slice::<_, GpuSample>(
