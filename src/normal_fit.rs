@@ -1130,6 +1130,13 @@ mod tests {
             entries: vec![entry(0), entry(9)],
             weights: vec![0.1, 0.9, 0.0, 0.1, 0.0, 0.9],
             samples,
+            // Where the samples sit in a data set, as the GPU reads them.
+            source: Some(ProblemSource {
+                data: (0, 0, 0, 0),
+                run_offsets: vec![0, 1, 2],
+                runs: vec![[100, 9], [500, 9]],
+                frames: vec![[[0.0; 4]; 3]; 2],
+            }),
         };
         let mut trimmed = problems.clone();
         assert_eq!(trimmed.drop_highlights(3.0, 6, &basis(), 30.0), 1);
@@ -1137,6 +1144,24 @@ mod tests {
         assert!(trimmed.samples[..8].iter().all(|s| s.r < 0.1));
         assert_eq!((trimmed.entries[1].start, trimmed.entries[1].count), (8, 9));
         assert_eq!(&trimmed.samples[8..], &problems.samples[9..]);
+        // The runs follow: texel 0's skip the left-out sample, texel 1's are whole.
+        let src = trimmed.source.as_ref().unwrap();
+        let dropped_at = (0..9)
+            .find(|&j| problems.samples[j].r >= 0.1)
+            .expect("one bright sample") as u32;
+        let mut want = Vec::new();
+        if dropped_at > 0 {
+            want.push([100, dropped_at]);
+        }
+        if dropped_at < 8 {
+            want.push([101 + dropped_at, 8 - dropped_at]);
+        }
+        let texel0 = &src.runs[..src.run_offsets[1] as usize];
+        assert_eq!(texel0, &want[..]);
+        assert_eq!(
+            &src.runs[src.run_offsets[1] as usize..src.run_offsets[2] as usize],
+            &[[500, 9]]
+        );
         // Too few would remain: the texel keeps every sample.
         let mut kept = problems.clone();
         assert_eq!(kept.drop_highlights(3.0, 9, &basis(), 30.0), 0);
