@@ -64,6 +64,14 @@ fn find_segment(work: u32) -> u32 {
 
 const GATHER_RUN: u32 = 16u;
 
+// Walk on from segment `lo` to the one that holds work item `work` (later or the same).
+fn walk_to(work: u32, lo: ptr<function, u32>, segment: ptr<function, GatherSegment>) {
+    while work - (*segment).work >= (*segment).count {
+        *lo += 1u;
+        *segment = segments[*lo];
+    }
+}
+
 @compute @workgroup_size(64)
 fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
     let first = (id.x + id.y * 65535u * 64u) * GATHER_RUN;
@@ -72,15 +80,9 @@ fn gather_samples(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     var lo = find_segment(u.first_work + first);
     var segment = segments[lo];
-    for (var k = 0u; k < GATHER_RUN; k++) {
+    for (var k = 0u; k < min(GATHER_RUN, u.work - first); k++) {
         let work = u.first_work + first + k;
-        if work >= u.first_work + u.work {
-            break;
-        }
-        while work - segment.work >= segment.count {
-            lo += 1u;
-            segment = segments[lo];
-        }
+        walk_to(work, &lo, &segment);
         let offset = work - segment.work;
         let s = segment.source + offset;
         let x = (s % SAMPLES_PER_ROW) * 2u;
@@ -99,15 +101,9 @@ fn gather_normal_samples(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     var lo = find_segment(u.first_work + first);
     var segment = segments[lo];
-    for (var k = 0u; k < GATHER_RUN; k++) {
+    for (var k = 0u; k < min(GATHER_RUN, u.work - first); k++) {
         let work = u.first_work + first + k;
-        if work >= u.first_work + u.work {
-            break;
-        }
-        while work - segment.work >= segment.count {
-            lo += 1u;
-            segment = segments[lo];
-        }
+        walk_to(work, &lo, &segment);
         let offset = work - segment.work;
         let s = segment.source + offset;
         let x = (s % SAMPLES_PER_ROW) * 2u;

@@ -1056,33 +1056,12 @@ impl GpuBackend {
                 };
                 self.dispatch(kernel, &bindings, work.div_ceil(GATHER_RUN), &mut encoder);
             }
-            let rows = len.div_ceil(SAMPLES_PER_ROW);
-            encoder.copy_buffer_to_texture(
-                wgpu::TexelCopyBufferInfo {
-                    buffer: &gathered,
-                    layout: wgpu::TexelCopyBufferLayout {
-                        offset: 0,
-                        bytes_per_row: Some(
-                            (SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32,
-                        ),
-                        rows_per_image: Some(rows as u32),
-                    },
-                },
-                wgpu::TexelCopyTextureInfo {
-                    texture: &textures[first / per_texture],
-                    mip_level: 0,
-                    origin: wgpu::Origin3d {
-                        x: 0,
-                        y: ((first % per_texture) / SAMPLES_PER_ROW) as u32,
-                        z: 0,
-                    },
-                    aspect: wgpu::TextureAspect::All,
-                },
-                wgpu::Extent3d {
-                    width: 2 * SAMPLES_PER_ROW as u32,
-                    height: rows as u32,
-                    depth_or_array_layers: 1,
-                },
+            copy_sample_rows(
+                &mut encoder,
+                &gathered,
+                &textures[first / per_texture],
+                (first % per_texture) / SAMPLES_PER_ROW,
+                len.div_ceil(SAMPLES_PER_ROW),
             );
             self.ctx.queue.submit(Some(encoder.finish()));
         }
@@ -1146,33 +1125,12 @@ impl GpuBackend {
                     count,
                     &mut encoder,
                 );
-                let rows = count.div_ceil(SAMPLES_PER_ROW);
-                encoder.copy_buffer_to_texture(
-                    wgpu::TexelCopyBufferInfo {
-                        buffer: &buffer,
-                        layout: wgpu::TexelCopyBufferLayout {
-                            offset: 0,
-                            bytes_per_row: Some(
-                                (SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32,
-                            ),
-                            rows_per_image: Some(rows as u32),
-                        },
-                    },
-                    wgpu::TexelCopyTextureInfo {
-                        texture: &texture,
-                        mip_level: 0,
-                        origin: wgpu::Origin3d {
-                            x: 0,
-                            y: (first / SAMPLES_PER_ROW) as u32,
-                            z: 0,
-                        },
-                        aspect: wgpu::TextureAspect::All,
-                    },
-                    wgpu::Extent3d {
-                        width: 2 * SAMPLES_PER_ROW as u32,
-                        height: rows as u32,
-                        depth_or_array_layers: 1,
-                    },
+                copy_sample_rows(
+                    &mut encoder,
+                    &buffer,
+                    &texture,
+                    first / SAMPLES_PER_ROW,
+                    count.div_ceil(SAMPLES_PER_ROW),
                 );
                 self.ctx.queue.submit(Some(encoder.finish()));
             }
@@ -1392,6 +1350,42 @@ pub(crate) fn read_back_bytes(
     drop(view);
     staging.unmap();
     out
+}
+
+/// Copy `rows` whole rows of samples from the start of `buffer` into `texture` from row
+/// `first_row`.
+fn copy_sample_rows(
+    encoder: &mut wgpu::CommandEncoder,
+    buffer: &wgpu::Buffer,
+    texture: &wgpu::Texture,
+    first_row: usize,
+    rows: usize,
+) {
+    encoder.copy_buffer_to_texture(
+        wgpu::TexelCopyBufferInfo {
+            buffer,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some((SAMPLES_PER_ROW * std::mem::size_of::<GpuSample>()) as u32),
+                rows_per_image: Some(rows as u32),
+            },
+        },
+        wgpu::TexelCopyTextureInfo {
+            texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d {
+                x: 0,
+                y: first_row as u32,
+                z: 0,
+            },
+            aspect: wgpu::TextureAspect::All,
+        },
+        wgpu::Extent3d {
+            width: 2 * SAMPLES_PER_ROW as u32,
+            height: rows as u32,
+            depth_or_array_layers: 1,
+        },
+    );
 }
 
 /// The CPU reference of `gather_samples` (shaders/gather_samples.wgsl): a member
