@@ -985,38 +985,11 @@ pub struct MaskSource {
 
 /// An 8-bit (or 16-bit, stripped to 8) PNG as coverage: the largest colour channel / 255.
 pub fn read_coverage(path: &Path) -> Result<Coverage, ScanError> {
-    let png_error = |source| ScanError::Png {
-        path: path.to_path_buf(),
-        source,
-    };
-    let file = std::fs::File::open(path).map_err(|source| ScanError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
-    decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = decoder.read_info().map_err(png_error)?;
-    let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(png_error)?;
-    let (channels, colour) = match info.color_type {
-        png::ColorType::Grayscale => (1, 1),
-        png::ColorType::GrayscaleAlpha => (2, 1),
-        png::ColorType::Rgb => (3, 3),
-        png::ColorType::Rgba => (4, 3),
-        png::ColorType::Indexed => {
-            return Err(ScanError::Invalid {
-                path: path.to_path_buf(),
-                problem: "indexed PNG masks are not supported after expansion".into(),
-            })
-        }
-    };
+    let (width, height, levels) = crate::scan::read_mask_levels(path)?;
     Ok(Coverage {
-        width: info.width as usize,
-        height: info.height as usize,
-        values: buf[..info.buffer_size()]
-            .chunks_exact(channels)
-            .map(|px| px[..colour].iter().copied().max().unwrap_or(0) as f32 / 255.0)
-            .collect(),
+        width,
+        height,
+        values: levels.into_iter().map(|v| v as f32 / 255.0).collect(),
     })
 }
 

@@ -580,29 +580,31 @@ pub fn read_exr_rgb(path: &Path) -> Result<Photo, ScanError> {
 
 /// Read an 8-bit PNG mask: (width, height, usable per pixel). Nonzero colour = usable.
 pub fn read_mask(path: &Path) -> Result<(usize, usize, Vec<bool>), ScanError> {
+    let (w, h, levels) = read_mask_levels(path)?;
+    Ok((w, h, levels.into_iter().map(|v| v != 0).collect()))
+}
+
+/// An 8-bit (or 16-bit, stripped to 8) PNG as one level per pixel: its largest colour
+/// channel (alpha ignored).
+pub fn read_mask_levels(path: &Path) -> Result<(usize, usize, Vec<u8>), ScanError> {
+    let png_error = |source| ScanError::Png {
+        path: path.to_path_buf(),
+        source,
+    };
     let file = std::fs::File::open(path).map_err(|source| ScanError::Io {
         path: path.to_path_buf(),
         source,
     })?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = decoder.read_info().map_err(|source| ScanError::Png {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let mut reader = decoder.read_info().map_err(png_error)?;
     let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|source| ScanError::Png {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    let (w, h) = (info.width as usize, info.height as usize);
+    let info = reader.next_frame(&mut buf).map_err(png_error)?;
     let (channels, colour) = match info.color_type {
         png::ColorType::Grayscale => (1, 1),
         png::ColorType::GrayscaleAlpha => (2, 1),
         png::ColorType::Rgb => (3, 3),
-        png::ColorType::Rgba => (4, 4 - 1),
+        png::ColorType::Rgba => (4, 3),
         png::ColorType::Indexed => {
             return Err(ScanError::Invalid {
                 path: path.to_path_buf(),
@@ -610,9 +612,9 @@ pub fn read_mask(path: &Path) -> Result<(usize, usize, Vec<bool>), ScanError> {
             })
         }
     };
-    let usable = buf[..info.buffer_size()]
+    let levels = buf[..info.buffer_size()]
         .chunks_exact(channels)
-        .map(|px| px[..colour].iter().any(|&v| v != 0))
+        .map(|px| px[..colour].iter().copied().max().unwrap_or(0))
         .collect();
-    Ok((w, h, usable))
+    Ok((info.width as usize, info.height as usize, levels))
 }
