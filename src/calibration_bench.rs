@@ -258,10 +258,7 @@ pub fn run(
         Method::Silhouette,
         None,
         false,
-        &MaskSource {
-            dir: None,
-            threshold: 0.01,
-        },
+        &MaskSource::default(),
         renderer.as_ref(),
         &SilhouetteOptions::default(),
         |_, _| {},

@@ -201,7 +201,7 @@ pub struct NormalProblems {
 /// See [`NormalProblems::source`].
 #[derive(Clone, Debug, Default)]
 pub struct ProblemSource {
-    pub data: (usize, usize, usize, u64),
+    pub data: crate::resample::DataIdentity,
     /// Problem `i`'s samples are the runs `runs[run_offsets[i]..run_offsets[i + 1]]`,
     /// each (first sample in the data set, count), in order: one run per lumitexel, more
     /// where [`NormalProblems::drop_highlights`] left samples out.
@@ -227,7 +227,7 @@ impl NormalProblems {
             ..Default::default()
         };
         let mut source = ProblemSource {
-            data: crate::gpu::data_key(data),
+            data: data.identity(),
             run_offsets: vec![0],
             ..Default::default()
         };

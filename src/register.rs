@@ -983,6 +983,15 @@ pub struct MaskSource {
     pub threshold: f32,
 }
 
+impl Default for MaskSource {
+    fn default() -> Self {
+        MaskSource {
+            dir: None,
+            threshold: 0.01,
+        }
+    }
+}
+
 /// An 8-bit (or 16-bit, stripped to 8) PNG as coverage: the largest colour channel / 255.
 pub fn read_coverage(path: &Path) -> Result<Coverage, ScanError> {
     let (width, height, levels) = crate::scan::read_mask_levels(path)?;

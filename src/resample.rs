@@ -33,7 +33,21 @@ pub struct Lumitexels {
     pub r: Vec<[f32; 3]>,
 }
 
+/// A data set's identity, cheap to take: its address, sizes, and a sample of its values.
+/// The GPU backend keys what it holds on the device by it.
+pub type DataIdentity = (usize, usize, usize, u64);
+
 impl Lumitexels {
+    pub fn identity(&self) -> DataIdentity {
+        let mut h: u64 = 1469598103934665603;
+        let n = self.r.len();
+        for i in (0..n).step_by((n / 64).max(1)) {
+            h = (h ^ self.r[i][0].to_bits() as u64 ^ (self.cos_i[i].to_bits() as u64) << 32)
+                .wrapping_mul(1099511628211);
+        }
+        (self.r.as_ptr() as usize, n, self.offsets.len(), h)
+    }
+
     pub fn texel_count(&self) -> usize {
         self.offsets.len().saturating_sub(1)
     }

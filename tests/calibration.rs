@@ -247,10 +247,7 @@ fn silhouette_registration_undoes_a_known_perturbation() {
         Method::Silhouette,
         None,
         false,
-        &MaskSource {
-            dir: None,
-            threshold: 0.01,
-        },
+        &MaskSource::default(),
         &renderer,
         &SilhouetteOptions::default(),
         |_, _| {},
@@ -293,10 +290,7 @@ fn register_bad_input_names_the_problem() {
             method,
             points,
             false,
-            &MaskSource {
-                dir: None,
-                threshold: 0.01,
-            },
+            &MaskSource::default(),
             &renderer,
             &SilhouetteOptions::default(),
             |_, _| {},

@@ -25,7 +25,7 @@ use crate::backend::{
     Backend, ClusterJob, ClusterParams, NormalEquations, ProjectionSystems, ProjectionWeights,
 };
 use crate::lafortune::MAX_PARAMS;
-use crate::resample::Lumitexels;
+use crate::resample::{DataIdentity, Lumitexels};
 
 /// One sample as the kernels read it (`Sample` in shaders/lafortune.wgsl): two
 /// `rgba32float` texels.
@@ -337,7 +337,7 @@ struct Chunk {
 }
 
 struct Uploaded {
-    key: (usize, usize, usize, u64),
+    key: DataIdentity,
     chunks: Vec<Chunk>,
 }
 
@@ -386,7 +386,7 @@ type MemberKey = std::sync::Arc<[u32]>;
 /// lists stay the same. Lists a call needs that are not uploaded yet go up together.
 #[derive(Default)]
 struct MemberCache {
-    data: Option<(usize, usize, usize, u64)>,
+    data: Option<DataIdentity>,
     uploads: Vec<MemberUpload>,
     /// Where each list is: (upload, run).
     index: std::collections::HashMap<MemberKey, (usize, usize)>,
@@ -441,18 +441,6 @@ pub struct GpuBackend {
 pub const PROJECTION_SOLVE_ENV: &str = "LUMIFIT_PROJECTION_SOLVE";
 /// Most basis BRDFs `projection_nnls` solves (more go the normal-equation way).
 const NNLS_BASIS: usize = 4;
-
-/// A data set's identity on the device (see [`crate::normal_fit::ProblemSource`]).
-pub fn data_key(data: &Lumitexels) -> (usize, usize, usize, u64) {
-    // Cheap identity of a data set: address, sizes, and a sample of its values.
-    let mut h: u64 = 1469598103934665603;
-    let n = data.r.len();
-    for i in (0..n).step_by((n / 64).max(1)) {
-        h = (h ^ data.r[i][0].to_bits() as u64 ^ (data.cos_i[i].to_bits() as u64) << 32)
-            .wrapping_mul(1099511628211);
-    }
-    (data.r.as_ptr() as usize, n, data.offsets.len(), h)
-}
 
 fn gpu_sample(data: &Lumitexels, s: usize, weight: f32) -> GpuSample {
     GpuSample {
@@ -705,7 +693,7 @@ impl GpuBackend {
 
     /// Upload the lumitexels once; later calls with the same data reuse them.
     fn ensure_uploaded(&self, data: &Lumitexels) -> UploadedGuard<'_> {
-        let key = data_key(data);
+        let key = data.identity();
         let mut guard = self.uploaded.lock().expect("not poisoned");
         if let Some(at) = guard.iter().position(|u| u.key == key) {
             let up = guard.remove(at);
@@ -739,7 +727,7 @@ impl GpuBackend {
     }
 
     /// The data set with identity `key`, if it is on the device with its directions.
-    fn resident_with_extras(&self, key: (usize, usize, usize, u64)) -> Option<UploadedGuard<'_>> {
+    fn resident_with_extras(&self, key: DataIdentity) -> Option<UploadedGuard<'_>> {
         let mut guard = self.uploaded.lock().expect("not poisoned");
         let at = guard
             .iter()
@@ -817,7 +805,7 @@ impl GpuBackend {
         on_device: bool,
     ) -> (std::sync::MutexGuard<'a, MemberCache>, Vec<(usize, usize)>) {
         let mut cache = self.members.lock().expect("not poisoned");
-        let data_key = data_key(data);
+        let data_key = data.identity();
         if cache.data != Some(data_key) {
             *cache = MemberCache {
                 data: Some(data_key),
@@ -1147,7 +1135,7 @@ impl GpuBackend {
         Self::keep(
             &mut guard.guard,
             Uploaded {
-                key: data_key(out),
+                key: out.identity(),
                 chunks,
             },
         );

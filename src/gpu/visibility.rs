@@ -1116,7 +1116,7 @@ impl GpuBackend {
         GpuBackend::keep(
             &mut kept,
             Uploaded {
-                key: super::data_key(data),
+                key: data.identity(),
                 chunks,
             },
         );
