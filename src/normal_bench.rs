@@ -195,8 +195,8 @@ pub fn run(
                 );
             }
             println!(
-                "  {} texels with samples kept the mesh normal (fewer than {} samples)",
-                r.texels_too_few_samples, options.normals.min_samples
+                "  {} texels with samples kept the mesh normal (fewer than {} samples); {} fitted texels went back to it after the last round (gain below min_gain)",
+                r.texels_too_few_samples, options.normals.min_samples, r.texels_back_to_mesh_normal
             );
         }
         outcomes.push((outcome, prepared, rerender));

@@ -27,6 +27,11 @@
 //! without their highlight samples ([`NormalProblems::drop_highlights`]): against the
 //! first basis's too-broad lobe, one highlight sample would set the normal wrong by
 //! degrees, and those samples are the ones the basis refit learns the lobe from.
+//! After the last round a fitted normal must earn its place: projected on the final
+//! basis it has to explain the texel's samples clearly better than the mesh normal
+//! ([`NormalFitOptions::min_gain`]), or the texel goes back to the mesh normal. On a
+//! smooth surface the tilts otherwise absorb the resampling's own small errors, which
+//! the held-out views do not share.
 
 use bytemuck::{Pod, Zeroable};
 use glam::{DVec3, Vec3};
@@ -95,6 +100,18 @@ pub struct NormalFitOptions {
     /// (e.g. 23% → 65%): the normals of the texels that saw a highlight are still a few
     /// degrees off, and those texels are the ones a new clustering learns the lobe from.
     pub recluster: bool,
+    /// After the last round, each fitted texel is projected on the final basis twice, with
+    /// its fitted normal and with the mesh normal, and keeps the fitted normal only if that
+    /// lowers its projected error (plus the prior) by more than `min_gain` times its median
+    /// squared sample; otherwise it goes back to the mesh normal. Tilts that only absorb
+    /// the resampling's own small errors (the smooth demo scene has no true tilt) are
+    /// undone so: there the fitted normals' held-out re-rendering error was 1.02% against
+    /// 0.77% with the mesh normals, and with this check 0.79%, while on the engraved
+    /// scene 9% of texels go back and the mean normal error stays at 1.35° (without the
+    /// check 1.33°). Checking after every round instead, or refitting the basis after
+    /// the check, moved the engraved scene's blend cluster and its BRDF error from 34% to
+    /// 180–370%. None: no check. Default 3e-4.
+    pub min_gain: Option<f64>,
     /// The per-texel LM. Defaults: 20 iterations, function tolerance 1e-7, parameter
     /// tolerance 1e-6 (tilts of 6e-5°), cost precision 1e-6 (the f32 kernel's sums over
     /// a texel's samples), otherwise [`LmOptions::default`].
@@ -115,6 +132,7 @@ impl Default for NormalFitOptions {
             highlight_ratio: 3.0,
             sharp_exponent: 30.0,
             recluster: false,
+            min_gain: Some(3e-4),
             lm: LmOptions {
                 max_iterations: 20,
                 function_tolerance: 1e-7,
@@ -245,13 +263,11 @@ impl NormalProblems {
                 [w.dot(tangent), w.dot(bitangent), w.dot(normal)]
             };
             let range = data.range(t as usize);
-            let mut squares = Vec::with_capacity(range.len());
             let first = p.samples.len() as u32;
             for s in range.clone() {
                 let wi = local(data.w_i[s]);
                 let wo = local(data.w_o[s]);
                 let r = data.r[s];
-                squares.push(r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>());
                 p.samples.push(NormalSample {
                     wi_x: wi[0],
                     wi_y: wi[1],
@@ -263,10 +279,7 @@ impl NormalProblems {
                     b: r[2],
                 });
             }
-            // The median, not the mean: one highlight sample would otherwise make the
-            // prior strong against the rest of the texel's samples.
-            squares.sort_by(f64::total_cmp);
-            let median_sq = squares.get(squares.len() / 2).copied().unwrap_or(0.0);
+            let median_sq = median_square(data, t as usize);
             let [a, b] = start(t);
             p.entries.push(NormalTexel {
                 start: first,
@@ -755,13 +768,64 @@ pub struct NormalFitReport {
     pub rounds: Vec<RoundReport>,
     /// Texels that kept the mesh normal: fewer than `min_samples` samples.
     pub texels_too_few_samples: usize,
+    /// Fitted texels that went back to the mesh normal after the last round (see
+    /// [`NormalFitOptions::min_gain`]).
+    pub texels_back_to_mesh_normal: usize,
     pub seconds: f64,
+}
+
+/// The median over texel `t`'s samples of the channel-summed squared value (0 without
+/// samples): the scale of the prior and of [`NormalFitOptions::min_gain`]. The median,
+/// not the mean: one highlight sample would otherwise make the prior strong against the
+/// rest of the texel's samples.
+pub fn median_square(data: &Lumitexels, t: usize) -> f64 {
+    let mut squares: Vec<f64> = data.r[data.range(t)]
+        .iter()
+        .map(|r| r.iter().map(|v| (*v as f64).powi(2)).sum())
+        .collect();
+    squares.sort_by(f64::total_cmp);
+    squares.get(squares.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// The texel frames of an atlas, as the normal fit takes them.
 pub fn frame_of(atlas: &Atlas, t: u32) -> [Vec3; 3] {
     let texel = &atlas.texels[t as usize];
     [texel.tangent, texel.bitangent, texel.normal]
+}
+
+/// Refit each basis BRDF, from its current parameters, on the texels of `data` that
+/// `projection` gives mostly (at least `purity` of their weight) to it.
+fn refit_pure(
+    backend: &dyn Backend,
+    data: &Lumitexels,
+    projection: &Projection,
+    params: &mut [ClusterParams],
+    min_fit_samples: usize,
+    purity: f64,
+    cluster_lm: &LmOptions,
+) {
+    let k = params.len();
+    let mut members = vec![Vec::new(); k];
+    for t in 0..data.texel_count() as u32 {
+        if data.samples_of(t as usize) < min_fit_samples.max(1) {
+            continue;
+        }
+        let w = projection.of(t as usize);
+        let sum: f32 = w.iter().sum();
+        if let Some(c) = (0..k).find(|&c| sum > 0.0 && w[c] as f64 >= purity * sum as f64) {
+            members[c].push(t);
+        }
+    }
+    let occupied: Vec<usize> = (0..k).filter(|&c| !members[c].is_empty()).collect();
+    if occupied.is_empty() {
+        return;
+    }
+    let subset: Vec<Vec<u32>> = occupied.iter().map(|&c| members[c].clone()).collect();
+    let starts: Vec<Vec<ClusterParams>> = occupied.iter().map(|&c| vec![params[c]]).collect();
+    let fit = crate::cluster::fit_clusters(backend, data, &subset, &starts, cluster_lm);
+    for (j, &c) in occupied.iter().enumerate() {
+        params[c] = fit.params[j];
+    }
 }
 
 /// Alternate normal fitting, basis refit and projection (see the module documentation).
@@ -847,39 +911,47 @@ pub fn refine(
                 "normal fit round {}: refitting the basis",
                 round + 1
             ));
-            let mut members = vec![Vec::new(); k];
-            for t in 0..n as u32 {
-                if lumitexels.samples_of(t as usize) < min_fit_samples.max(1) {
-                    continue;
-                }
-                let w = projection.of(t as usize);
-                let sum: f32 = w.iter().sum();
-                if let Some(c) = (0..k).find(|&c| sum > 0.0 && w[c] as f64 >= purity * sum as f64) {
-                    members[c].push(t);
-                }
-            }
-            let occupied: Vec<usize> = (0..k).filter(|&c| !members[c].is_empty()).collect();
-            if !occupied.is_empty() {
-                let subset: Vec<Vec<u32>> = occupied.iter().map(|&c| members[c].clone()).collect();
-                let starts: Vec<Vec<ClusterParams>> =
-                    occupied.iter().map(|&c| vec![params[c]]).collect();
-                let fit = crate::cluster::fit_clusters(
-                    backend,
-                    &lumitexels,
-                    &subset,
-                    &starts,
-                    cluster_lm,
-                );
-                for (j, &c) in occupied.iter().enumerate() {
-                    params[c] = fit.params[j];
-                }
-            }
+            refit_pure(
+                backend,
+                &lumitexels,
+                &projection,
+                &mut params,
+                min_fit_samples,
+                purity,
+                cluster_lm,
+            );
         }
         progress(&format!("normal fit round {}: projecting", round + 1));
         projection = project(&lumitexels, &params);
         r.projected_error = projection.total_error();
         r.seconds = t0.elapsed().as_secs_f64();
         report.rounds.push(r);
+    }
+    if let (Some(min_gain), true) = (options.min_gain, options.rounds > 0 && k > 0) {
+        progress("normal fit: checking the fitted normals against the mesh normals");
+        let at_mesh = project(data, &params);
+        let mut back = 0;
+        for &t in &texels {
+            let t = t as usize;
+            let [a, b] = tilts[t].map(|v| v as f64);
+            if a == 0.0 && b == 0.0 {
+                continue;
+            }
+            let median_sq = median_square(data, t);
+            let fitted = projection.error[t] + options.prior * median_sq * (a * a + b * b);
+            if at_mesh.error[t] <= fitted + min_gain * median_sq {
+                tilts[t] = [0.0; 2];
+                normals[t] = atlas.texels[t].normal;
+                projection.error[t] = at_mesh.error[t];
+                let k = projection.k;
+                projection.weights[t * k..(t + 1) * k].copy_from_slice(at_mesh.of(t));
+                back += 1;
+            }
+        }
+        if back > 0 {
+            lumitexels = backend.relit(data, &normals);
+        }
+        report.texels_back_to_mesh_normal = back;
     }
     report.seconds = start.elapsed().as_secs_f64();
     Refinement {

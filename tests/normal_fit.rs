@@ -91,6 +91,13 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
         assert!(r.cost_after <= r.cost_before, "{r:?}");
         assert!(r.texels_fitted > 0);
     }
+    // The detail is real: the check after the last round keeps most fitted normals.
+    let fitted_texels = report.rounds.last().unwrap().texels_fitted;
+    println!(
+        "{} of {fitted_texels} texels back to the mesh normal",
+        report.texels_back_to_mesh_normal
+    );
+    assert!(report.texels_back_to_mesh_normal < fitted_texels / 2);
     assert!(plain.report.normal_fit.is_none());
 
     // normals.exr holds the fitted normals; the normal map is the atlas's size.
@@ -104,4 +111,60 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
     ));
     let info = decoder.read_info().unwrap().info().clone();
     assert_eq!((info.width, info.height), (64, 64));
+}
+
+/// On a smooth scan (the default scene: the mesh normals are the true ones) the fitted
+/// tilts only absorb the resampling's small errors; the check after the last round
+/// (`NormalFitOptions::min_gain`) sends those texels back to the mesh normal.
+#[test]
+fn on_a_smooth_scan_the_fitted_normals_go_back_to_the_mesh_normals() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("scan");
+    let options = SynthOptions {
+        views: 24,
+        width: 320,
+        height: 240,
+        atlas: 64,
+        spp: 1,
+        ..SynthOptions::default()
+    };
+    write_scan(&options, &scan_dir);
+    let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
+    let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
+    let fit = |normal_fit: bool, min_gain: Option<f64>| {
+        let mut o = FitOptions {
+            normal_fit,
+            ..FitOptions::default()
+        };
+        o.normals.min_gain = min_gain;
+        fit_scan(&scan, &CpuBackend, &o, 0.0, true).unwrap()
+    };
+    let (plain, prepared) = fit(false, None);
+    let (unchecked, _) = fit(true, None);
+    let (checked, _) = fit(true, FitOptions::default().normals.min_gain);
+    let e = |o: &lumifit::fit::FitOutcome| against_ground_truth(o, &prepared, &truth).overall;
+    let angle = |o: &lumifit::fit::FitOutcome| normal_errors(&prepared, &o.maps.normals, &truth, 8);
+    let report = checked.report.normal_fit.as_ref().unwrap();
+    let fitted = report.rounds.last().unwrap().texels_fitted;
+    println!(
+        "{} of {fitted} texels back to the mesh normal; normals vs truth: unchecked {:.3} deg, checked {:.3} deg; BRDF error without normal fitting {:.3}%, unchecked {:.3}%, checked {:.3}%",
+        report.texels_back_to_mesh_normal,
+        angle(&unchecked).mean,
+        angle(&checked).mean,
+        100.0 * e(&plain),
+        100.0 * e(&unchecked),
+        100.0 * e(&checked)
+    );
+    assert_eq!(
+        unchecked
+            .report
+            .normal_fit
+            .as_ref()
+            .unwrap()
+            .texels_back_to_mesh_normal,
+        0
+    );
+    assert!(report.texels_back_to_mesh_normal as f64 > 0.8 * fitted as f64);
+    assert!(angle(&checked).mean < 0.5 * angle(&unchecked).mean);
+    assert!(e(&checked) <= e(&unchecked));
 }
