@@ -12,12 +12,12 @@ use lumifit::scan::{Scan, ScanLoadOptions};
 use lumifit::synth::check::GroundTruth;
 use lumifit::synth::{SceneKind, SynthOptions};
 
-#[test]
-fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
+/// A small scan of `scene` (24 photographs of 320x240, atlas 64) in a temporary folder.
+fn small_scan(scene: SceneKind) -> (tempfile::TempDir, Scan, GroundTruth) {
     let dir = tempfile::tempdir().unwrap();
     let scan_dir = dir.path().join("scan");
     let options = SynthOptions {
-        scene: SceneKind::Engraved,
+        scene,
         views: 24,
         width: 320,
         height: 240,
@@ -28,6 +28,12 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
     write_scan(&options, &scan_dir);
     let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
     let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
+    (dir, scan, truth)
+}
+
+#[test]
+fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
+    let (dir, scan, truth) = small_scan(SceneKind::Engraved);
 
     let plain_options = FitOptions {
         normal_fit: false,
@@ -118,19 +124,7 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
 /// (`NormalFitOptions::min_gain`) sends those texels back to the mesh normal.
 #[test]
 fn on_a_smooth_scan_the_fitted_normals_go_back_to_the_mesh_normals() {
-    let dir = tempfile::tempdir().unwrap();
-    let scan_dir = dir.path().join("scan");
-    let options = SynthOptions {
-        views: 24,
-        width: 320,
-        height: 240,
-        atlas: 64,
-        spp: 1,
-        ..SynthOptions::default()
-    };
-    write_scan(&options, &scan_dir);
-    let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
-    let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
+    let (_dir, scan, truth) = small_scan(SceneKind::Bumpy);
     let fit = |normal_fit: bool, min_gain: Option<f64>| {
         let mut o = FitOptions {
             normal_fit,
