@@ -4,7 +4,7 @@
 // (normal_fit_texel, texel_sums, normal_model, brdf_and_geometry_gradient) line by line.
 //
 // llvmpipe ends any loop after 65535 iterations per invocation: the host sends a texel
-// here only if (max_iterations + 1 + 8 * search_rings) * samples * basis stays well
+// here only if (max_iterations + 2 + 8 * search_rings) * samples * basis stays well
 // below that.
 
 const STOP_GRADIENT: u32 = 0u;
@@ -66,10 +66,25 @@ struct NormalResult {
 @group(0) @binding(0) var<uniform> u: Uniforms;
 // Per sample two texels: (w_i.x, w_i.y, w_i.z, w_o.x), (w_o.y, r, g, b) in the mesh frame.
 @group(0) @binding(1) var samples: texture_2d<f32>;
-@group(0) @binding(2) var<storage, read> params: array<f32>;
+// The basis BRDFs, three vectors per (BRDF, channel) in Params' packing, in a uniform
+// buffer: llvmpipe loads a uniform buffer at a thread-independent index once per SIMD
+// vector, a storage buffer inside a branch once per lane (1.5x the whole kernel).
+// MAX_BASIS is NORMAL_FIT_MAX_BASIS in src/gpu/normal_fit.rs.
+const MAX_BASIS: u32 = 16u;
+@group(0) @binding(2) var<uniform> basis_params: array<vec4<f32>, 144>;
 @group(0) @binding(3) var<storage, read> texels: array<NormalTexel>;
-@group(0) @binding(4) var<storage, read> weights: array<f32>;
+@group(0) @binding(4) var<storage, read> texel_weights: array<f32>;
 @group(0) @binding(5) var<storage, read_write> results: array<NormalResult>;
+// lafortune.wgsl's load_params reads `params`; this stage reads load_basis instead and
+// binds nothing here.
+@group(0) @binding(6) var<storage, read> params: array<f32>;
+
+fn load_basis(index: u32) -> Params {
+    return Params(basis_params[index * 3u], basis_params[index * 3u + 1u], basis_params[index * 3u + 2u]);
+}
+
+// The texel's blend weights, read once per thread (not per sample and BRDF).
+alias Weights = array<f32, MAX_BASIS>;
 
 struct NormalSample {
     wi: vec3<f32>,
@@ -97,6 +112,14 @@ fn lobe_geometry(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32)
     return vec3<f32>(lobe, dlobe_dbase * (cz - cxy) * cos_o, dlobe_dbase * (cz - cxy) * cos_i);
 }
 
+// One lobe's value alone (the search needs no derivatives).
+fn lobe_only(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32) -> f32 {
+    let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
+    let positive = base > 0.0;
+    let safe_base = select(1.0, base, positive);
+    return select(0.0, exp(n * log(safe_base)), positive);
+}
+
 // [f, df/dcos_i, df/dcos_o] of one channel.
 fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> vec3<f32> {
     var v = vec3<f32>(p.a.x * INV_PI, 0.0, 0.0);
@@ -112,6 +135,21 @@ fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) ->
     return v;
 }
 
+// f of one channel: the value of brdf_and_geometry_gradient.
+fn brdf_value(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> f32 {
+    var f = p.a.x * INV_PI;
+    if (LOBES >= 1u) {
+        f += lobe_only(p.a.y, p.a.z, p.a.w, cos_i, cos_o, cos_io);
+    }
+    if (LOBES >= 2u) {
+        f += lobe_only(p.b.x, p.b.y, p.b.z, cos_i, cos_o, cos_io);
+    }
+    if (LOBES >= 3u) {
+        f += lobe_only(p.b.w, p.c.x, p.c.y, cos_i, cos_o, cos_io);
+    }
+    return f;
+}
+
 struct TexelSums {
     cost: f32,
     g: vec2<f32>,
@@ -119,7 +157,7 @@ struct TexelSums {
     h: vec3<f32>,
 }
 
-fn texel_sums(x: vec2<f32>, texel: NormalTexel, entry: u32) -> TexelSums {
+fn texel_sums(x: vec2<f32>, texel: NormalTexel, weights: ptr<function, Weights>) -> TexelSums {
     let w = 1.0 / f32(max(texel.count, 1u));
     let lambda = texel.prior;
     var cost = lambda * dot(x, x);
@@ -143,11 +181,11 @@ fn texel_sums(x: vec2<f32>, texel: NormalTexel, entry: u32) -> TexelSums {
             var df_dci = vec3<f32>(0.0);
             var df_dco = vec3<f32>(0.0);
             for (var m = 0u; m < u.basis; m++) {
-                let wm = weights[entry * u.basis + m];
+                let wm = (*weights)[m];
                 if (wm != 0.0) {
-                    let vr = brdf_and_geometry_gradient(load_params(m * 3u), cos_i, cos_o, cos_io);
-                    let vg = brdf_and_geometry_gradient(load_params(m * 3u + 1u), cos_i, cos_o, cos_io);
-                    let vb = brdf_and_geometry_gradient(load_params(m * 3u + 2u), cos_i, cos_o, cos_io);
+                    let vr = brdf_and_geometry_gradient(load_basis(m * 3u), cos_i, cos_o, cos_io);
+                    let vg = brdf_and_geometry_gradient(load_basis(m * 3u + 1u), cos_i, cos_o, cos_io);
+                    let vb = brdf_and_geometry_gradient(load_basis(m * 3u + 2u), cos_i, cos_o, cos_io);
                     f += wm * vec3<f32>(vr.x, vg.x, vb.x);
                     df_dci += wm * vec3<f32>(vr.y, vg.y, vb.y);
                     df_dco += wm * vec3<f32>(vr.z, vg.z, vb.z);
@@ -167,6 +205,37 @@ fn texel_sums(x: vec2<f32>, texel: NormalTexel, entry: u32) -> TexelSums {
     return TexelSums(cost, g, h);
 }
 
+// The cost of texel_sums alone, for the coarse search.
+fn texel_cost(x: vec2<f32>, texel: NormalTexel, weights: ptr<function, Weights>) -> f32 {
+    let w = 1.0 / f32(max(texel.count, 1u));
+    var cost = texel.prior * dot(x, x);
+    let len = sqrt(dot(x, x) + 1.0);
+    let n = vec3<f32>(x, 1.0) / len;
+    for (var s = texel.start; s < texel.start + texel.count; s++) {
+        let smp = fetch_normal_sample(s);
+        let cos_i = dot(n, smp.wi);
+        let cos_o = dot(n, smp.wo);
+        let cos_io = dot(smp.wi, smp.wo);
+        var value = vec3<f32>(0.0);
+        if (cos_i > 0.0 && cos_o > 0.0) {
+            var f = vec3<f32>(0.0);
+            for (var m = 0u; m < u.basis; m++) {
+                let wm = (*weights)[m];
+                if (wm != 0.0) {
+                    let vr = brdf_value(load_basis(m * 3u), cos_i, cos_o, cos_io);
+                    let vg = brdf_value(load_basis(m * 3u + 1u), cos_i, cos_o, cos_io);
+                    let vb = brdf_value(load_basis(m * 3u + 2u), cos_i, cos_o, cos_io);
+                    f += wm * vec3<f32>(vr, vg, vb);
+                }
+            }
+            value = f * cos_i;
+        }
+        let e = value - smp.r;
+        cost += w * dot(e, e);
+    }
+    return cost;
+}
+
 fn clamp_tilt(x: vec2<f32>) -> vec2<f32> {
     let len = length(x);
     return select(x, x * (u.max_tilt / len), len > u.max_tilt);
@@ -179,22 +248,31 @@ fn normal_fit(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let texel = texels[entry];
+    var weights: Weights;
+    for (var m = 0u; m < u.basis; m++) {
+        weights[m] = texel_weights[entry * u.basis + m];
+    }
     var x = clamp_tilt(vec2<f32>(texel.start_a, texel.start_b));
-    var current = texel_sums(x, texel, entry);
+    var current = texel_sums(x, texel, &weights);
     let initial_cost = current.cost;
-    // Coarse search: rings of 8 tilts around the start (odd rings turned by half a step).
+    // Coarse search: rings of 8 tilts around the start (odd rings turned by half a step),
+    // on costs alone; the sums of the best are made once after it.
     let start = x;
+    var best = current.cost;
     for (var ring = 1u; ring <= u.search_rings; ring++) {
         let radius = tan(f32(ring) * u.search_step);
         for (var d = 0u; d < 8u; d++) {
             let angle = 0.785398163397448310 * (f32(d) + 0.5 * f32(ring % 2u));
             let cand = clamp_tilt(start + radius * vec2<f32>(cos(angle), sin(angle)));
-            let sums = texel_sums(cand, texel, entry);
-            if (sums.cost < current.cost) {
+            let cost = texel_cost(cand, texel, &weights);
+            if (cost < best) {
                 x = cand;
-                current = sums;
+                best = cost;
             }
         }
+    }
+    if (best < current.cost) {
+        current = texel_sums(x, texel, &weights);
     }
     var result = NormalResult(x.x, x.y, initial_cost, current.cost, 0u, 0u, STOP_MAX_ITERATIONS, 0u);
     if (texel.count == 0u) {
@@ -258,7 +336,7 @@ fn normal_fit(@builtin(global_invocation_id) gid: vec3<u32>) {
             result.stop = STOP_PREDICTED;
             break;
         }
-        let next = texel_sums(cand, texel, entry);
+        let next = texel_sums(cand, texel, &weights);
         let actual = current.cost - next.cost;
         let rho = actual / predicted;
         let next_finite = next.cost - next.cost == 0.0;

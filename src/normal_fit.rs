@@ -439,6 +439,21 @@ pub fn brdf_and_geometry_gradient(
     [f, d_cos_i, d_cos_o]
 }
 
+/// One channel's `f_r` alone: the value of [`brdf_and_geometry_gradient`], for the
+/// coarse search (`brdf_value` in shaders/normal_fit.wgsl).
+#[inline]
+pub fn brdf_value(p: &ChannelParams, cos_i: f64, cos_o: f64, cos_io: f64) -> f64 {
+    let mut f = p.p[0] / PI;
+    for k in 0..p.lobes {
+        let (cxy, cz, n) = (p.p[1 + 3 * k], p.p[2 + 3 * k], p.p[3 + 3 * k]);
+        let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
+        if base > 0.0 {
+            f += (n * base.ln()).exp();
+        }
+    }
+    f
+}
+
 /// Cost and Gauss–Newton sums of one texel at tilt `x` (lm.rs conventions: no ½,
 /// `g = Jᵀ W e + λ x`, `H = Jᵀ W J + λ I`, packed as `[h_aa, h_ab, h_bb]`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -532,6 +547,67 @@ pub fn texel_sums(
     out
 }
 
+/// The model of one sample under normal `normalize(a, b, 1)` without its gradient: the
+/// value of [`normal_model`].
+pub fn normal_value(
+    x: [f64; 2],
+    s: &NormalSample,
+    weights: &[f32],
+    basis: &[ClusterParams],
+) -> [f64; 3] {
+    let len = (x[0] * x[0] + x[1] * x[1] + 1.0).sqrt();
+    let n = [x[0] / len, x[1] / len, 1.0 / len];
+    let wi = [s.wi_x as f64, s.wi_y as f64, s.wi_z as f64];
+    let wo = [
+        s.wo_x as f64,
+        s.wo_y as f64,
+        wo_z(s.wo_x as f64, s.wo_y as f64),
+    ];
+    let cos_i = n[0] * wi[0] + n[1] * wi[1] + n[2] * wi[2];
+    let cos_o = n[0] * wo[0] + n[1] * wo[1] + n[2] * wo[2];
+    let cos_io = wi[0] * wo[0] + wi[1] * wo[1] + wi[2] * wo[2];
+    if cos_i <= 0.0 || cos_o <= 0.0 {
+        return [0.0; 3];
+    }
+    let mut value = [0.0; 3];
+    for (c, v) in value.iter_mut().enumerate() {
+        let mut f = 0.0;
+        for (m, basis_m) in basis.iter().enumerate() {
+            let w = weights[m] as f64;
+            if w != 0.0 {
+                f += w * brdf_value(&basis_m[c], cos_i, cos_o, cos_io);
+            }
+        }
+        *v = f * cos_i;
+    }
+    value
+}
+
+/// The cost of [`texel_sums`] alone, for the coarse search: the derivatives are needed
+/// only at its best tilt.
+pub fn texel_cost(
+    x: [f64; 2],
+    problems: &NormalProblems,
+    i: usize,
+    basis: &[ClusterParams],
+) -> f64 {
+    let texel = &problems.entries[i];
+    let weights = &problems.weights[i * problems.k..(i + 1) * problems.k];
+    let w = 1.0 / (texel.count.max(1) as f64);
+    let lambda = texel.prior as f64;
+    let mut cost = lambda * (x[0] * x[0] + x[1] * x[1]);
+    let samples = &problems.samples[texel.start as usize..(texel.start + texel.count) as usize];
+    for s in samples {
+        let value = normal_value(x, s, weights, basis);
+        let r = [s.r as f64, s.g as f64, s.b as f64];
+        for c in 0..3 {
+            let e = value[c] - r[c];
+            cost += w * e * e;
+        }
+    }
+    cost
+}
+
 /// Project a tilt onto the disc `|x| ≤ max_tilt` (tan of the largest angle).
 #[inline]
 fn clamp_tilt(x: [f64; 2], max_tilt: f64) -> [f64; 2] {
@@ -558,8 +634,10 @@ pub fn normal_fit_texel(
     let mut x = clamp_tilt([texel.start_a as f64, texel.start_b as f64], max_tilt);
     let mut current = texel_sums(x, problems, i, basis);
     let initial_cost = current.cost;
-    // Coarse search: rings of 8 tilts around the start (odd rings turned by half a step).
+    // Coarse search: rings of 8 tilts around the start (odd rings turned by half a step),
+    // on costs alone; the sums of the best are made once after it.
     let start = x;
+    let mut best = current.cost;
     for ring in 1..=options.search_rings {
         let radius = (ring as f64 * options.search_step_degrees)
             .to_radians()
@@ -573,12 +651,15 @@ pub fn normal_fit_texel(
                 ],
                 max_tilt,
             );
-            let sums = texel_sums(cand, problems, i, basis);
-            if sums.cost < current.cost {
+            let cost = texel_cost(cand, problems, i, basis);
+            if cost < best {
                 x = cand;
-                current = sums;
+                best = cost;
             }
         }
+    }
+    if best < current.cost {
+        current = texel_sums(x, problems, i, basis);
     }
     let mut result = NormalResult {
         a: x[0] as f32,
@@ -1128,6 +1209,18 @@ mod tests {
             weights,
             samples,
             source: None,
+        }
+    }
+
+    /// The search's cost is the cost of the full sums, to the last bit (the same f64
+    /// operations in the same order), on- and off-highlight tilts alike.
+    #[test]
+    fn texel_cost_is_the_cost_of_texel_sums() {
+        let problems = tilted_problem([0.1, -0.05], 30, 5);
+        let b = basis();
+        for x in [[0.0, 0.0], [0.1, -0.05], [0.3, 0.2], [-0.4, 0.1]] {
+            let sums = texel_sums(x, &problems, 0, &b);
+            assert_eq!(texel_cost(x, &problems, 0, &b), sums.cost, "at {x:?}");
         }
     }
 

@@ -465,6 +465,64 @@ fn normal_fit_matches_the_cpu_reference() {
     }
 }
 
+/// The basis BRDFs sit in a fixed-size uniform array: with the most it holds (16, some
+/// weights zero) the GPU still agrees with the CPU reference, and with one more every
+/// texel is fitted by the CPU reference (identical results).
+#[test]
+fn normal_fit_basis_sizes_at_and_past_the_uniform_array() {
+    use lumifit::gpu::normal_fit::NORMAL_FIT_MAX_BASIS;
+    use lumifit::normal_fit::{angle_degrees, normal_fit, NormalFitOptions};
+    let tilt = |r: &lumifit::normal_fit::NormalResult| glam::Vec3::new(r.a, r.b, 1.0).normalize();
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(31);
+    let options = NormalFitOptions::default();
+    for k in [NORMAL_FIT_MAX_BASIS, NORMAL_FIT_MAX_BASIS + 1] {
+        let mut basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, 1)).collect();
+        // Dim the basis so that blends of many stay in the range of one.
+        for p in &mut basis {
+            for c in p.iter_mut() {
+                c.p[0] /= k as f64;
+                c.p[1] /= k as f64;
+                c.p[2] /= k as f64;
+            }
+        }
+        let mut problems = tilted_problems(&basis, 400, 32 + k as u64);
+        // Every other texel blends only some of the BRDFs: zero weights are skipped.
+        for (i, w) in problems.weights.chunks_mut(k).enumerate() {
+            if i % 2 == 1 {
+                for (m, v) in w.iter_mut().enumerate() {
+                    if (m + i) % 3 != 0 {
+                        *v = 0.0;
+                    }
+                }
+            }
+        }
+        let want = normal_fit(&problems, &basis, &options);
+        let got = gpu().normal_fit(&problems, &basis, &options);
+        if k > NORMAL_FIT_MAX_BASIS {
+            assert_eq!(want, got, "k = {k}: the CPU reference fits every texel");
+            continue;
+        }
+        let diffs: Vec<f64> = want
+            .iter()
+            .zip(&got)
+            .map(|(w, g)| angle_degrees(tilt(w), tilt(g)))
+            .collect();
+        let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+        let (worst, max) =
+            diffs.iter().enumerate().fold(
+                (0, 0.0f64),
+                |acc, (i, &d)| if d > acc.1 { (i, d) } else { acc },
+            );
+        println!("k = {k}: mean {mean:.2e} deg, max {max:.2e} deg at texel {worst}");
+        assert!(
+            mean < 0.01 && max < 2.0,
+            "k = {k}: normals differ by {mean:e} deg on average, {max:e} deg at texel {worst}: cpu {:?} gpu {:?}",
+            want[worst],
+            got[worst]
+        );
+    }
+}
+
 /// Member uploads gathered on the device from the data set's chunks (`gather_samples`)
 /// give bit-identical normal equations to uploads built on the host by the CPU
 /// reference, with chunks and gather pieces shrunk to a few rows so that lumitexels are

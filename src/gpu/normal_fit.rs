@@ -4,9 +4,11 @@
 //! Samples go in `rgba32float` textures of the same 32-byte layout as the other kernels
 //! (texture fetches are vector gathers on llvmpipe), batched so a texture stays within
 //! the chunk limit; texels go in a storage buffer with their blend weights, and one
-//! 32-byte result per texel comes back. A texel whose loops would pass llvmpipe's
-//! 65535-iteration limit ((iterations + 1) × samples × basis) is fitted by the CPU
-//! reference instead (counted in [`GpuNormalFit::cpu_texels`]).
+//! 32-byte result per texel comes back. The basis BRDFs go in a uniform buffer (see
+//! [`NORMAL_FIT_MAX_BASIS`]). A texel whose loops would pass llvmpipe's
+//! 65535-iteration limit ((iterations + 2 + 8 × rings) × samples × basis), or a basis
+//! of more than [`NORMAL_FIT_MAX_BASIS`] BRDFs, is fitted by the CPU reference instead
+//! (counted in [`GpuNormalFit::cpu_texels`]).
 
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
@@ -14,6 +16,11 @@ use wgpu::util::DeviceExt;
 use super::{kernel, GpuBackend, GpuSample, Kernel, Slot, LOOP_LIMIT};
 use crate::backend::ClusterParams;
 use crate::normal_fit::{NormalFitOptions, NormalProblems, NormalResult};
+
+/// Basis BRDFs the kernel holds (`MAX_BASIS` in shaders/normal_fit.wgsl): their
+/// parameters sit in a fixed-size uniform array, and each thread keeps its texel's
+/// weights in a private one. Problems with more are fitted by the CPU reference.
+pub const NORMAL_FIT_MAX_BASIS: usize = 16;
 
 /// The kernel's uniforms (`Uniforms` in shaders/normal_fit.wgsl).
 #[repr(C)]
@@ -52,7 +59,7 @@ impl NormalFitKernels {
         let slots = [
             (0, Uniform),
             (1, Samples),
-            (2, Read),
+            (2, Uniform),
             (3, Read),
             (4, Read),
             (5, Write),
@@ -87,16 +94,36 @@ pub fn normal_fit(
     }
     let k = problems.k;
     let lobes = basis.first().map_or(0, |p| p[0].lobes);
-    let passes = options.lm.max_iterations + 1 + 8 * options.search_rings;
+    // The search's costs, the sums at its best, then one pass per iteration.
+    let passes = options.lm.max_iterations + 2 + 8 * options.search_rings;
     let max_samples = LOOP_LIMIT / 2 / (passes * k.max(1));
-    let (on_gpu, on_cpu): (Vec<usize>, Vec<usize>) =
-        (0..problems.len()).partition(|&i| (problems.entries[i].count as usize) <= max_samples);
+    let (on_gpu, on_cpu): (Vec<usize>, Vec<usize>) = (0..problems.len()).partition(|&i| {
+        k <= NORMAL_FIT_MAX_BASIS && (problems.entries[i].count as usize) <= max_samples
+    });
     info.cpu_texels = on_cpu.len();
     for &i in &on_cpu {
         results[i] = crate::normal_fit::normal_fit_texel(problems, i, basis, options);
     }
-    let params: Vec<f32> = super::params_words(basis);
-    let params = gpu.storage("params", bytemuck::cast_slice(&params));
+    // Three vectors per (BRDF, channel) in a fixed-size uniform array (MAX_BASIS in
+    // shaders/normal_fit.wgsl).
+    if on_gpu.is_empty() {
+        return (results, info);
+    }
+    let mut params = vec![0f32; NORMAL_FIT_MAX_BASIS * 3 * 12];
+    for (set, words) in params
+        .chunks_mut(12)
+        .zip(super::params_words(basis).chunks(10))
+    {
+        set[..10].copy_from_slice(words);
+    }
+    let params = gpu
+        .ctx
+        .device
+        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("normal_fit params"),
+            contents: bytemuck::cast_slice(&params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
     let o = &options.lm;
     let max_texels = (gpu.max_words() / 8).min(1 << 20);
     let max_batch_samples = gpu.max_chunk_samples();

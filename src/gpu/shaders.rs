@@ -169,6 +169,16 @@ mod tests {
             size_of("Uniforms"),
             std::mem::size_of::<crate::gpu::normal_fit::NormalFitUniforms>()
         );
+        // The basis uniform array holds NORMAL_FIT_MAX_BASIS BRDFs × 3 channels × 3 vectors.
+        let (_, basis_params) = module
+            .global_variables
+            .iter()
+            .find(|(_, g)| g.name.as_deref() == Some("basis_params"))
+            .expect("basis_params");
+        assert_eq!(
+            layouter[basis_params.ty].size as usize,
+            crate::gpu::normal_fit::NORMAL_FIT_MAX_BASIS * 3 * 12 * 4
+        );
         // Samples share the other kernels' two-texel layout.
         assert_eq!(
             std::mem::size_of::<NormalSample>(),
