@@ -1,7 +1,8 @@
 // normal_fit: per-texel normal refinement, one texel per thread (Gpufit's layout of many
 // small fits): Levenberg-Marquardt over the tilt (a, b) of the normal normalize(a, b, 1)
 // in the texel's mesh frame, with its projected BRDF fixed. Mirrors src/normal_fit.rs
-// (normal_fit_texel, texel_sums, normal_model, brdf_and_geometry_gradient) line by line.
+// (normal_fit_texel, texel_sums, normal_model, brdf_and_geometry_gradient, texel_cost,
+// normal_value, brdf_value) line by line.
 //
 // llvmpipe ends any loop after 65535 iterations per invocation: the host sends a texel
 // here only if (max_iterations + 2 + 8 * search_rings) * samples * basis stays well
