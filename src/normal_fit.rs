@@ -463,14 +463,18 @@ pub struct TexelSums {
     pub h: [f64; 3],
 }
 
-/// The model of one sample and channel under normal `normalize(a, b, 1)`, and its
-/// gradient with respect to (a, b): `f cos_i` with the blend of `basis` by `weights`.
-pub fn normal_model(
-    x: [f64; 2],
-    s: &NormalSample,
-    weights: &[f32],
-    basis: &[ClusterParams],
-) -> ([f64; 3], [[f64; 2]; 3]) {
+/// A sample's directions (mesh frame) and cosines under normal `normalize(a, b, 1)`.
+struct TiltedSample {
+    len: f64,
+    n: [f64; 3],
+    wi: [f64; 3],
+    wo: [f64; 3],
+    cos_i: f64,
+    cos_o: f64,
+    cos_io: f64,
+}
+
+fn tilted_sample(x: [f64; 2], s: &NormalSample) -> TiltedSample {
     let len = (x[0] * x[0] + x[1] * x[1] + 1.0).sqrt();
     let n = [x[0] / len, x[1] / len, 1.0 / len];
     let wi = [s.wi_x as f64, s.wi_y as f64, s.wi_z as f64];
@@ -479,9 +483,35 @@ pub fn normal_model(
         s.wo_y as f64,
         wo_z(s.wo_x as f64, s.wo_y as f64),
     ];
-    let cos_i = n[0] * wi[0] + n[1] * wi[1] + n[2] * wi[2];
-    let cos_o = n[0] * wo[0] + n[1] * wo[1] + n[2] * wo[2];
-    let cos_io = wi[0] * wo[0] + wi[1] * wo[1] + wi[2] * wo[2];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    TiltedSample {
+        len,
+        n,
+        wi,
+        wo,
+        cos_i: dot(n, wi),
+        cos_o: dot(n, wo),
+        cos_io: dot(wi, wo),
+    }
+}
+
+/// The model of one sample and channel under normal `normalize(a, b, 1)`, and its
+/// gradient with respect to (a, b): `f cos_i` with the blend of `basis` by `weights`.
+pub fn normal_model(
+    x: [f64; 2],
+    s: &NormalSample,
+    weights: &[f32],
+    basis: &[ClusterParams],
+) -> ([f64; 3], [[f64; 2]; 3]) {
+    let TiltedSample {
+        len,
+        n,
+        wi,
+        wo,
+        cos_i,
+        cos_o,
+        cos_io,
+    } = tilted_sample(x, s);
     if cos_i <= 0.0 || cos_o <= 0.0 {
         return ([0.0; 3], [[0.0; 2]; 3]);
     }
@@ -555,17 +585,12 @@ pub fn normal_value(
     weights: &[f32],
     basis: &[ClusterParams],
 ) -> [f64; 3] {
-    let len = (x[0] * x[0] + x[1] * x[1] + 1.0).sqrt();
-    let n = [x[0] / len, x[1] / len, 1.0 / len];
-    let wi = [s.wi_x as f64, s.wi_y as f64, s.wi_z as f64];
-    let wo = [
-        s.wo_x as f64,
-        s.wo_y as f64,
-        wo_z(s.wo_x as f64, s.wo_y as f64),
-    ];
-    let cos_i = n[0] * wi[0] + n[1] * wi[1] + n[2] * wi[2];
-    let cos_o = n[0] * wo[0] + n[1] * wo[1] + n[2] * wo[2];
-    let cos_io = wi[0] * wo[0] + wi[1] * wo[1] + wi[2] * wo[2];
+    let TiltedSample {
+        cos_i,
+        cos_o,
+        cos_io,
+        ..
+    } = tilted_sample(x, s);
     if cos_i <= 0.0 || cos_o <= 0.0 {
         return [0.0; 3];
     }
