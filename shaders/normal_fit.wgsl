@@ -113,14 +113,6 @@ fn lobe_geometry(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32)
     return vec3<f32>(lobe, dlobe_dbase * (cz - cxy) * cos_o, dlobe_dbase * (cz - cxy) * cos_i);
 }
 
-// One lobe's value alone (the search needs no derivatives).
-fn lobe_only(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32) -> f32 {
-    let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
-    let positive = base > 0.0;
-    let safe_base = select(1.0, base, positive);
-    return select(0.0, exp(n * log(safe_base)), positive);
-}
-
 // [f, df/dcos_i, df/dcos_o] of one channel.
 fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> vec3<f32> {
     var v = vec3<f32>(p.a.x * INV_PI, 0.0, 0.0);
@@ -136,17 +128,20 @@ fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) ->
     return v;
 }
 
-// f of one channel: the value of brdf_and_geometry_gradient.
+// f of one channel: the value of brdf_and_geometry_gradient (the search needs no
+// derivatives), from lafortune.wgsl's lobe_value.
 fn brdf_value(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> f32 {
+    let tangential = cos_io - cos_i * cos_o;
+    let normal = cos_i * cos_o;
     var f = p.a.x * INV_PI;
     if (LOBES >= 1u) {
-        f += lobe_only(p.a.y, p.a.z, p.a.w, cos_i, cos_o, cos_io);
+        f += lobe_value(p.a.y, p.a.z, p.a.w, tangential, normal);
     }
     if (LOBES >= 2u) {
-        f += lobe_only(p.b.x, p.b.y, p.b.z, cos_i, cos_o, cos_io);
+        f += lobe_value(p.b.x, p.b.y, p.b.z, tangential, normal);
     }
     if (LOBES >= 3u) {
-        f += lobe_only(p.b.w, p.c.x, p.c.y, cos_i, cos_o, cos_io);
+        f += lobe_value(p.b.w, p.c.x, p.c.y, tangential, normal);
     }
     return f;
 }

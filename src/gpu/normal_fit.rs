@@ -104,11 +104,11 @@ pub fn normal_fit(
     for &i in &on_cpu {
         results[i] = crate::normal_fit::normal_fit_texel(problems, i, basis, options);
     }
-    // Three vectors per (BRDF, channel) in a fixed-size uniform array (MAX_BASIS in
-    // shaders/normal_fit.wgsl).
     if on_gpu.is_empty() {
         return (results, info);
     }
+    // Three vectors per (BRDF, channel) in a fixed-size uniform array (MAX_BASIS in
+    // shaders/normal_fit.wgsl).
     let mut params = vec![0f32; NORMAL_FIT_MAX_BASIS * 3 * 12];
     for (set, words) in params
         .chunks_mut(12)
