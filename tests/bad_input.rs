@@ -4,12 +4,13 @@
 mod common;
 
 use common::{edit_json, tiny_options, write_scan};
-use lumifit::export::write_exr_rgb;
-use lumifit::mesh::MeshLoadOptions;
-use lumifit::pipeline::prepare;
-use lumifit::resample::ResampleOptions;
-use lumifit::scan::{Scan, ScanError, ScanLoadOptions};
-use lumifit::visibility::Rejection;
+use lumifit::fit::pipeline::prepare;
+use lumifit::io::error::ScanError;
+use lumifit::io::exr::write_exr_rgb;
+use lumifit::io::scan::{Scan, ScanLoadOptions};
+use lumifit::model::mesh::MeshLoadOptions;
+use lumifit::model::visibility::Rejection;
+use lumifit::stages::resample::ResampleOptions;
 
 fn scan_dir() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();

@@ -4,16 +4,19 @@
 mod common;
 
 use glam::DVec3;
-use lumifit::calibrate::{calibrate_lights, load_calibration, update_scan_lights};
-use lumifit::gpu::silhouette::GpuSilhouette;
-use lumifit::gpu::GpuContext;
-use lumifit::register::{
-    mean_reprojection_error, register_scan, silhouette, write_registration, CpuSilhouette,
-    Intrinsics, MaskSource, Method, Pose, SilhouetteOptions, SilhouetteRenderer,
-};
-use lumifit::scan::{Scan, ScanFile, ScanLoadOptions};
-use lumifit::synth::calibration::{perturb_scan, true_poses, write_mirror_spheres, MirrorRig};
-use lumifit::synth::{SynthOptions, SynthScene};
+use lumifit::backend::cpu::silhouette::{silhouette, CpuSilhouette};
+use lumifit::backend::gpu::device::GpuContext;
+use lumifit::backend::gpu::silhouette::GpuSilhouette;
+use lumifit::backend::SilhouetteRenderer;
+use lumifit::io::scan::update_scan_lights;
+use lumifit::io::scan::{Scan, ScanFile, ScanLoadOptions};
+use lumifit::lab::synth::calibration::{perturb_scan, true_poses, write_mirror_spheres, MirrorRig};
+use lumifit::lab::synth::{SynthOptions, SynthScene};
+use lumifit::model::camera::{Intrinsics, Pose};
+use lumifit::stages::calibrate_lights::{calibrate_lights, load_calibration};
+use lumifit::stages::register::points::mean_reprojection_error;
+use lumifit::stages::register::silhouette::{MaskSource, SilhouetteOptions};
+use lumifit::stages::register::{register_scan, write_registration, Method};
 
 fn gpu() -> GpuContext {
     GpuContext::new(None).unwrap_or_else(|e| {
@@ -103,7 +106,7 @@ fn a_light_without_rays_is_an_error_naming_it() {
 fn gpu_silhouette_matches_the_cpu_reference() {
     let ctx = gpu();
     let scene = SynthScene::build(&SynthOptions {
-        scene: lumifit::synth::SceneKind::Torus,
+        scene: lumifit::lab::synth::SceneKind::Torus,
         ..small_scan()
     })
     .unwrap();
@@ -153,7 +156,7 @@ fn gpu_silhouette_matches_the_cpu_reference() {
 fn gpu_coverage_matches_the_cpu_reference() {
     let ctx = gpu();
     let scene = SynthScene::build(&SynthOptions {
-        scene: lumifit::synth::SceneKind::Lumpy,
+        scene: lumifit::lab::synth::SceneKind::Lumpy,
         ..small_scan()
     })
     .unwrap();
@@ -190,8 +193,8 @@ fn an_orbit_about_the_object_changes_the_outline() {
     // vertices move by pixels, and so must the outline, or silhouettes cannot place the
     // camera (a perfect sphere's would not change at all).
     for scene in [
-        lumifit::synth::SceneKind::Bumpy,
-        lumifit::synth::SceneKind::Lumpy,
+        lumifit::lab::synth::SceneKind::Bumpy,
+        lumifit::lab::synth::SceneKind::Lumpy,
     ] {
         let built = SynthScene::build(&SynthOptions {
             scene,
@@ -207,7 +210,7 @@ fn an_orbit_about_the_object_changes_the_outline() {
             let k = Intrinsics::from_camera(cam);
             let pose = Pose::from_rows(&cam.world_to_camera);
             let axis = pose.rotation.transpose() * DVec3::X;
-            let turn = lumifit::register::rotation_exp(axis * 3f64.to_radians());
+            let turn = lumifit::model::camera::rotation_exp(axis * 3f64.to_radians());
             let orbited = Pose {
                 rotation: pose.rotation * turn.transpose(),
                 translation: pose.translation,
@@ -229,7 +232,7 @@ fn silhouette_registration_undoes_a_known_perturbation() {
     // The lumpy scene: its outline pins all six pose parameters (see the test above).
     let dir = tempfile::tempdir().unwrap();
     let options = SynthOptions {
-        scene: lumifit::synth::SceneKind::Lumpy,
+        scene: lumifit::lab::synth::SceneKind::Lumpy,
         width: 160,
         height: 120,
         ..small_scan()

@@ -131,7 +131,7 @@ fn fit_render_and_fit_samples_commands_write_the_spec_files() {
         serde_json::from_str(&std::fs::read_to_string(scan.join("scan.json")).unwrap()).unwrap();
     for img in scan_json["images"].as_array().unwrap() {
         let name = img["file"].as_str().unwrap();
-        let photo = lumifit::scan::read_exr_rgb(&render.join(name)).unwrap();
+        let photo = lumifit::io::exr::read_exr_rgb(&render.join(name)).unwrap();
         assert_eq!(
             (photo.width, photo.height),
             (96, 72),
@@ -149,13 +149,13 @@ fn fit_render_and_fit_samples_commands_write_the_spec_files() {
 
     // fit-samples: materials.json with one cluster and a report.
     let csv = dir.path().join("s.csv");
-    let truth: lumifit::lafortune::Lafortune = serde_json::from_str(
+    let truth: lumifit::model::lafortune::Lafortune = serde_json::from_str(
         r#"{"rho_d": [0.5, 0.4, 0.3], "lobes": [{"cxy": [-1.02, -1.02, -1.02], "cz": [1.0, 1.0, 1.0], "n": [30.0, 30.0, 30.0]}]}"#,
     )
     .unwrap();
-    lumifit::samples::write_samples_csv(
+    lumifit::io::samples_csv::write_samples_csv(
         &csv,
-        &lumifit::samples::synthetic_samples(&truth, 5000, 0.0, 3),
+        &lumifit::lab::synth::samples::synthetic_samples(&truth, 5000, 0.0, 3),
     )
     .unwrap();
     let samples_out = dir.path().join("samples_fit");
@@ -173,11 +173,11 @@ fn fit_render_and_fit_samples_commands_write_the_spec_files() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("samples=5000 seconds="));
-    let m: lumifit::lafortune::MaterialsFile =
+    let m: lumifit::model::lafortune::MaterialsFile =
         serde_json::from_str(&std::fs::read_to_string(samples_out.join("materials.json")).unwrap())
             .unwrap();
     assert_eq!(m.clusters.len(), 1);
-    assert!(lumifit::evaluate::brdf_distance(&m.clusters[0], &truth) < 1e-3);
+    assert!(lumifit::lab::evaluate::brdf_distance(&m.clusters[0], &truth) < 1e-3);
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(samples_out.join("report.json")).unwrap())
             .unwrap();

@@ -5,23 +5,24 @@ mod common;
 
 use common::write_scan;
 use lumifit::backend::cpu::CpuBackend;
-use lumifit::evaluate::{against_ground_truth, brdf_distance};
-use lumifit::fit::{fit_scan, render_fit, write_fit, FitOptions};
-use lumifit::lafortune::Lafortune;
-use lumifit::samples::{
-    cost_of, fit_samples, read_samples_csv, synthetic_samples, write_samples_csv, SampleSet,
-    SamplesError,
-};
-use lumifit::scan::{Scan, ScanLoadOptions};
-use lumifit::synth::check::GroundTruth;
-use lumifit::synth::{SceneKind, SynthOptions};
+use lumifit::fit::outputs::write_fit;
+use lumifit::fit::render::render_fit;
+use lumifit::fit::samples::{cost_of, fit_samples};
+use lumifit::fit::{fit_scan, FitOptions};
+use lumifit::io::samples_csv::{read_samples_csv, write_samples_csv, SampleSet, SamplesError};
+use lumifit::io::scan::{Scan, ScanLoadOptions};
+use lumifit::lab::evaluate::{against_ground_truth, brdf_distance};
+use lumifit::lab::synth::check::GroundTruth;
+use lumifit::lab::synth::samples::synthetic_samples;
+use lumifit::lab::synth::{SceneKind, SynthOptions};
+use lumifit::model::lafortune::Lafortune;
 
 fn one_lobe() -> Lafortune {
-    lumifit::samples::peers_material(1)
+    lumifit::lab::synth::samples::peers_material(1)
 }
 
 fn two_lobes() -> Lafortune {
-    lumifit::samples::peers_material(2)
+    lumifit::lab::synth::samples::peers_material(2)
 }
 
 #[test]
@@ -62,7 +63,7 @@ fn fit_samples_with_noise_reaches_the_cost_at_the_true_parameters() {
 #[test]
 fn fit_samples_of_a_large_set_refines_the_best_start_on_all_samples() {
     let truth = two_lobes();
-    let n = 4 * lumifit::samples::START_SUBSAMPLE;
+    let n = 4 * lumifit::fit::samples::START_SUBSAMPLE;
     let set = SampleSet::from_rows(&synthetic_samples(&truth, n, 0.02, 8));
     let fit = fit_samples(&CpuBackend, &set, 2, 3, &Default::default());
     let at_truth = cost_of(&CpuBackend, &set, &truth);
@@ -147,7 +148,7 @@ fn scene(scene: SceneKind, noise: f32) -> SynthOptions {
 }
 
 struct Fitted {
-    evaluation: lumifit::evaluate::Evaluation,
+    evaluation: lumifit::lab::evaluate::Evaluation,
     clusters: usize,
     dir: tempfile::TempDir,
 }
@@ -218,11 +219,11 @@ fn fit_recovers_the_bumpy_scene_noise_free() {
             == 3
     );
     assert_eq!(
-        lumifit::export::exr_channel_names(&fit.join("weights.exr")).unwrap(),
+        lumifit::io::exr::exr_channel_names(&fit.join("weights.exr")).unwrap(),
         ["w0", "w1", "w2"]
     );
     assert_eq!(
-        lumifit::export::exr_channel_names(&fit.join("normals.exr")).unwrap(),
+        lumifit::io::exr::exr_channel_names(&fit.join("normals.exr")).unwrap(),
         ["X", "Y", "Z"]
     );
     let report: serde_json::Value =
@@ -244,10 +245,10 @@ fn fit_recovers_the_bumpy_scene_noise_free() {
     let scan = Scan::load(&f.dir.path().join("scan"), ScanLoadOptions::default()).unwrap();
     let out = f.dir.path().join("render");
     render_fit(&fit, &scan, &out, 4, true).unwrap();
-    let mut err = lumifit::evaluate::RelativeRms::default();
+    let mut err = lumifit::lab::evaluate::RelativeRms::default();
     for (k, entry) in scan.images.iter().enumerate().step_by(7) {
-        let rendered = lumifit::scan::read_exr_rgb(&out.join(&entry.name)).unwrap();
-        err.merge(&lumifit::evaluate::image_error(
+        let rendered = lumifit::io::exr::read_exr_rgb(&out.join(&entry.name)).unwrap();
+        err.merge(&lumifit::lab::evaluate::image_error(
             &rendered.rgb,
             &scan.load_photo(k).unwrap().rgb,
         ));

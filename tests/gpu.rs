@@ -1,10 +1,12 @@
 //! The GPU backend against the CPU reference, on lavapipe or a real GPU. Not skipped:
 //! without an adapter these tests fail and say how to install one.
 
-use lumifit::backend::{cpu, Backend, ClusterJob, ClusterParams};
-use lumifit::gpu::{GpuBackend, GpuContext};
-use lumifit::lafortune::{ChannelParams, MAX_PARAMS};
-use lumifit::resample::Lumitexels;
+use lumifit::backend::gpu::device::GpuContext;
+use lumifit::backend::gpu::GpuBackend;
+use lumifit::backend::{Backend, ClusterJob};
+use lumifit::model::lafortune::ClusterParams;
+use lumifit::model::lafortune::{ChannelParams, MAX_PARAMS};
+use lumifit::model::lumitexels::Lumitexels;
 use rand::{Rng, SeedableRng};
 use std::sync::OnceLock;
 
@@ -85,7 +87,7 @@ fn rel_diff(a: &[f64], b: &[f64]) -> (f64, usize, f64) {
 
 /// Every cluster's normal equations of `job` on the GPU against the CPU reference.
 fn check_lm_job(data: &Lumitexels, job: &ClusterJob, label: &str, cost_tolerance: f64) {
-    let want = cpu::lm_normal_equations(data, job);
+    let want = lumifit::backend::cpu::lm_normal_equations::lm_normal_equations(data, job);
     let got = gpu().lm_normal_equations(data, job);
     assert_eq!(want.len(), got.len(), "{label}: cluster count");
     for k in 0..want.len() {
@@ -94,7 +96,7 @@ fn check_lm_job(data: &Lumitexels, job: &ClusterJob, label: &str, cost_tolerance
             assert_eq!(w.samples, g.samples, "{label}: samples of cluster {k}");
             // Texels without samples have cost 0 on both.
             let cost = (g.cost - w.cost).abs() / w.cost.max(1e-30);
-            let flat = |ne: &lumifit::backend::NormalEquations| {
+            let flat = |ne: &lumifit::math::lm::NormalEquations| {
                 ne.jtj.iter().flatten().copied().collect::<Vec<f64>>()
             };
             let (jtj, at, worst) = rel_diff(&flat(g), &flat(w));
@@ -191,7 +193,7 @@ fn texel_errors_and_projection_match_the_cpu_reference() {
     // 10 the wide one.
     for k in [3, 6, 10] {
         let basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, 1)).collect();
-        let want = cpu::texel_errors(&data, &texels, &basis);
+        let want = lumifit::backend::cpu::texel_errors::texel_errors(&data, &texels, &basis);
         let got = gpu().texel_errors(&data, &texels, &basis);
         // f32 lobes b^n with n up to 60 are good to about n·2^-24 relative (4e-6), their
         // squared errors to twice that: 3e-5 leaves a margin and still catches any wrong
@@ -202,7 +204,7 @@ fn texel_errors_and_projection_match_the_cpu_reference() {
                 "k = {k}: texel_errors entry {i}: cpu {w} gpu {g}"
             );
         }
-        let want = cpu::projection(&data, &texels, &basis);
+        let want = lumifit::backend::cpu::projection::projection(&data, &texels, &basis);
         let got = gpu().projection(&data, &texels, &basis);
         let (gram, at, worst) = rel_diff(&got.gram, &want.gram);
         let (atb, _, _) = rel_diff(&got.atb, &want.atb);
@@ -218,15 +220,16 @@ fn texel_errors_and_projection_match_the_cpu_reference() {
 #[test]
 fn one_lumitexel_of_a_million_samples_matches_the_cpu_reference() {
     // fit-samples makes one lumitexel of all samples: long sums must stay accurate.
-    let truth: lumifit::lafortune::Lafortune = serde_json::from_str(
+    let truth: lumifit::model::lafortune::Lafortune = serde_json::from_str(
         r#"{"rho_d": [0.2, 0.28, 0.45], "lobes": [{"cxy": [-1.02, -1.01, -1.03], "cz": [0.95, 0.97, 0.96], "n": [80.0, 90.0, 70.0]}, {"cxy": [-0.45, -0.40, -0.48], "cz": [0.2, 0.25, 0.3], "n": [3.0, 2.6, 3.7]}]}"#,
     )
     .unwrap();
-    let set = lumifit::samples::SampleSet::from_rows(&lumifit::samples::synthetic_samples(
-        &truth, 1_000_000, 0.02, 1,
-    ));
+    let set = lumifit::io::samples_csv::SampleSet::from_rows(
+        &lumifit::lab::synth::samples::synthetic_samples(&truth, 1_000_000, 0.02, 1),
+    );
     let params = [truth.channel(0), truth.channel(1), truth.channel(2)];
-    let want = cpu::texel_errors(&set.lumitexels, &[0], &[params])[0];
+    let want =
+        lumifit::backend::cpu::texel_errors::texel_errors(&set.lumitexels, &[0], &[params])[0];
     let got = gpu().texel_errors(&set.lumitexels, &[0], &[params])[0];
     assert!(
         (got - want).abs() < 1e-4 * want,
@@ -238,10 +241,11 @@ fn one_lumitexel_of_a_million_samples_matches_the_cpu_reference() {
         params: &[params],
     };
     let (w, g) = (
-        cpu::lm_normal_equations(&set.lumitexels, &job),
+        lumifit::backend::cpu::lm_normal_equations::lm_normal_equations(&set.lumitexels, &job),
         gpu().lm_normal_equations(&set.lumitexels, &job),
     );
-    let cost = |ne: &[lumifit::backend::NormalEquations; 3]| ne.iter().map(|n| n.cost).sum::<f64>();
+    let cost =
+        |ne: &[lumifit::math::lm::NormalEquations; 3]| ne.iter().map(|n| n.cost).sum::<f64>();
     assert!(
         (cost(&g[0]) - cost(&w[0])).abs() < 1e-5 * cost(&w[0]),
         "cost: cpu {:e} gpu {:e}",
@@ -253,22 +257,22 @@ fn one_lumitexel_of_a_million_samples_matches_the_cpu_reference() {
 #[test]
 fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
     use lumifit::fit::{fit_scan, FitOptions};
-    use lumifit::scan::{Scan, ScanLoadOptions};
+    use lumifit::io::scan::{Scan, ScanLoadOptions};
     let dir = tempfile::tempdir().unwrap();
-    let options = lumifit::synth::SynthOptions {
+    let options = lumifit::lab::synth::SynthOptions {
         views: 8,
         width: 320,
         height: 240,
         atlas: 96,
         ..Default::default()
     };
-    lumifit::synth::generate(&options, dir.path(), |_, _| {}).unwrap();
+    lumifit::lab::synth::generate(&options, dir.path(), |_, _| {}).unwrap();
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
     // Both fits on the same lumitexels (the CPU's ray-cast visibility): this compares the
     // backends' kernels; tests/gpu_visibility.rs compares the visibility paths.
     let fit = FitOptions {
-        resample: lumifit::resample::ResampleOptions {
-            path: Some(lumifit::visibility::VisibilityPath::Cpu),
+        resample: lumifit::stages::resample::ResampleOptions {
+            path: Some(lumifit::model::visibility::VisibilityPath::Cpu),
             ..Default::default()
         },
         ..FitOptions::default()
@@ -282,7 +286,7 @@ fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
         "same number of clusters"
     );
     // The GPU fit judged against the CPU fit as the reference, per texel (BRDF error).
-    let e = lumifit::compare::fit_difference(&on_cpu, &on_gpu, &prepared);
+    let e = lumifit::lab::compare::fit_difference(&on_cpu, &on_gpu, &prepared);
     println!(
         "GPU vs CPU fit: per-texel BRDF difference {:.4}%, basis {:?}",
         100.0 * e.overall,
@@ -316,10 +320,10 @@ fn projection_solved_on_the_gpu_matches_the_cpu_reference() {
     for k in 1..=4 {
         let basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, 1)).collect();
         let nearest: Vec<u32> = texels.iter().map(|&t| t % k as u32).collect();
-        let want = lumifit::projection::projection_weights(
+        let want = lumifit::backend::cpu::projection::projection_weights(
             &data,
             &texels,
-            &cpu::projection(&data, &texels, &basis),
+            &lumifit::backend::cpu::projection::projection(&data, &texels, &basis),
             &nearest,
         );
         let got = solver.projection_weights(&data, &texels, &basis, &nearest);
@@ -365,8 +369,9 @@ fn tilted_problems(
     basis: &[ClusterParams],
     texels: usize,
     seed: u64,
-) -> lumifit::normal_fit::NormalProblems {
-    use lumifit::normal_fit::{normal_model, NormalProblems, NormalSample, NormalTexel};
+) -> lumifit::backend::normal_problems::NormalProblems {
+    use lumifit::backend::cpu::normal_fit::normal_model;
+    use lumifit::backend::normal_problems::{NormalProblems, NormalSample, NormalTexel};
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
     let k = basis.len();
     let mut p = NormalProblems {
@@ -423,8 +428,12 @@ fn tilted_problems(
 /// sequences part; they stay within 2°.
 #[test]
 fn normal_fit_matches_the_cpu_reference() {
-    use lumifit::normal_fit::{angle_degrees, normal_fit, NormalFitOptions};
-    let tilt = |r: &lumifit::normal_fit::NormalResult| glam::Vec3::new(r.a, r.b, 1.0).normalize();
+    use lumifit::backend::cpu::normal_fit::normal_fit;
+    use lumifit::backend::normal_problems::NormalFitOptions;
+    use lumifit::stages::normal_fit::angle_degrees;
+    let tilt = |r: &lumifit::backend::normal_problems::NormalResult| {
+        glam::Vec3::new(r.a, r.b, 1.0).normalize()
+    };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
     for lobes in 1..=3 {
         let basis: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, lobes)).collect();
@@ -470,9 +479,13 @@ fn normal_fit_matches_the_cpu_reference() {
 /// texel is fitted by the CPU reference (identical results).
 #[test]
 fn normal_fit_basis_sizes_at_and_past_the_uniform_array() {
-    use lumifit::gpu::normal_fit::NORMAL_FIT_MAX_BASIS;
-    use lumifit::normal_fit::{angle_degrees, normal_fit, NormalFitOptions};
-    let tilt = |r: &lumifit::normal_fit::NormalResult| glam::Vec3::new(r.a, r.b, 1.0).normalize();
+    use lumifit::backend::cpu::normal_fit::normal_fit;
+    use lumifit::backend::gpu::normal_fit::NORMAL_FIT_MAX_BASIS;
+    use lumifit::backend::normal_problems::NormalFitOptions;
+    use lumifit::stages::normal_fit::angle_degrees;
+    let tilt = |r: &lumifit::backend::normal_problems::NormalResult| {
+        glam::Vec3::new(r.a, r.b, 1.0).normalize()
+    };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(31);
     let options = NormalFitOptions::default();
     for k in [NORMAL_FIT_MAX_BASIS, NORMAL_FIT_MAX_BASIS + 1] {
@@ -585,7 +598,7 @@ fn member_uploads_gathered_on_the_device_match_the_host_built_ones() {
         "host path uploads the runs too ({uploaded_by_host} bytes)"
     );
     // And against the CPU backend, as the other kernels are checked.
-    let reference = cpu::lm_normal_equations(&data, &job);
+    let reference = lumifit::backend::cpu::lm_normal_equations::lm_normal_equations(&data, &job);
     for k in 0..3 {
         let (jtj, at, worst) = rel_diff(
             &got[k][0].jtj.iter().flatten().copied().collect::<Vec<_>>(),
@@ -610,7 +623,8 @@ fn member_uploads_gathered_on_the_device_match_the_host_built_ones() {
 /// neither uploads samples beyond the data set and its directions.
 #[test]
 fn relit_and_normal_samples_made_on_the_device_match_the_host() {
-    use lumifit::normal_fit::{angle_degrees, NormalFitOptions, NormalProblems};
+    use lumifit::backend::normal_problems::{NormalFitOptions, NormalProblems};
+    use lumifit::stages::normal_fit::angle_degrees;
     let data = random_lumitexels(2500, 40, 31);
     let n = data.sample_count() as u64;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(32);
@@ -642,7 +656,7 @@ fn relit_and_normal_samples_made_on_the_device_match_the_host() {
     let texels: Vec<u32> = (0..2500).collect();
     let params: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, 2)).collect();
     let got = g.texel_errors(&relit, &texels, &params);
-    let want = cpu::CpuBackend.texel_errors(&relit, &texels, &params);
+    let want = lumifit::backend::cpu::CpuBackend.texel_errors(&relit, &texels, &params);
     let (diff, at, worst) = rel_diff(&got, &want);
     assert!(
         diff < 3e-5,
@@ -689,7 +703,9 @@ fn relit_and_normal_samples_made_on_the_device_match_the_host() {
     };
     let from_host = g.normal_fit(&uploaded, basis, &options);
     assert!(g.host_sample_bytes() > 2 * 32 * n);
-    let tilt = |r: &lumifit::normal_fit::NormalResult| glam::Vec3::new(r.a, r.b, 1.0).normalize();
+    let tilt = |r: &lumifit::backend::normal_problems::NormalResult| {
+        glam::Vec3::new(r.a, r.b, 1.0).normalize()
+    };
     let diffs: Vec<f64> = on_device
         .iter()
         .zip(&from_host)

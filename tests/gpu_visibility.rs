@@ -4,16 +4,19 @@
 
 mod common;
 
-use lumifit::atlas::{Atlas, AtlasOptions};
-use lumifit::backend::{cpu::CpuBackend, Backend};
-use lumifit::compare_visibility::{compare_visibility, print_comparison};
-use lumifit::gpu::visibility::{GpuResampler, GpuVisibilityOptions, ACCEPTED};
-use lumifit::gpu::{GpuBackend, GpuContext};
-use lumifit::pipeline::prepare_on;
-use lumifit::resample::{Lumitexels, ResampleOptions};
-use lumifit::scan::{Scan, ScanLoadOptions};
-use lumifit::synth::{SceneKind, SynthOptions};
-use lumifit::visibility::{Rejection, VisibilityPath};
+use lumifit::backend::cpu::CpuBackend;
+use lumifit::backend::gpu::device::GpuContext;
+use lumifit::backend::gpu::resample_image::{GpuResampler, GpuVisibilityOptions, ACCEPTED};
+use lumifit::backend::gpu::GpuBackend;
+use lumifit::backend::Backend;
+use lumifit::fit::pipeline::prepare_on;
+use lumifit::io::scan::{Scan, ScanLoadOptions};
+use lumifit::lab::compare_visibility::{compare_visibility, print_comparison};
+use lumifit::lab::synth::{SceneKind, SynthOptions};
+use lumifit::model::atlas::{Atlas, AtlasOptions};
+use lumifit::model::lumitexels::Lumitexels;
+use lumifit::model::visibility::{Rejection, VisibilityPath};
+use lumifit::stages::resample::ResampleOptions;
 use std::sync::OnceLock;
 
 fn gpu() -> &'static GpuBackend {
@@ -229,7 +232,8 @@ fn the_gpu_backend_reads_the_samples_resampling_left_on_the_device() {
     assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
     let lt = &prepared.lumitexels;
     let texels: Vec<u32> = (0..lt.texel_count() as u32).collect();
-    let params = lumifit::bench::perturbed(&lumifit::samples::peers_variants(1, 2));
+    let params =
+        lumifit::lab::bench::perturbed(&lumifit::lab::synth::samples::peers_variants(1, 2));
     let ours = gpu().texel_errors(lt, &texels, &params);
     let reference = CpuBackend.texel_errors(lt, &texels, &params);
     let mut worst = (0, 0.0f64);
@@ -317,7 +321,7 @@ fn a_gpu_fit_on_gpu_visibility_uploads_no_samples_from_the_host() {
     );
     assert!(uploaded > 0, "the host path uploads what it makes");
     assert_eq!(on_device.materials.len(), on_host.materials.len());
-    let e = lumifit::compare::fit_difference(&on_host, &on_device, &prepared);
+    let e = lumifit::lab::compare::fit_difference(&on_host, &on_device, &prepared);
     println!(
         "device-made vs host-made samples: per-texel BRDF difference {:.4}%, assignment {:.4}",
         100.0 * e.overall,

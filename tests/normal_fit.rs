@@ -5,12 +5,13 @@ mod common;
 
 use common::write_scan;
 use lumifit::backend::cpu::CpuBackend;
-use lumifit::evaluate::against_ground_truth;
-use lumifit::fit::{fit_scan, write_fit, FitOptions};
-use lumifit::normal_bench::normal_errors;
-use lumifit::scan::{Scan, ScanLoadOptions};
-use lumifit::synth::check::GroundTruth;
-use lumifit::synth::{SceneKind, SynthOptions};
+use lumifit::fit::outputs::write_fit;
+use lumifit::fit::{fit_scan, FitOptions};
+use lumifit::io::scan::{Scan, ScanLoadOptions};
+use lumifit::lab::bench::normals::normal_errors;
+use lumifit::lab::evaluate::against_ground_truth;
+use lumifit::lab::synth::check::GroundTruth;
+use lumifit::lab::synth::{SceneKind, SynthOptions};
 
 /// A small scan of `scene` (24 photographs of 320x240, atlas 64) in a temporary folder.
 fn small_scan(scene: SceneKind) -> (tempfile::TempDir, Scan, GroundTruth) {
@@ -108,7 +109,8 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
 
     // normals.exr holds the fitted normals; the normal map is the atlas's size.
     let (w, h, n) =
-        lumifit::export::read_exr_channels(&fit_dir.join("normals.exr"), &["X", "Y", "Z"]).unwrap();
+        lumifit::io::exr::read_exr_channels(&fit_dir.join("normals.exr"), &["X", "Y", "Z"])
+            .unwrap();
     assert_eq!((w, h), (64, 64));
     let cell = prepared_again.atlas.cell(&prepared_again.atlas.texels[0]);
     assert_eq!(n[0][cell], fitted.maps.normals[cell][0]);

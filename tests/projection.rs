@@ -3,10 +3,10 @@
 //! convention of section 3.
 
 use glam::{Vec2, Vec3};
-use lumifit::atlas::texel_centre_uv;
-use lumifit::scan::{camera_from_file, CameraFile};
+use lumifit::io::scan::{camera_from_file, CameraFile};
+use lumifit::model::atlas::texel_centre_uv;
 
-fn spec_camera(world_to_camera: [[f64; 4]; 4]) -> lumifit::scan::Camera {
+fn spec_camera(world_to_camera: [[f64; 4]; 4]) -> lumifit::model::camera::Camera {
     camera_from_file(
         "cam00",
         &CameraFile {

@@ -4,13 +4,14 @@
 mod common;
 
 use common::{tiny_options, write_scan};
-use lumifit::export::exr_channel_names;
-use lumifit::pipeline::prepare;
-use lumifit::resample::ResampleOptions;
-use lumifit::scan::{read_exr_rgb, Scan, ScanLoadOptions};
-use lumifit::synth::check::{resampling_accuracy, visibility_agreement, GroundTruth};
-use lumifit::synth::{SceneKind, SynthOptions};
-use lumifit::visibility::VisibilityOptions;
+use lumifit::fit::pipeline::prepare;
+use lumifit::io::exr::exr_channel_names;
+use lumifit::io::exr::read_exr_rgb;
+use lumifit::io::scan::{Scan, ScanLoadOptions};
+use lumifit::lab::synth::check::{resampling_accuracy, visibility_agreement, GroundTruth};
+use lumifit::lab::synth::{SceneKind, SynthOptions};
+use lumifit::model::visibility::VisibilityOptions;
+use lumifit::stages::resample::ResampleOptions;
 
 #[test]
 fn synth_writes_exactly_the_spec_format() {
@@ -72,7 +73,7 @@ fn synth_writes_exactly_the_spec_format() {
             .map(|a| truth.normals[a][cell].powi(2))
             .sum::<f32>()
             .sqrt();
-        if p.atlas.index[cell] == lumifit::atlas::NO_TEXEL {
+        if p.atlas.index[cell] == lumifit::model::atlas::NO_TEXEL {
             assert_eq!((w, n), (0.0, 0.0), "no surface: zero");
         } else {
             assert!(
@@ -152,16 +153,16 @@ fn atlas_of_the_bumpy_and_lumpy_scenes_has_no_cracks() {
             dir.path(),
         );
         let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-        let atlas = lumifit::atlas::Atlas::build(&scan.mesh, 256, 256, Default::default());
+        let atlas = lumifit::model::atlas::Atlas::build(&scan.mesh, 256, 256, Default::default());
         // The latitude-longitude atlas fills the square; the gaps between pole-fan
         // triangles and the seam at u = 0/1 are closed by border texels.
         assert_eq!(atlas.texels.len(), 256 * 256, "{scene:?}");
         assert!(atlas.border_texels() > 0);
-        let strict = lumifit::atlas::Atlas::build(
+        let strict = lumifit::model::atlas::Atlas::build(
             &scan.mesh,
             256,
             256,
-            lumifit::atlas::AtlasOptions { border_reach: 0.0 },
+            lumifit::model::atlas::AtlasOptions { border_reach: 0.0 },
         );
         assert!(
             strict.texels.len() < atlas.texels.len(),

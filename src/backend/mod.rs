@@ -4,60 +4,17 @@
 //! backend ([`cpu::CpuBackend`]) is the reference, and every GPU kernel mirrors the CPU
 //! function of the same name.
 
+use crate::math::lm::NormalEquations;
+use crate::model::camera::{Intrinsics, Pose};
+use crate::model::lafortune::ClusterParams;
+use crate::model::lumitexels::Lumitexels;
+use crate::model::visibility::RejectionCounts;
+use crate::stages::register::silhouette::Coverage;
+
 pub mod cpu;
-
-use crate::lafortune::{ChannelParams, MAX_PARAMS};
-use crate::resample::Lumitexels;
-
-/// A cluster's BRDF as the fit sees it: three channels of parameters.
-pub type ClusterParams = [ChannelParams; 3];
-
-/// Gauss–Newton sums of one channel of one cluster, with the per-lumitexel mean
-/// weighting of the seed: every sample of texel `t` has weight `1 / n_t`, so
-/// `cost = sum_t mean_s e_s²`, `jtj = sum w J_sᵀ J_s`, `jtr = sum w J_sᵀ e_s`
-/// with `e_s = f_r cos_i - r`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct NormalEquations {
-    pub cost: f64,
-    /// Symmetric, the first `count × count` block is used.
-    pub jtj: [[f64; MAX_PARAMS]; MAX_PARAMS],
-    pub jtr: [f64; MAX_PARAMS],
-    /// Samples that entered the sums.
-    pub samples: u64,
-}
-
-impl Default for NormalEquations {
-    fn default() -> Self {
-        NormalEquations {
-            cost: 0.0,
-            jtj: [[0.0; MAX_PARAMS]; MAX_PARAMS],
-            jtr: [0.0; MAX_PARAMS],
-            samples: 0,
-        }
-    }
-}
-
-impl NormalEquations {
-    /// Fill the lower triangle of `jtj` from the upper one (kernels sum only i ≤ j).
-    pub fn symmetrise(&mut self) {
-        for i in 0..MAX_PARAMS {
-            for j in 0..i {
-                self.jtj[i][j] = self.jtj[j][i];
-            }
-        }
-    }
-
-    pub fn add(&mut self, other: &NormalEquations) {
-        self.cost += other.cost;
-        self.samples += other.samples;
-        for i in 0..MAX_PARAMS {
-            self.jtr[i] += other.jtr[i];
-            for j in 0..MAX_PARAMS {
-                self.jtj[i][j] += other.jtj[i][j];
-            }
-        }
-    }
-}
+pub mod gpu;
+pub mod layout;
+pub mod normal_problems;
 
 /// Which lumitexels take part in a fit and which cluster each belongs to.
 #[derive(Clone, Copy, Debug)]
@@ -124,11 +81,11 @@ pub trait Backend: Sync {
     }
 
     /// The GPU backend behind this one, for stages that run on its device (visibility).
-    fn gpu(&self) -> Option<&crate::gpu::GpuBackend> {
+    fn gpu(&self) -> Option<&crate::backend::gpu::GpuBackend> {
         None
     }
 
-    /// Relative precision of the costs it returns (see [`crate::lm::LmOptions::cost_precision`]).
+    /// Relative precision of the costs it returns (see [`crate::math::lm::LmOptions::cost_precision`]).
     fn cost_precision(&self) -> f64 {
         0.0
     }
@@ -156,9 +113,9 @@ pub trait Backend: Sync {
     ) -> ProjectionSystems;
 
     /// Per texel, the weights of its projection onto `basis` (the regularised NNLS of
-    /// [`crate::projection`], a tie going to basis BRDF `nearest[i]`) and its squared
+    /// [`crate::stages::projection`], a tie going to basis BRDF `nearest[i]`) and its squared
     /// residual. By default the normal equations of [`Backend::projection`], solved on
-    /// the CPU ([`crate::projection::projection_weights`], the reference).
+    /// the CPU ([`crate::backend::cpu::projection::projection_weights`], the reference).
     fn projection_weights(
         &self,
         data: &Lumitexels,
@@ -166,7 +123,7 @@ pub trait Backend: Sync {
         basis: &[ClusterParams],
         nearest: &[u32],
     ) -> ProjectionWeights {
-        crate::projection::projection_weights(
+        crate::backend::cpu::projection::projection_weights(
             data,
             texels,
             &self.projection(data, texels, basis),
@@ -175,19 +132,76 @@ pub trait Backend: Sync {
     }
 
     /// `data` with the cosines taken against per-texel shading normals
-    /// ([`crate::normal_fit::relit`], the CPU reference). The GPU backend also relights
+    /// ([`crate::backend::cpu::relit::relit`], the CPU reference). The GPU backend also relights
     /// its copy on the device, so later calls on the result upload nothing.
     fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels {
-        crate::normal_fit::relit(data, normals)
+        crate::backend::cpu::relit::relit(data, normals)
     }
 
-    /// Per-texel normal refinement ([`crate::normal_fit`]); the CPU reference by default.
+    /// Per-texel normal refinement ([`crate::stages::normal_fit`]); the CPU reference by default.
     fn normal_fit(
         &self,
-        problems: &crate::normal_fit::NormalProblems,
+        problems: &crate::backend::normal_problems::NormalProblems,
         basis: &[ClusterParams],
-        options: &crate::normal_fit::NormalFitOptions,
-    ) -> Vec<crate::normal_fit::NormalResult> {
-        crate::normal_fit::normal_fit(problems, basis, options)
+        options: &crate::backend::normal_problems::NormalFitOptions,
+    ) -> Vec<crate::backend::normal_problems::NormalResult> {
+        crate::backend::cpu::normal_fit::normal_fit(problems, basis, options)
+    }
+}
+
+/// What resampling saw, for `inspect` and `report.json`.
+#[derive(Clone, Debug, Default)]
+pub struct ResampleStats {
+    pub texels: usize,
+    pub samples: usize,
+    /// (texel, image) pairs tested.
+    pub pairs: u64,
+    pub rejected: RejectionCounts,
+    /// Per image: pixels excluded for bad values, and by the mask.
+    pub bad_pixels: Vec<usize>,
+    pub masked_pixels: Vec<usize>,
+    /// Per image: samples accepted.
+    pub samples_per_image: Vec<usize>,
+    pub seconds: f64,
+}
+
+// ---------------------------------------------------------------------------------------
+// (c) Silhouettes
+
+/// A binary image, row 0 at the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mask {
+    pub width: usize,
+    pub height: usize,
+    pub inside: Vec<bool>,
+}
+
+impl Mask {
+    pub fn count(&self) -> usize {
+        self.inside.iter().filter(|&&b| b).count()
+    }
+
+    /// Pixels set in one and not the other.
+    pub fn xor_area(&self, other: &Mask) -> usize {
+        self.inside
+            .iter()
+            .zip(&other.inside)
+            .filter(|(a, b)| a != b)
+            .count()
+    }
+}
+
+/// Renders the silhouettes of one mesh: the CPU reference or the GPU render pass.
+pub trait SilhouetteRenderer {
+    fn name(&self) -> String;
+    fn silhouette(&self, k: &Intrinsics, pose: &Pose) -> Mask;
+
+    /// The anti-aliased silhouette: the binary silhouette at `supersample` times the
+    /// resolution, box-filtered (`supersample`² stratified samples a pixel). Both
+    /// renderers share this, so GPU and CPU coverage differ exactly where their binary
+    /// silhouettes do.
+    fn coverage(&self, k: &Intrinsics, pose: &Pose, supersample: u32) -> Coverage {
+        let fine = self.silhouette(&k.supersampled(supersample.max(1)), pose);
+        Coverage::box_filtered(&Coverage::from_mask(&fine), supersample.max(1) as usize)
     }
 }

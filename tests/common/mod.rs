@@ -1,7 +1,7 @@
 //! Shared fixtures: synthetic scans written to temporary folders.
 #![allow(dead_code)]
 
-use lumifit::synth::{generate, SceneKind, SynthOptions};
+use lumifit::lab::synth::{generate, SceneKind, SynthOptions};
 use std::path::{Path, PathBuf};
 
 /// A small, fast scan: 3 views, 1 light each, 48x36 images, 16x16 atlas.

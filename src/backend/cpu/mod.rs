@@ -1,0 +1,135 @@
+//! The CPU reference backend: f64 arithmetic over f32 samples, all cores (rayon),
+//! deterministic (fixed chunks, summed in order).
+
+use crate::backend::cpu::lm_normal_equations::lm_normal_equations;
+use crate::backend::cpu::projection::projection;
+use crate::backend::cpu::texel_errors::texel_errors;
+use crate::backend::{Backend, ClusterJob, ProjectionSystems};
+use crate::math::lm::NormalEquations;
+use crate::model::lafortune::{model_and_gradient, ClusterParams, SampleGeometry, MAX_PARAMS};
+use crate::model::lumitexels::Lumitexels;
+
+pub mod gather_samples;
+pub mod lm_normal_equations;
+pub mod normal_fit;
+pub mod projection;
+pub mod relit;
+pub mod resample_image;
+pub mod silhouette;
+pub mod texel_errors;
+
+/// Texels per parallel work item of `projection`.
+pub(crate) const CHUNK: usize = 256;
+
+/// Samples per parallel work item of `lm_normal_equations` and `texel_errors`: items are
+/// fixed by the data (so sums are deterministic), and a large lumitexel (a sample set of a
+/// million samples is one) is split across items so every core takes part.
+pub(crate) const ITEM_SAMPLES: usize = 16384;
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CpuBackend;
+
+#[inline]
+pub(crate) fn geometry(data: &Lumitexels, s: usize) -> SampleGeometry {
+    SampleGeometry {
+        cos_i: data.cos_i[s] as f64,
+        cos_o: data.cos_o[s] as f64,
+        cos_io: data.cos_io[s] as f64,
+    }
+}
+
+/// A run of samples of entry `entry` of a texel list.
+#[derive(Clone, Debug)]
+pub(crate) struct Piece {
+    pub(crate) entry: usize,
+    pub(crate) samples: std::ops::Range<usize>,
+}
+
+/// The samples of `texels` (in order) as work items of about ITEM_SAMPLES samples each.
+pub(crate) fn work_items(data: &Lumitexels, texels: &[u32]) -> Vec<Vec<Piece>> {
+    let mut items = Vec::new();
+    let mut item: Vec<Piece> = Vec::new();
+    let mut filled = 0;
+    for (entry, &t) in texels.iter().enumerate() {
+        let range = data.range(t as usize);
+        let mut s = range.start;
+        while s < range.end {
+            let take = (range.end - s).min(ITEM_SAMPLES - filled);
+            item.push(Piece {
+                entry,
+                samples: s..s + take,
+            });
+            filled += take;
+            s += take;
+            if filled == ITEM_SAMPLES {
+                items.push(std::mem::take(&mut item));
+                filled = 0;
+            }
+        }
+    }
+    if !item.is_empty() {
+        items.push(item);
+    }
+    items
+}
+
+/// Accumulate samples of one texel (each of weight `weight`) into `ne` (three channels).
+pub(crate) fn accumulate_samples(
+    data: &Lumitexels,
+    samples: std::ops::Range<usize>,
+    weight: f64,
+    params: &ClusterParams,
+    ne: &mut [NormalEquations; 3],
+) {
+    let mut grad = [0.0; MAX_PARAMS];
+    for s in samples {
+        let g = geometry(data, s);
+        for c in 0..3 {
+            let p = &params[c];
+            let n = p.count();
+            let e = model_and_gradient(p, &g, &mut grad) - data.r[s][c] as f64;
+            let out = &mut ne[c];
+            out.cost += weight * e * e;
+            out.samples += 1;
+            for i in 0..n {
+                let wgi = weight * grad[i];
+                out.jtr[i] += wgi * e;
+                for j in i..n {
+                    out.jtj[i][j] += wgi * grad[j];
+                }
+            }
+        }
+    }
+}
+
+impl Backend for CpuBackend {
+    fn name(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+
+    fn lm_normal_equations(
+        &self,
+        data: &Lumitexels,
+        job: &ClusterJob,
+    ) -> Vec<[NormalEquations; 3]> {
+        lm_normal_equations(data, job)
+    }
+
+    fn texel_errors(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        candidates: &[ClusterParams],
+    ) -> Vec<f64> {
+        texel_errors(data, texels, candidates)
+    }
+
+    fn projection(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        basis: &[ClusterParams],
+    ) -> ProjectionSystems {
+        projection(data, texels, basis)
+    }
+}

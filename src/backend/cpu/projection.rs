@@ -1,0 +1,111 @@
+//! The CPU reference backend: f64 arithmetic over f32 samples, all cores (rayon),
+//! deterministic (fixed chunks, summed in order).
+
+use rayon::prelude::*;
+
+use crate::backend::cpu::{geometry, CHUNK};
+use crate::backend::{ProjectionSystems, ProjectionWeights};
+use crate::math::linalg::nnls;
+use crate::model::lafortune::{model, ClusterParams};
+use crate::model::lumitexels::Lumitexels;
+
+/// CPU reference of the `projection` kernel.
+pub fn projection(data: &Lumitexels, texels: &[u32], basis: &[ClusterParams]) -> ProjectionSystems {
+    let k = basis.len();
+    let mut sys = ProjectionSystems {
+        k,
+        gram: vec![0.0; texels.len() * k * k],
+        atb: vec![0.0; texels.len() * k],
+        btb: vec![0.0; texels.len()],
+    };
+    sys.gram
+        .par_chunks_mut(k * k * CHUNK)
+        .zip(sys.atb.par_chunks_mut(k * CHUNK))
+        .zip(sys.btb.par_chunks_mut(CHUNK))
+        .zip(texels.par_chunks(CHUNK))
+        .for_each(|(((gram, atb), btb), texels)| {
+            let mut column = vec![0.0; k];
+            for (i, &t) in texels.iter().enumerate() {
+                let (g_out, a_out) = (
+                    &mut gram[i * k * k..(i + 1) * k * k],
+                    &mut atb[i * k..(i + 1) * k],
+                );
+                for s in data.range(t as usize) {
+                    let g = geometry(data, s);
+                    for c in 0..3 {
+                        let b = data.r[s][c] as f64;
+                        for (m, basis_m) in basis.iter().enumerate() {
+                            column[m] = model(&basis_m[c], &g);
+                        }
+                        for m in 0..k {
+                            a_out[m] += column[m] * b;
+                            for n in m..k {
+                                g_out[m * k + n] += column[m] * column[n];
+                            }
+                        }
+                        btb[i] += b * b;
+                    }
+                }
+                for m in 0..k {
+                    for n in 0..m {
+                        g_out[m * k + n] = g_out[n * k + m];
+                    }
+                }
+            }
+        });
+    sys
+}
+
+/// Strength of the ridge towards the nearest cluster, relative to the texel's mean
+/// squared sample (see the module documentation).
+pub const RIDGE: f64 = 1e-3;
+
+/// Strength of the sum-to-one prior, relative to the texel's mean squared sample.
+pub const SUM_TO_ONE: f64 = 1e-2;
+
+/// Solve every texel's regularised NNLS from its normal equations (`nearest[i]`: the
+/// basis BRDF a tie goes to): the CPU reference of [`Backend::projection_weights`].
+pub fn projection_weights(
+    data: &Lumitexels,
+    texels: &[u32],
+    systems: &ProjectionSystems,
+    nearest: &[u32],
+) -> ProjectionWeights {
+    let k = systems.k;
+    let solved: Vec<(Vec<f64>, f64)> = (0..texels.len())
+        .into_par_iter()
+        .map(|i| {
+            let (gram, atb, btb) = systems.texel(i);
+            let m = 3.0 * data.samples_of(texels[i] as usize) as f64;
+            let lambda = RIDGE * btb / m;
+            let lambda_sum = SUM_TO_ONE * btb / m;
+            let mut g = gram.to_vec();
+            let mut h = atb.to_vec();
+            for a in 0..k {
+                h[a] = h[a] / m + lambda_sum;
+                for b in 0..k {
+                    g[a * k + b] = g[a * k + b] / m + lambda_sum;
+                }
+                g[a * k + a] += lambda;
+            }
+            if k > 0 {
+                h[nearest[i] as usize] += lambda;
+            }
+            let w = nnls(&g, &h, k);
+            // |Aw - b|² = bᵀb - 2 wᵀAᵀb + wᵀAᵀAw.
+            let mut sq = btb;
+            for a in 0..k {
+                sq -= 2.0 * w[a] * atb[a];
+                for b in 0..k {
+                    sq += w[a] * gram[a * k + b] * w[b];
+                }
+            }
+            (w, sq.max(0.0))
+        })
+        .collect();
+    ProjectionWeights {
+        k,
+        weights: solved.iter().flat_map(|s| s.0.iter().copied()).collect(),
+        squared_residual: solved.iter().map(|s| s.1).collect(),
+    }
+}

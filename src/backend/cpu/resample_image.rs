@@ -1,0 +1,170 @@
+//! Resampling: photographs → lumitexels.
+//!
+//! For every (texel, image) pair that [`visibility::classify`] accepts, the radiance is
+//! read bilinearly at the projected point and turned into a BRDF sample per channel,
+//! `r = L_o d² / I = f_r(w_i, w_o) cos_i` (SPEC section 1).
+//!
+//! Lumitexels are stored flat: `offsets[t]..offsets[t + 1]` are the samples of texel `t`
+//! (the atlas texel of the same index) in structure-of-arrays columns, ordered by image.
+//! That is the layout the GPU consumes.
+
+use rayon::prelude::*;
+
+use crate::backend::ResampleStats;
+use crate::io::error::ScanError;
+use crate::io::scan::Scan;
+use crate::model::atlas::Atlas;
+use crate::model::lumitexels::Lumitexels;
+use crate::model::photo::{Photo, PixelStatus};
+use crate::model::visibility::{classify, MeshBvh, Rejection, RejectionCounts, VisibilityOptions};
+use crate::stages::resample::ResampleOptions;
+
+/// One accepted sample before it is placed in the CSR arrays.
+#[derive(Clone, Copy)]
+pub(crate) struct RawSample {
+    pub(crate) texel: u32,
+    pub(crate) w_i: [f32; 3],
+    pub(crate) w_o: [f32; 3],
+    pub(crate) cos_i: f32,
+    pub(crate) cos_o: f32,
+    pub(crate) cos_io: f32,
+    pub(crate) r: [f32; 3],
+}
+
+/// Resample every photograph of the scan into lumitexels, one photograph in memory at a
+/// time. `on_image` is called after each image (progress).
+pub fn resample(
+    scan: &Scan,
+    atlas: &Atlas,
+    bvh: &MeshBvh,
+    options: &ResampleOptions,
+    mut on_image: impl FnMut(usize),
+) -> Result<(Lumitexels, ResampleStats), ScanError> {
+    let start = std::time::Instant::now();
+    let mut per_image: Vec<Vec<RawSample>> = Vec::with_capacity(scan.images.len());
+    let mut stats = ResampleStats {
+        texels: atlas.texels.len(),
+        ..Default::default()
+    };
+    for (k, entry) in scan.images.iter().enumerate() {
+        let photo = scan.load_photo(k)?;
+        let camera = &scan.cameras[entry.camera];
+        let light = &scan.lights[entry.light];
+        let (samples, rejected) =
+            resample_image(atlas, bvh, &options.visibility, camera, light, &photo);
+        stats.pairs += atlas.texels.len() as u64;
+        stats.rejected.merge(&rejected);
+        stats.bad_pixels.push(photo.bad_pixels);
+        stats.masked_pixels.push(photo.masked_pixels);
+        stats.samples_per_image.push(samples.len());
+        per_image.push(samples);
+        on_image(k);
+    }
+    let total: usize = per_image.iter().map(Vec::len).sum();
+    if total > u32::MAX as usize {
+        return Err(ScanError::Invalid {
+            path: scan.json_path.clone(),
+            problem: format!(
+                "{total} samples exceed the 2^32 a lumitexel buffer can index; use a smaller atlas"
+            ),
+        });
+    }
+    let lumitexels = assemble(atlas.texels.len(), &per_image);
+    stats.samples = total;
+    stats.seconds = start.elapsed().as_secs_f64();
+    Ok((lumitexels, stats))
+}
+
+/// Samples of one image for all texels, in texel order, plus the rejections.
+pub(crate) fn resample_image(
+    atlas: &Atlas,
+    bvh: &MeshBvh,
+    options: &VisibilityOptions,
+    camera: &crate::model::camera::Camera,
+    light: &crate::model::camera::Light,
+    photo: &Photo,
+) -> (Vec<RawSample>, RejectionCounts) {
+    const CHUNK: usize = 1024;
+    let parts: Vec<(Vec<RawSample>, RejectionCounts)> = atlas
+        .texels
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(chunk, texels)| {
+            let mut out = Vec::new();
+            let mut rejected = RejectionCounts::default();
+            for (k, texel) in texels.iter().enumerate() {
+                let verdict = classify(bvh, options, texel, camera, light, |px| {
+                    photo.tap_status(px) == PixelStatus::Masked
+                });
+                let v = match verdict {
+                    Ok(v) => v,
+                    Err(reason) => {
+                        rejected.add(reason);
+                        continue;
+                    }
+                };
+                if photo.tap_status(v.pixel) == PixelStatus::Bad {
+                    rejected.add(Rejection::BadPixel);
+                    continue;
+                }
+                let radiance = photo.bilinear(v.pixel);
+                let d2 = v.light_distance * v.light_distance;
+                let r = [0, 1, 2].map(|c| radiance[c] * d2 / light.intensity[c]);
+                out.push(RawSample {
+                    texel: (chunk * CHUNK + k) as u32,
+                    w_i: v.w_i.to_array(),
+                    w_o: v.w_o.to_array(),
+                    cos_i: v.cos_i,
+                    cos_o: v.cos_o,
+                    cos_io: v.w_i.dot(v.w_o),
+                    r,
+                });
+            }
+            (out, rejected)
+        })
+        .collect();
+    let mut samples = Vec::with_capacity(parts.iter().map(|p| p.0.len()).sum());
+    let mut rejected = RejectionCounts::default();
+    for (s, r) in parts {
+        samples.extend(s);
+        rejected.merge(&r);
+    }
+    (samples, rejected)
+}
+
+/// Counting sort of per-image samples into CSR order (per texel, by image).
+pub(crate) fn assemble(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexels {
+    let mut offsets = vec![0u32; texels + 1];
+    for s in per_image.iter().flatten() {
+        offsets[s.texel as usize + 1] += 1;
+    }
+    for t in 0..texels {
+        offsets[t + 1] += offsets[t];
+    }
+    let total = offsets[texels] as usize;
+    let mut lt = Lumitexels {
+        offsets: offsets.clone(),
+        image: vec![0; total],
+        w_i: vec![[0.0; 3]; total],
+        w_o: vec![[0.0; 3]; total],
+        cos_i: vec![0.0; total],
+        cos_o: vec![0.0; total],
+        cos_io: vec![0.0; total],
+        r: vec![[0.0; 3]; total],
+    };
+    let mut cursor = offsets;
+    for (k, samples) in per_image.iter().enumerate() {
+        for s in samples {
+            let at = cursor[s.texel as usize] as usize;
+            cursor[s.texel as usize] += 1;
+            lt.image[at] = k as u32;
+            lt.w_i[at] = s.w_i;
+            lt.w_o[at] = s.w_o;
+            lt.cos_i[at] = s.cos_i;
+            lt.cos_o[at] = s.cos_o;
+            lt.cos_io[at] = s.cos_io;
+            lt.r[at] = s.r;
+        }
+    }
+    lt
+}

@@ -1,0 +1,97 @@
+//! `lumifit register`: where the cameras were relative to the object, the seed's three
+//! ways. (a) `gantry`: the poses are given (a calibrated gantry); they are validated and
+//! their silhouette mismatch reported. (b) `points`: from 2D–3D correspondences, a
+//! linear pose (DLT on normalised coordinates) refined by LM ([`crate::math::lm`]) on the
+//! reprojection error, optionally with the focal length free. (c) `silhouette`: the
+//! mesh's silhouette is rendered ([`silhouette`] on the CPU, `gpu::silhouette` on the
+//! GPU) at 4x the resolution and box-filtered into coverage ([`Coverage`]), its L1
+//! distance to the photograph's object coverage (the anti-aliased XOR area) is minimised
+//! over the six pose parameters by downhill simplex, coarse to fine.
+//!
+//! Poses are `world_to_camera` = `[R | t]` in f64; SPEC camera conventions.
+
+use glam::DVec3;
+
+use crate::backend::{Mask, SilhouetteRenderer};
+use crate::model::camera::{Intrinsics, Pose};
+use crate::model::mesh::Mesh;
+
+/// Clip-space position of a camera-frame point (`silhouette_vertex` in
+/// shaders/silhouette.wgsl): pixel x maps to NDC `2x/W - 1`, pixel y (down) to
+/// `1 - 2y/H`; depth is a constant half of w, so only `w = Z > 0` clips.
+pub fn silhouette_vertex(q: DVec3, k: &Intrinsics) -> [f64; 4] {
+    let (w, h) = (k.width as f64, k.height as f64);
+    [
+        (2.0 * k.fx * q.x + (2.0 * k.cx - w) * q.z) / w,
+        -(2.0 * k.fy * q.y + (2.0 * k.cy - h) * q.z) / h,
+        0.5 * q.z,
+        q.z,
+    ]
+}
+
+/// The mesh's silhouette at `pose`, CPU reference of the GPU render pass: a pixel is
+/// inside when its centre is inside some projected triangle (edge functions, either
+/// winding). Triangles with a corner behind the camera are dropped (the GPU clips
+/// them; a registered object lies in front of its camera).
+pub fn silhouette(mesh: &Mesh, k: &Intrinsics, pose: &Pose) -> Mask {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let mut inside = vec![false; w * h];
+    let projected: Vec<Option<[f64; 2]>> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let q = pose.apply(p.as_dvec3());
+            let clip = silhouette_vertex(q, k);
+            (clip[3] > 0.0).then(|| {
+                // NDC back to pixels, as the rasteriser's viewport transform does.
+                let (nx, ny) = (clip[0] / clip[3], clip[1] / clip[3]);
+                [(nx + 1.0) * 0.5 * w as f64, (1.0 - ny) * 0.5 * h as f64]
+            })
+        })
+        .collect();
+    for tri in &mesh.triangles {
+        let [Some(a), Some(b), Some(c)] = tri.map(|i| projected[i as usize]) else {
+            continue;
+        };
+        let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        if area == 0.0 || area.is_nan() {
+            continue;
+        }
+        let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0) as usize;
+        let x1 = (a[0].max(b[0]).max(c[0]).ceil().max(0.0) as usize).min(w);
+        let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0) as usize;
+        let y1 = (a[1].max(b[1]).max(c[1]).ceil().max(0.0) as usize).min(h);
+        let edge = |p: [f64; 2], q: [f64; 2], x: f64, y: f64| {
+            (q[0] - p[0]) * (y - p[1]) - (q[1] - p[1]) * (x - p[0])
+        };
+        for y in y0..y1 {
+            let py = y as f64 + 0.5;
+            for x in x0..x1 {
+                let px = x as f64 + 0.5;
+                let e0 = edge(a, b, px, py) * area.signum();
+                let e1 = edge(b, c, px, py) * area.signum();
+                let e2 = edge(c, a, px, py) * area.signum();
+                if e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 {
+                    inside[y * w + x] = true;
+                }
+            }
+        }
+    }
+    Mask {
+        width: w,
+        height: h,
+        inside,
+    }
+}
+
+/// [`silhouette`] as a renderer.
+pub struct CpuSilhouette<'a>(pub &'a Mesh);
+
+impl SilhouetteRenderer for CpuSilhouette<'_> {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn silhouette(&self, k: &Intrinsics, pose: &Pose) -> Mask {
+        silhouette(self.0, k, pose)
+    }
+}

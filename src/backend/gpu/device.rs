@@ -1,0 +1,128 @@
+//! The GPU backend (wgpu): the bulk questions of [`crate::backend::Backend`] answered by
+//! WGSL compute kernels, one file per stage in `shaders/`, each mirroring the CPU reference
+//! function of the same name in `src/backend/cpu.rs`.
+//!
+//! Samples live in `rgba32float` textures, 32 bytes per sample (`cos_i`, `cos_o`, `cos_io`,
+//! the lumitexel's weight, RGB): on llvmpipe (lavapipe) a texture fetch is a vector gather,
+//! while a storage-buffer load with a per-invocation index is a scalar loop over the SIMD
+//! lanes with a bounds check each, several times slower. The lumitexels are uploaded once
+//! per data set and reused by `texel_errors` and `projection`; for LM each cluster's member
+//! list is uploaded once as a contiguous run and reused by every iteration of every start,
+//! so a tile is a contiguous run. Textures are split into chunks at lumitexel boundaries
+//! within the adapter's texture limits, dispatches use a second grid dimension beyond 65535
+//! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
+
+use crate::backend::layout::SAMPLES_PER_ROW;
+
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter{filter}: install a Vulkan driver (Debian: apt-get install mesa-vulkan-drivers) or use --backend cpu", filter = .0.as_ref().map(|f| format!(" matching \"{f}\"")).unwrap_or_default())]
+    NoAdapter(Option<String>),
+    #[error("GPU adapter {adapter} allows textures of only {found} texels a side; lumifit needs {needed} (use --backend cpu)")]
+    TextureTooSmall {
+        adapter: String,
+        found: u32,
+        needed: u32,
+    },
+    #[error("cannot open the GPU device {adapter}: {source}")]
+    RequestDevice {
+        adapter: String,
+        #[source]
+        source: wgpu::RequestDeviceError,
+    },
+}
+
+/// What the report says about the adapter.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct AdapterReport {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub driver_info: String,
+    pub max_storage_buffer_binding_size: u64,
+    pub max_buffer_size: u64,
+    pub max_compute_workgroups_per_dimension: u32,
+    pub max_texture_dimension_2d: u32,
+}
+
+/// The one GPU context of a run: adapter, device and queue, created once and passed in.
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub adapter: AdapterReport,
+    pub limits: wgpu::Limits,
+}
+
+/// Environment variable that picks an adapter by (part of) its name.
+pub const ADAPTER_ENV: &str = "LUMIFIT_ADAPTER";
+
+impl GpuContext {
+    /// Open the first adapter whose name contains `filter` (case-insensitive; default from
+    /// `LUMIFIT_ADAPTER`), preferring real GPUs over software ones.
+    pub fn new(filter: Option<&str>) -> Result<GpuContext, GpuError> {
+        let filter = filter
+            .map(str::to_string)
+            .or_else(|| std::env::var(ADAPTER_ENV).ok())
+            .filter(|f| !f.is_empty());
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+            backends: wgpu::Backends::VULKAN,
+            ..wgpu::InstanceDescriptor::new_without_display_handle()
+        });
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
+        if let Some(f) = &filter {
+            let f = f.to_lowercase();
+            adapters.retain(|a| a.get_info().name.to_lowercase().contains(&f));
+        }
+        // Discrete, integrated, virtual, then CPU (lavapipe).
+        adapters.sort_by_key(|a| match a.get_info().device_type {
+            wgpu::DeviceType::DiscreteGpu => 0,
+            wgpu::DeviceType::IntegratedGpu => 1,
+            wgpu::DeviceType::VirtualGpu => 2,
+            wgpu::DeviceType::Other => 3,
+            wgpu::DeviceType::Cpu => 4,
+        });
+        let adapter = adapters
+            .into_iter()
+            .next()
+            .ok_or(GpuError::NoAdapter(filter))?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let needed = 2 * SAMPLES_PER_ROW as u32;
+        if limits.max_texture_dimension_2d < needed {
+            return Err(GpuError::TextureTooSmall {
+                adapter: info.name,
+                found: limits.max_texture_dimension_2d,
+                needed,
+            });
+        }
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("lumifit"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|source| GpuError::RequestDevice {
+            adapter: info.name.clone(),
+            source,
+        })?;
+        Ok(GpuContext {
+            device,
+            queue,
+            adapter: AdapterReport {
+                name: info.name.clone(),
+                backend: format!("{:?}", info.backend),
+                device_type: format!("{:?}", info.device_type),
+                driver: info.driver.clone(),
+                driver_info: info.driver_info.clone(),
+                max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
+                max_buffer_size: limits.max_buffer_size,
+                max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+                max_texture_dimension_2d: limits.max_texture_dimension_2d,
+            },
+            limits,
+        })
+    }
+}

@@ -1,0 +1,241 @@
+//! The GPU backend (wgpu): the bulk questions of [`crate::backend::Backend`] answered by
+//! WGSL compute kernels, one file per stage in `shaders/`, each mirroring the CPU reference
+//! function of the same name in `src/backend/cpu.rs`.
+//!
+//! Samples live in `rgba32float` textures, 32 bytes per sample (`cos_i`, `cos_o`, `cos_io`,
+//! the lumitexel's weight, RGB): on llvmpipe (lavapipe) a texture fetch is a vector gather,
+//! while a storage-buffer load with a per-invocation index is a scalar loop over the SIMD
+//! lanes with a bounds check each, several times slower. The lumitexels are uploaded once
+//! per data set and reused by `texel_errors` and `projection`; for LM each cluster's member
+//! list is uploaded once as a contiguous run and reused by every iteration of every start,
+//! so a tile is a contiguous run. Textures are split into chunks at lumitexel boundaries
+//! within the adapter's texture limits, dispatches use a second grid dimension beyond 65535
+//! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
+
+use crate::backend::gpu::dispatch::params_words;
+use crate::backend::gpu::GpuBackend;
+use crate::backend::layout::{GpuTile, GpuUniforms, SAMPLE_STEP};
+use crate::backend::ClusterJob;
+use crate::math::lm::NormalEquations;
+use crate::model::lafortune::MAX_PARAMS;
+use crate::model::lumitexels::Lumitexels;
+
+/// Values per (cluster, channel) in `lm_normal_equations`: cost, Jᵀr, JᵀJ upper triangle.
+pub(crate) const SUMS: usize = 1 + MAX_PARAMS + MAX_PARAMS * (MAX_PARAMS + 1) / 2;
+
+/// Most samples per tile of `lm_normal_equations` (one thread per tile and channel).
+pub(crate) const TILE_SAMPLES: usize = 1024;
+
+/// Tiles a job aims for at least: small jobs get shorter tiles (down to
+/// [`MIN_TILE_SAMPLES`]) so that their few workgroups spread evenly over the cores, but
+/// not so short that summing the tiles' partials costs more than it saves.
+pub(crate) const TARGET_TILES: usize = 2048;
+
+pub(crate) const MIN_TILE_SAMPLES: usize = 512;
+
+/// Tiles per `lm_normal_equations` batch: `reduce_tiles` loops over a cluster's tiles,
+/// which must stay under [`LOOP_LIMIT`].
+pub(crate) const MAX_BATCH_TILES: usize = 32768;
+
+pub(crate) fn lm_normal_equations(
+    gpu: &GpuBackend,
+    data: &Lumitexels,
+    job: &ClusterJob,
+) -> Vec<[NormalEquations; 3]> {
+    let clusters = job.params.len();
+    let lobes = job.params.first().map_or(0, |p| p[0].lobes);
+    // Each cluster's member list, in job order; clusters with the same list (the
+    // starts of one cluster) share one upload.
+    let mut lists: Vec<Vec<u32>> = vec![Vec::new(); clusters];
+    for (&t, &c) in job.texels.iter().zip(job.cluster) {
+        lists[c as usize].push(t);
+    }
+    let mut distinct: Vec<&[u32]> = Vec::new();
+    let mut users: Vec<Vec<usize>> = Vec::new();
+    let mut by_key = std::collections::HashMap::new();
+    for (c, list) in lists.iter().enumerate() {
+        let d = *by_key.entry(list.as_slice()).or_insert_with(|| {
+            distinct.push(list);
+            users.push(Vec::new());
+            distinct.len() - 1
+        });
+        users[d].push(c);
+    }
+    let (cache, found) = gpu.ensure_members(data, &distinct);
+    // Tiles per texture: every cluster using a list gets its own tiles over the list's
+    // run, cut at texture boundaries; sorted by cluster, as reduce_tiles expects, and
+    // in batches under the loop limit.
+    let per_texture = gpu.max_chunk_samples();
+    let job_samples: usize = found
+        .iter()
+        .zip(&users)
+        .map(|(&(u, r), users)| cache.uploads[u].runs[r].len * users.len())
+        .sum();
+    let tile_samples = (job_samples / TARGET_TILES)
+        .next_multiple_of(SAMPLE_STEP)
+        .clamp(MIN_TILE_SAMPLES, TILE_SAMPLES);
+    let mut tiles_of: std::collections::BTreeMap<(usize, usize), Vec<GpuTile>> = Default::default();
+    for (d, &(u, r)) in found.iter().enumerate() {
+        let run = &cache.uploads[u].runs[r];
+        for &cluster in &users[d] {
+            let mut s = run.start;
+            while s < run.start + run.len {
+                let texture = s / per_texture;
+                let end = (run.start + run.len).min((texture + 1) * per_texture);
+                let count = (end - s).min(tile_samples);
+                tiles_of.entry((u, texture)).or_default().push(GpuTile {
+                    cluster: cluster as u32,
+                    start: (s - texture * per_texture) as u32,
+                    count: count as u32,
+                    pad: 0,
+                });
+                s += count;
+            }
+        }
+    }
+    let mut batches = Vec::new();
+    for ((u, texture), mut tiles) in tiles_of {
+        tiles.sort_by_key(|t| t.cluster);
+        for batch in tiles.chunks(MAX_BATCH_TILES) {
+            let mut cluster_tiles = vec![0u32; clusters + 1];
+            for t in batch {
+                cluster_tiles[t.cluster as usize + 1] += 1;
+            }
+            for k in 0..clusters {
+                cluster_tiles[k + 1] += cluster_tiles[k];
+            }
+            batches.push((
+                &cache.uploads[u].textures[texture],
+                batch.to_vec(),
+                cluster_tiles,
+            ));
+        }
+    }
+    let mut totals = vec![[NormalEquations::default(); 3]; clusters];
+    let params = gpu.storage("params", bytemuck::cast_slice(&params_words(job.params)));
+    let kernels = &gpu.kernels[lobes];
+    let words = clusters * 3 * SUMS;
+    // A batch where no cluster has more than one tile (per-texel jobs) needs no second
+    // pass: its tile partials are the sums. Each batch's results get an aligned region
+    // of one buffer per submission, read back once.
+    let align = (gpu.ctx.limits.min_storage_buffer_offset_alignment as usize / 4).max(1);
+    let region = |tiles: &[GpuTile], cluster_tiles: &[u32]| {
+        let direct = cluster_tiles.windows(2).all(|w| w[1] - w[0] <= 1);
+        let len = if direct {
+            tiles.len() * 3 * SUMS
+        } else {
+            words
+        };
+        (direct, len.next_multiple_of(align))
+    };
+    let mut next = 0;
+    while next < batches.len() {
+        // As many batches as one buffer binding holds.
+        let mut end = next;
+        let mut total = 0;
+        while end < batches.len() {
+            let (_, len) = region(&batches[end].1, &batches[end].2);
+            if end > next && total + len > gpu.max_words() {
+                break;
+            }
+            total += len;
+            end += 1;
+        }
+        let results = gpu.output("sums", total);
+        let mut encoder = gpu.encoder();
+        let mut keep_alive = Vec::new();
+        let mut offset = 0;
+        let mut layout = Vec::new();
+        for (texture, tiles, cluster_tiles) in &batches[next..end] {
+            let (direct, len) = region(tiles, cluster_tiles);
+            let uniforms = gpu.uniform(GpuUniforms {
+                a: lobes as u32,
+                b: tiles.len() as u32,
+                c: clusters as u32,
+                pad: 0,
+            });
+            let tiles_buffer = gpu.storage("tiles", bytemuck::cast_slice(tiles));
+            let cluster_tiles_buffer =
+                gpu.storage("cluster tiles", bytemuck::cast_slice(cluster_tiles));
+            let partials = (!direct).then(|| gpu.output("partials", tiles.len() * 3 * SUMS));
+            let at = |len: usize| {
+                wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &results,
+                    offset: (offset * 4) as u64,
+                    size: std::num::NonZeroU64::new((len.max(1) * 4) as u64),
+                })
+            };
+            gpu.dispatch(
+                &kernels.tile_sums,
+                &[
+                    uniforms.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&texture.view),
+                    params.as_entire_binding(),
+                    tiles_buffer.as_entire_binding(),
+                    match &partials {
+                        Some(p) => p.as_entire_binding(),
+                        None => at(tiles.len() * 3 * SUMS),
+                    },
+                ],
+                tiles.len() * 3,
+                &mut encoder,
+            );
+            if let Some(partials) = &partials {
+                gpu.dispatch(
+                    &kernels.reduce_tiles,
+                    &[
+                        uniforms.as_entire_binding(),
+                        partials.as_entire_binding(),
+                        cluster_tiles_buffer.as_entire_binding(),
+                        at(words),
+                    ],
+                    words,
+                    &mut encoder,
+                );
+            }
+            layout.push((offset, direct, tiles, cluster_tiles));
+            offset += len;
+            keep_alive.push((uniforms, tiles_buffer, cluster_tiles_buffer, partials));
+        }
+        let values = gpu.read_back(encoder, &results, total);
+        drop(keep_alive);
+        let mut add = |cluster: usize, v: &[f32]| {
+            for (ch, v) in v.chunks(SUMS).enumerate() {
+                let ne = &mut totals[cluster][ch];
+                ne.cost += v[0] as f64;
+                for i in 0..MAX_PARAMS {
+                    ne.jtr[i] += v[1 + i] as f64;
+                    for j in i..MAX_PARAMS {
+                        let idx = 1 + MAX_PARAMS + i * MAX_PARAMS - i * (i + 1) / 2 + j;
+                        ne.jtj[i][j] += v[idx] as f64;
+                    }
+                }
+            }
+        };
+        for (offset, direct, tiles, cluster_tiles) in layout {
+            if direct {
+                for (i, t) in tiles.iter().enumerate() {
+                    let at = offset + i * 3 * SUMS;
+                    add(t.cluster as usize, &values[at..at + 3 * SUMS]);
+                }
+            } else {
+                for k in 0..clusters {
+                    if cluster_tiles[k + 1] > cluster_tiles[k] {
+                        let at = offset + k * 3 * SUMS;
+                        add(k, &values[at..at + 3 * SUMS]);
+                    }
+                }
+            }
+        }
+        next = end;
+    }
+    for (d, &(u, r)) in found.iter().enumerate() {
+        for &k in &users[d] {
+            for ne in totals[k].iter_mut() {
+                ne.samples = cache.uploads[u].runs[r].samples;
+                ne.symmetrise();
+            }
+        }
+    }
+    totals
+}

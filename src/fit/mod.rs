@@ -1,0 +1,460 @@
+//! `lumifit fit`: scan → lumitexels → basis BRDFs (split–recluster–fit) → per-texel
+//! blend weights (projection), with every output of SPEC section 3 and the previews.
+
+pub mod inspect;
+pub mod normal_rounds;
+pub mod outputs;
+pub mod pipeline;
+pub mod render;
+pub mod samples;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use glam::Vec3;
+use serde::Serialize;
+
+use crate::backend::Backend;
+use crate::fit::pipeline::{prepare_on, Prepared};
+use crate::io::error::ScanError;
+use crate::io::exr::write_exr_channels;
+use crate::io::scan::Scan;
+use crate::math::lm::Summary;
+use crate::model::atlas::NO_TEXEL;
+use crate::model::lafortune::{ClusterParams, Lafortune};
+use crate::stages::cluster::{split_recluster_fit, ClusterOptions, Clustering, CountTried};
+use crate::stages::projection::{fill_sparse, project, Projection};
+use crate::stages::resample::ResampleOptions;
+
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FitOptions {
+    pub cluster: ClusterOptions,
+    #[serde(skip)]
+    pub resample: ResampleOptions,
+    /// Lumitexels with fewer samples do not shape the basis BRDFs. Default 4.
+    pub min_fit_samples: usize,
+    /// Lumitexels with fewer samples are not projected: they take the mean weights of
+    /// their well-sampled neighbours in a 5x5 atlas window, or with none their nearest
+    /// cluster. Default 3.
+    pub min_projection_samples: usize,
+    /// Photographs shown beside their re-renderings. Default 3.
+    pub previews: usize,
+    /// Fit a normal per texel after the projection (`--no-normal-fit` skips it). Default on.
+    pub normal_fit: bool,
+    pub normals: crate::backend::normal_problems::NormalFitOptions,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            cluster: ClusterOptions::default(),
+            resample: ResampleOptions::default(),
+            min_fit_samples: 4,
+            min_projection_samples: 3,
+            previews: 3,
+            normal_fit: true,
+            normals: crate::backend::normal_problems::NormalFitOptions::default(),
+        }
+    }
+}
+
+/// Per-texel results on the atlas grid (row 0 at the top).
+#[derive(Clone, Debug)]
+pub struct FitMaps {
+    pub width: usize,
+    pub height: usize,
+    pub clusters: usize,
+    /// `cells × clusters` blend weights; zero without surface or samples.
+    pub weights: Vec<f32>,
+    /// Unit shading normals in object coordinates; zero without surface.
+    pub normals: Vec<[f32; 3]>,
+    /// The seed's error of the projected BRDF (mean over samples); zero without samples.
+    pub error: Vec<f32>,
+}
+
+impl FitMaps {
+    pub fn weights_at(&self, cell: usize) -> &[f32] {
+        &self.weights[cell * self.clusters..(cell + 1) * self.clusters]
+    }
+
+    /// Write `weights.exr` (w0, w1, ...) and `normals.exr` (X, Y, Z).
+    pub fn write(&self, dir: &Path) -> Result<(), crate::io::error::ExportError> {
+        let cells = self.width * self.height;
+        let names: Vec<String> = (0..self.clusters).map(|c| format!("w{c}")).collect();
+        let planes: Vec<Vec<f32>> = (0..self.clusters)
+            .map(|c| {
+                (0..cells)
+                    .map(|i| self.weights[i * self.clusters + c])
+                    .collect()
+            })
+            .collect();
+        let channels: Vec<(&str, &[f32])> = names
+            .iter()
+            .map(String::as_str)
+            .zip(planes.iter().map(Vec::as_slice))
+            .collect();
+        write_exr_channels(&dir.join("weights.exr"), self.width, self.height, &channels)?;
+        let axis = |a: usize| self.normals.iter().map(|n| n[a]).collect::<Vec<f32>>();
+        let (x, y, z) = (axis(0), axis(1), axis(2));
+        write_exr_channels(
+            &dir.join("normals.exr"),
+            self.width,
+            self.height,
+            &[("X", &x), ("Y", &y), ("Z", &z)],
+        )
+    }
+
+    /// Read a fit's maps (for `render`): `clusters` weight channels and the normals.
+    pub fn load(dir: &Path, clusters: usize) -> Result<FitMaps, ScanError> {
+        let names: Vec<String> = (0..clusters).map(|c| format!("w{c}")).collect();
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        let (width, height, planes) =
+            crate::io::exr::read_exr_channels(&dir.join("weights.exr"), &refs)?;
+        let (nw, nh, n) =
+            crate::io::exr::read_exr_channels(&dir.join("normals.exr"), &["X", "Y", "Z"])?;
+        if (nw, nh) != (width, height) {
+            return Err(ScanError::Invalid {
+                path: dir.join("normals.exr"),
+                problem: format!("is {nw}x{nh} but weights.exr is {width}x{height}"),
+            });
+        }
+        let cells = width * height;
+        let mut weights = vec![0.0; cells * clusters];
+        for (c, plane) in planes.iter().enumerate() {
+            for i in 0..cells {
+                weights[i * clusters + c] = plane[i];
+            }
+        }
+        Ok(FitMaps {
+            width,
+            height,
+            clusters,
+            weights,
+            normals: (0..cells).map(|i| [n[0][i], n[1][i], n[2][i]]).collect(),
+            error: vec![0.0; cells],
+        })
+    }
+}
+
+/// `report.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct FitReport {
+    pub lumifit: &'static str,
+    pub scan: PathBuf,
+    pub backend: String,
+    pub adapter: Option<serde_json::Value>,
+    /// Where visibility and resampling ran, and the GPU path's shadow map side.
+    pub visibility: crate::model::visibility::VisibilityPath,
+    pub shadow_map_size: Option<u32>,
+    pub counts: Counts,
+    pub seconds: Stages,
+    pub clusters: Vec<ClusterReport>,
+    pub cluster_counts_tried: Vec<CountTried>,
+    pub lm_evaluations: usize,
+    pub reassignment_passes: usize,
+    pub reseeded_clusters: usize,
+    pub rejected_pairs: std::collections::BTreeMap<&'static str, u64>,
+    /// What the normal fit did per round; None with `--no-normal-fit`.
+    pub normal_fit: Option<crate::stages::normal_fit::NormalFitReport>,
+    pub options: FitOptions,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Counts {
+    pub texels_covered: usize,
+    pub texels_with_samples: usize,
+    pub texels_fitted: usize,
+    pub texels_projection_fallback: usize,
+    pub texels_without_samples: usize,
+    pub samples: usize,
+    pub images: usize,
+    pub clusters: usize,
+    pub bad_pixels: usize,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Stages {
+    pub load: f64,
+    pub atlas: f64,
+    pub visibility_and_resampling: f64,
+    pub clustering: f64,
+    pub projection: f64,
+    pub normal_fit: f64,
+    pub export: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ClusterReport {
+    /// `sum_t error_t` over the lumitexels assigned to it.
+    pub error: f64,
+    pub texels: usize,
+    pub lm: [Summary; 3],
+}
+
+/// A finished fit, before it is written.
+pub struct FitOutcome {
+    pub materials: Vec<Lafortune>,
+    pub params: Vec<ClusterParams>,
+    pub clustering: Clustering,
+    pub projection: Projection,
+    pub maps: FitMaps,
+    pub report: FitReport,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+    #[error(transparent)]
+    Export(#[from] crate::io::error::ExportError),
+    #[error("{path}: no lumitexel has at least {min} samples ({with} have any): check the visibility thresholds, masks and camera registration (lumifit inspect shows the rejections)", path = .path.display())]
+    TooFewSamples {
+        path: PathBuf,
+        min: usize,
+        with: usize,
+    },
+}
+
+/// Fit a loaded scan. `load_seconds` is reported as the load stage.
+pub fn fit_scan(
+    scan: &Scan,
+    backend: &dyn Backend,
+    options: &FitOptions,
+    load_seconds: f64,
+    quiet: bool,
+) -> Result<(FitOutcome, Prepared), FitError> {
+    let prepared = prepare_on(scan, &options.resample, backend.gpu(), quiet)?;
+    let lt = &prepared.lumitexels;
+    let with_samples = (0..lt.texel_count())
+        .filter(|&t| lt.samples_of(t) > 0)
+        .count();
+    let fittable = (0..lt.texel_count())
+        .filter(|&t| lt.samples_of(t) >= options.min_fit_samples.max(1))
+        .count();
+    if fittable == 0 {
+        return Err(FitError::TooFewSamples {
+            path: scan.json_path.clone(),
+            min: options.min_fit_samples,
+            with: with_samples,
+        });
+    }
+    let t = Instant::now();
+    let spinner = crate::progress::spinner(quiet, "clustering");
+    let mut clustering = split_recluster_fit(
+        backend,
+        lt,
+        options.min_fit_samples,
+        &options.cluster,
+        |m| spinner.set_message(m.to_string()),
+    );
+    spinner.finish_and_clear();
+    let clustering_seconds = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let atlas = &prepared.atlas;
+    let mut projection = project_and_fill(
+        backend,
+        atlas,
+        lt,
+        &clustering.params,
+        options.min_projection_samples,
+    );
+    let projection_seconds = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let mut params = clustering.params.clone();
+    let mut normals: Vec<Vec3> = atlas.texels.iter().map(|t| t.normal).collect();
+    let mut normal_report = None;
+    if options.normal_fit {
+        let spinner = crate::progress::spinner(quiet, "normal fit");
+        let refine = |data: &crate::model::lumitexels::Lumitexels,
+                      params: &[ClusterParams],
+                      projection: &Projection,
+                      tilts: Vec<[f32; 2]>,
+                      rounds: usize| {
+            crate::fit::normal_rounds::refine(
+                backend,
+                atlas,
+                data,
+                params,
+                projection,
+                tilts,
+                options.min_fit_samples,
+                options.cluster.purity,
+                &options.cluster.lm,
+                &crate::backend::normal_problems::NormalFitOptions {
+                    rounds,
+                    ..options.normals
+                },
+                |data, basis| {
+                    project_and_fill(backend, atlas, data, basis, options.min_projection_samples)
+                },
+                |m| spinner.set_message(m.to_string()),
+            )
+        };
+        let start = vec![[0.0f32; 2]; lt.texel_count()];
+        let mut refined = refine(lt, &params, &projection, start, options.normals.rounds);
+        if options.normals.recluster {
+            // The mesh normals blurred the highlights, so the first clustering may have
+            // split one material by its detail: cluster again on the relit samples, then
+            // one more normal round with the new basis.
+            spinner.set_message("clustering again with the fitted normals");
+            clustering = split_recluster_fit(
+                backend,
+                &refined.lumitexels,
+                options.min_fit_samples,
+                &options.cluster,
+                |m| spinner.set_message(format!("clustering again: {m}")),
+            );
+            let projection = project_and_fill(
+                backend,
+                atlas,
+                &refined.lumitexels,
+                &clustering.params,
+                options.min_projection_samples,
+            );
+            let earlier = refined.report.rounds.clone();
+            refined = refine(lt, &clustering.params, &projection, refined.tilts, 1);
+            refined.report.rounds.splice(0..0, earlier);
+        }
+        spinner.finish_and_clear();
+        params = refined.params;
+        projection = refined.projection;
+        normals = refined.normals;
+        normal_report = Some(refined.report);
+    }
+    let normal_fit_seconds = t.elapsed().as_secs_f64();
+
+    let (w, h) = (atlas.width as usize, atlas.height as usize);
+    let k = params.len();
+    let mut maps = FitMaps {
+        width: w,
+        height: h,
+        clusters: k,
+        weights: vec![0.0; w * h * k],
+        normals: vec![[0.0; 3]; w * h],
+        error: vec![0.0; w * h],
+    };
+    for (t, texel) in atlas.texels.iter().enumerate() {
+        let cell = atlas.cell(texel);
+        maps.normals[cell] = normals[t].to_array();
+        maps.weights[cell * k..(cell + 1) * k].copy_from_slice(projection.of(t));
+        maps.error[cell] = projection.error[t] as f32;
+    }
+    let materials: Vec<Lafortune> = params.iter().map(Lafortune::from_channels).collect();
+    let report = FitReport {
+        lumifit: env!("CARGO_PKG_VERSION"),
+        scan: scan.json_path.clone(),
+        backend: backend.name(),
+        adapter: backend.adapter(),
+        visibility: prepared.visibility_path,
+        shadow_map_size: prepared.shadow_map_size,
+        counts: Counts {
+            texels_covered: atlas.texels.len(),
+            texels_with_samples: with_samples,
+            texels_fitted: clustering.texels.len(),
+            texels_projection_fallback: projection.fallback,
+            texels_without_samples: projection.empty,
+            samples: lt.sample_count(),
+            images: scan.images.len(),
+            clusters: k,
+            bad_pixels: prepared.stats.bad_pixels.iter().sum(),
+        },
+        seconds: Stages {
+            load: load_seconds,
+            atlas: prepared.atlas_seconds,
+            visibility_and_resampling: prepared.stats.seconds + prepared.bvh_seconds,
+            clustering: clustering_seconds,
+            projection: projection_seconds,
+            normal_fit: normal_fit_seconds,
+            export: 0.0,
+        },
+        clusters: (0..k)
+            .map(|c| ClusterReport {
+                error: clustering.errors[c],
+                texels: clustering.sizes[c],
+                lm: clustering.summaries[c],
+            })
+            .collect(),
+        cluster_counts_tried: clustering.tried.clone(),
+        lm_evaluations: clustering.evaluations,
+        reassignment_passes: clustering.reassignments,
+        reseeded_clusters: clustering.reseeded,
+        rejected_pairs: crate::model::visibility::Rejection::ALL
+            .iter()
+            .map(|r| (r.name(), prepared.stats.rejected.get(*r)))
+            .collect(),
+        normal_fit: normal_report,
+        options: *options,
+    };
+    Ok((
+        FitOutcome {
+            materials,
+            params,
+            clustering,
+            projection,
+            maps,
+            report,
+        },
+        prepared,
+    ))
+}
+
+/// Project every lumitexel onto `basis`; texels too sparse to project take the mean
+/// weights of their neighbours in the 5x5 atlas window ([`fill_sparse`]).
+pub fn project_and_fill(
+    backend: &dyn Backend,
+    atlas: &crate::model::atlas::Atlas,
+    lt: &crate::model::lumitexels::Lumitexels,
+    basis: &[ClusterParams],
+    min_projection_samples: usize,
+) -> Projection {
+    let mut projection = project(backend, lt, basis, min_projection_samples);
+    let (aw, ah) = (atlas.width as i64, atlas.height as i64);
+    fill_sparse(&mut projection, backend, lt, basis, |t| {
+        let texel = &atlas.texels[t as usize];
+        let (c, r) = (texel.column as i64, texel.row as i64);
+        let mut out = Vec::with_capacity(24);
+        for y in (r - 2).max(0)..=(r + 2).min(ah - 1) {
+            for x in (c - 2).max(0)..=(c + 2).min(aw - 1) {
+                let u = atlas.index[(y * aw + x) as usize];
+                if u != NO_TEXEL && u != t {
+                    out.push(u);
+                }
+            }
+        }
+        out
+    });
+    projection
+}
+
+/// `materials.json` with each cluster's error and texel count beside its parameters.
+#[derive(Serialize)]
+pub(crate) struct MaterialsWithStats<'a> {
+    pub(crate) model: &'static str,
+    pub(crate) clusters: Vec<ClusterWithStats<'a>>,
+}
+
+#[derive(Serialize)]
+pub(crate) struct ClusterWithStats<'a> {
+    #[serde(flatten)]
+    pub(crate) brdf: &'a Lafortune,
+    pub(crate) error: f64,
+    pub(crate) texels: usize,
+}
+
+/// Distinct colours for cluster maps.
+pub const PALETTE: [[u8; 3]; 10] = [
+    [230, 159, 0],
+    [86, 180, 233],
+    [0, 158, 115],
+    [240, 228, 66],
+    [0, 114, 178],
+    [213, 94, 0],
+    [204, 121, 167],
+    [150, 150, 150],
+    [120, 60, 30],
+    [255, 255, 255],
+];
+
+pub(crate) const NO_SURFACE: [u8; 3] = [40, 40, 40];

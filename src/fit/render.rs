@@ -1,0 +1,303 @@
+//! A CPU ray caster with shadows and supersampling, direct light only (SPEC
+//! radiometry). It renders the synthetic scans (jittered, so silhouettes are
+//! antialiased like real photographs), the `render` command and the previews; what the
+//! surface looks like comes from an [`Appearance`].
+
+use std::path::Path;
+
+use glam::{Vec2, Vec3};
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+use crate::fit::{FitError, FitMaps};
+use crate::io::error::ScanError;
+use crate::io::scan::Scan;
+use crate::model::camera::{Camera, Light};
+use crate::model::lafortune::{eval_blend, Lafortune, MaterialsFile, SampleGeometry};
+use crate::model::mesh::Mesh;
+use crate::model::visibility::MeshBvh;
+
+/// The materials of a surface point.
+pub trait Appearance: Sync {
+    /// The basis BRDFs blended by [`Appearance::shading`].
+    fn materials(&self) -> &[Lafortune];
+    /// Blend weights and unit shading normal at a traced point.
+    fn shading(&self, hit: &PixelTrace) -> (Vec<f32>, Vec3);
+}
+
+/// What a camera ray through one pixel position sees.
+#[derive(Clone, Copy, Debug)]
+pub struct PixelTrace {
+    pub triangle: u32,
+    /// Distance from the camera centre.
+    pub t: f32,
+    pub position: Vec3,
+    /// Barycentric coordinates on `triangle`.
+    pub barycentric: [f32; 3],
+    /// Interpolated mesh normal and texture coordinates.
+    pub normal: Vec3,
+    pub uv: glam::Vec2,
+    /// The light is blocked at the hit point.
+    pub shadowed: bool,
+}
+
+/// The renderer's ray epsilon, relative to the bounding-box diagonal.
+pub const RENDER_EPSILON: f32 = 1e-4;
+
+pub struct Renderer<'a, A: Appearance + ?Sized> {
+    pub mesh: &'a Mesh,
+    pub bvh: &'a MeshBvh,
+    pub appearance: &'a A,
+}
+
+/// How to place the samples within a pixel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PixelSampling {
+    /// Random within each cell of a square grid, seeded (photographs).
+    Jittered { seed: u64 },
+    /// At the centres of the grid cells (re-renderings, deterministic).
+    Stratified,
+}
+
+impl<A: Appearance + ?Sized> Renderer<'_, A> {
+    /// Trace the camera ray through continuous pixel coordinates; None on a miss.
+    pub fn trace(&self, camera: &Camera, light: &Light, pixel: Vec2) -> Option<PixelTrace> {
+        let dir = camera.ray_direction(pixel);
+        let hit = self
+            .bvh
+            .closest_hit(camera.centre, dir, 0.0, f32::INFINITY)?;
+        let position = camera.centre + dir * hit.t;
+        let tri = self.mesh.triangles[hit.triangle as usize];
+        let [a, b, c] = tri.map(|i| self.mesh.positions[i as usize]);
+        let bary = barycentric(position, a, b, c);
+        let normal = (self.mesh.normals[tri[0] as usize] * bary[0]
+            + self.mesh.normals[tri[1] as usize] * bary[1]
+            + self.mesh.normals[tri[2] as usize] * bary[2])
+            .normalize_or_zero();
+        let uv = self.mesh.uvs[tri[0] as usize] * bary[0]
+            + self.mesh.uvs[tri[1] as usize] * bary[1]
+            + self.mesh.uvs[tri[2] as usize] * bary[2];
+        let eps = RENDER_EPSILON * self.bvh.diagonal;
+        let shadowed = !self.bvh.segment_clear(position, light.position, eps);
+        Some(PixelTrace {
+            triangle: hit.triangle,
+            t: hit.t,
+            position,
+            barycentric: bary,
+            normal,
+            uv,
+            shadowed,
+        })
+    }
+
+    /// Radiance towards the camera at a traced point (SPEC radiometry, direct light only).
+    pub fn shade(&self, camera: &Camera, light: &Light, hit: &PixelTrace) -> [f32; 3] {
+        if hit.shadowed {
+            return [0.0; 3];
+        }
+        let to_light = light.position - hit.position;
+        let d2 = to_light.length_squared();
+        let w_i = to_light / d2.sqrt();
+        let w_o = (camera.centre - hit.position).normalize();
+        let (weights, normal) = self.appearance.shading(hit);
+        let g = SampleGeometry::from_directions(
+            normal.as_dvec3().to_array(),
+            w_i.as_dvec3().to_array(),
+            w_o.as_dvec3().to_array(),
+        );
+        if g.cos_i <= 0.0 || g.cos_o <= 0.0 {
+            return [0.0; 3];
+        }
+        let f = eval_blend(self.appearance.materials(), &weights, &g);
+        [0, 1, 2].map(|c| (f[c] * g.cos_i) as f32 * light.intensity[c] / d2)
+    }
+
+    /// Render one image: `spp` samples per pixel (rounded to a square grid) placed by
+    /// `sampling`, multiplicative Gaussian noise of relative `noise` (jittered only).
+    pub fn render(
+        &self,
+        camera: &Camera,
+        light: &Light,
+        spp: usize,
+        sampling: PixelSampling,
+        noise: f32,
+    ) -> Vec<[f32; 3]> {
+        let (seed, jitter) = match sampling {
+            PixelSampling::Jittered { seed } => (seed, true),
+            PixelSampling::Stratified => (0, false),
+        };
+        let grid = (spp as f32).sqrt().round().max(1.0) as usize;
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mut pixels = vec![[0.0f32; 3]; w * h];
+        pixels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            // Separate streams: turning noise on must not move the jitter.
+            let row_seed = seed ^ (y as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(row_seed);
+            let mut noise_rng = rand_pcg::Pcg64Mcg::seed_from_u64(row_seed ^ 0xD1B5_4A32_D192_ED03);
+            let normal = rand_distr::Normal::new(1.0f32, noise.max(0.0)).expect("finite sigma");
+            for (x, out) in row.iter_mut().enumerate() {
+                let mut sum = [0.0f32; 3];
+                for sy in 0..grid {
+                    for sx in 0..grid {
+                        let offset: (f32, f32) = if jitter {
+                            (rng.random(), rng.random())
+                        } else {
+                            (0.5, 0.5)
+                        };
+                        let px = Vec2::new(
+                            x as f32 + (sx as f32 + offset.0) / grid as f32,
+                            y as f32 + (sy as f32 + offset.1) / grid as f32,
+                        );
+                        if let Some(hit) = self.trace(camera, light, px) {
+                            let l = self.shade(camera, light, &hit);
+                            for c in 0..3 {
+                                sum[c] += l[c];
+                            }
+                        }
+                    }
+                }
+                let inv = 1.0 / (grid * grid) as f32;
+                for c in 0..3 {
+                    let factor = if noise > 0.0 && jitter {
+                        noise_rng.sample(normal)
+                    } else {
+                        1.0
+                    };
+                    out[c] = sum[c] * inv * factor;
+                }
+            }
+        });
+        pixels
+    }
+}
+
+/// Barycentric coordinates of p (on the plane of abc).
+pub fn barycentric(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> [f32; 3] {
+    let (e0, e1, e2) = (b - a, c - a, p - a);
+    let (d00, d01, d11) = (e0.dot(e0), e0.dot(e1), e1.dot(e1));
+    let (d20, d21) = (e2.dot(e0), e2.dot(e1));
+    let denom = d00 * d11 - d01 * d01;
+    let v = (d11 * d20 - d01 * d21) / denom;
+    let w = (d00 * d21 - d01 * d20) / denom;
+    [1.0 - v - w, v, w]
+}
+
+/// A fitted object as the renderer sees it: weights and normals interpolated bilinearly
+/// between texel centres (cells without surface left out).
+pub struct FitAppearance<'a> {
+    pub materials: &'a [Lafortune],
+    pub maps: &'a FitMaps,
+}
+
+impl Appearance for FitAppearance<'_> {
+    fn materials(&self) -> &[Lafortune] {
+        self.materials
+    }
+
+    fn shading(&self, hit: &PixelTrace) -> (Vec<f32>, Vec3) {
+        let (w, h) = (self.maps.width, self.maps.height);
+        // Continuous texel coordinates with centres at integers (SPEC texel convention).
+        let x = hit.uv.x * w as f32 - 0.5;
+        let y = (1.0 - hit.uv.y) * h as f32 - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let k = self.maps.clusters;
+        let mut weights = vec![0.0f32; k];
+        let mut normal = Vec3::ZERO;
+        let mut total = 0.0;
+        for (dx, dy, bw) in [
+            (0, 0, (1.0 - fx) * (1.0 - fy)),
+            (1, 0, fx * (1.0 - fy)),
+            (0, 1, (1.0 - fx) * fy),
+            (1, 1, fx * fy),
+        ] {
+            let cx = (x0 as i64 + dx).clamp(0, w as i64 - 1) as usize;
+            let cy = (y0 as i64 + dy).clamp(0, h as i64 - 1) as usize;
+            let cell = cy * w + cx;
+            let n = Vec3::from_array(self.maps.normals[cell]);
+            if n == Vec3::ZERO || bw <= 0.0 {
+                continue;
+            }
+            total += bw;
+            normal += n * bw;
+            for (acc, v) in weights.iter_mut().zip(self.maps.weights_at(cell)) {
+                *acc += bw * v;
+            }
+        }
+        if total <= 0.0 {
+            return (weights, hit.normal);
+        }
+        for v in &mut weights {
+            *v /= total;
+        }
+        (weights, normal.try_normalize().unwrap_or(hit.normal))
+    }
+}
+
+/// Render a fit (`materials.json`, `weights.exr`, `normals.exr` in `fit_dir`) for every
+/// image of `scan` into `out`, under the images' own file names.
+pub fn render_fit(
+    fit_dir: &Path,
+    scan: &Scan,
+    out: &Path,
+    spp: usize,
+    quiet: bool,
+) -> Result<usize, FitError> {
+    let path = fit_dir.join("materials.json");
+    let text = std::fs::read_to_string(&path).map_err(|source| ScanError::Io {
+        path: path.clone(),
+        source,
+    })?;
+    let materials: MaterialsFile =
+        serde_json::from_str(&text).map_err(|source| ScanError::Json {
+            path: path.clone(),
+            source,
+        })?;
+    if materials.model != "lafortune"
+        || materials.clusters.is_empty()
+        || !materials.clusters.iter().all(Lafortune::is_finite)
+    {
+        return Err(ScanError::Invalid {
+            path,
+            problem: "expected model \"lafortune\" with at least one cluster of finite parameters"
+                .into(),
+        }
+        .into());
+    }
+    let maps = FitMaps::load(fit_dir, materials.clusters.len())?;
+    if [maps.width as u32, maps.height as u32] != scan.texture_size {
+        return Err(ScanError::Invalid {
+            path: fit_dir.join("weights.exr"),
+            problem: format!(
+                "is {}x{} but the scan's texture_size is {}x{}",
+                maps.width, maps.height, scan.texture_size[0], scan.texture_size[1]
+            ),
+        }
+        .into());
+    }
+    let bvh = crate::model::visibility::MeshBvh::build(&scan.mesh);
+    let appearance = FitAppearance {
+        materials: &materials.clusters,
+        maps: &maps,
+    };
+    let renderer = Renderer {
+        mesh: &scan.mesh,
+        bvh: &bvh,
+        appearance: &appearance,
+    };
+    let bar = crate::progress::bar(quiet, scan.images.len() as u64, "rendering");
+    for entry in &scan.images {
+        let camera = &scan.cameras[entry.camera];
+        let light = &scan.lights[entry.light];
+        let pixels = renderer.render(camera, light, spp, PixelSampling::Stratified, 0.0);
+        crate::io::exr::write_exr_rgb(
+            &out.join(&entry.name),
+            camera.width as usize,
+            camera.height as usize,
+            &pixels,
+        )?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(scan.images.len())
+}

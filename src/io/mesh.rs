@@ -1,0 +1,122 @@
+//! The scan's triangle mesh: positions, shading normals and the UV atlas coordinates.
+
+use std::path::Path;
+
+use glam::{Vec2, Vec3};
+
+use crate::io::error::ScanError;
+use crate::model::mesh::{Mesh, MeshLoadOptions};
+
+impl Mesh {
+    /// Load a Wavefront OBJ, triangulating polygons, and validate it (SPEC section 1).
+    pub fn load_obj(path: &Path, options: MeshLoadOptions) -> Result<Mesh, ScanError> {
+        if !path.is_file() {
+            return Err(ScanError::MissingFile {
+                path: path.to_path_buf(),
+                what: "mesh".into(),
+            });
+        }
+        let load = tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ignore_points: true,
+            ignore_lines: true,
+        };
+        let (models, _materials) = tobj::load_obj(path, &load).map_err(|e| ScanError::Invalid {
+            path: path.to_path_buf(),
+            problem: format!("cannot parse OBJ: {e}"),
+        })?;
+        let mut positions = Vec::new();
+        let mut normals = Vec::new();
+        let mut uvs = Vec::new();
+        let mut triangles = Vec::new();
+        let mut all_have_normals = true;
+        for model in &models {
+            let m = &model.mesh;
+            let n = m.positions.len() / 3;
+            if m.indices.is_empty() {
+                continue;
+            }
+            if m.texcoords.len() / 2 != n {
+                return Err(ScanError::NoUvs {
+                    path: path.to_path_buf(),
+                    object: model.name.clone(),
+                });
+            }
+            let base = positions.len() as u32;
+            positions.extend(
+                m.positions
+                    .chunks_exact(3)
+                    .map(|p| Vec3::new(p[0], p[1], p[2])),
+            );
+            uvs.extend(m.texcoords.chunks_exact(2).map(|t| Vec2::new(t[0], t[1])));
+            if m.normals.len() / 3 == n {
+                normals.extend(
+                    m.normals
+                        .chunks_exact(3)
+                        .map(|v| Vec3::new(v[0], v[1], v[2])),
+                );
+            } else {
+                all_have_normals = false;
+                normals.extend(std::iter::repeat_n(Vec3::ZERO, n));
+            }
+            triangles.extend(
+                m.indices
+                    .chunks_exact(3)
+                    .map(|t| [base + t[0], base + t[1], base + t[2]]),
+            );
+        }
+        if triangles.is_empty() {
+            return Err(ScanError::Invalid {
+                path: path.to_path_buf(),
+                problem: "the mesh has no triangles".into(),
+            });
+        }
+        let mut mesh = Mesh {
+            positions,
+            normals,
+            uvs,
+            triangles,
+            skipped_degenerate: 0,
+            normals_from_file: all_have_normals,
+        };
+        mesh.validate(path, options)?;
+        if !all_have_normals
+            || mesh
+                .normals
+                .iter()
+                .any(|n| !n.is_finite() || n.length() < 1e-12)
+        {
+            mesh.normals_from_file = false;
+            mesh.normals = mesh.area_weighted_normals();
+        } else {
+            for n in &mut mesh.normals {
+                *n = n.normalize();
+            }
+        }
+        Ok(mesh)
+    }
+}
+
+impl Mesh {
+    /// Write as OBJ with `v`, `vt`, `vn` per vertex (used by synth); atomic.
+    pub fn write_obj(&self, path: &Path) -> Result<(), crate::io::error::ExportError> {
+        use std::fmt::Write as _;
+        let mut s = String::with_capacity(self.positions.len() * 96);
+        s.push_str("# lumifit synthetic mesh\n");
+        for p in &self.positions {
+            let _ = writeln!(s, "v {} {} {}", p.x, p.y, p.z);
+        }
+        for t in &self.uvs {
+            let _ = writeln!(s, "vt {} {}", t.x, t.y);
+        }
+        for n in &self.normals {
+            let _ = writeln!(s, "vn {} {} {}", n.x, n.y, n.z);
+        }
+        for tri in &self.triangles {
+            let [a, b, c] = tri.map(|i| i + 1);
+            let _ = writeln!(s, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}");
+        }
+        crate::io::atomic::write_atomic(path, s.as_bytes())
+    }
+}

@@ -1,0 +1,314 @@
+//! `lumifit bench normals`: the figures of the normal fit on a detailed synthetic scene
+//! (`--scene engraved`): angular error of the normals against ground truth before and
+//! after, BRDF and held-out re-rendering error with and without normal fitting, GPU
+//! against CPU normals, and per-texel fits per second on each backend.
+
+use std::path::Path;
+use std::time::Instant;
+
+use glam::Vec3;
+
+use crate::backend::cpu::normal_fit::normal_fit;
+use crate::backend::normal_problems::NormalProblems;
+use crate::backend::Backend;
+use crate::fit::outputs::write_fit;
+use crate::fit::pipeline::Prepared;
+use crate::fit::render::render_fit;
+use crate::fit::{fit_scan, FitOptions, FitOutcome};
+use crate::io::scan::{Scan, ScanLoadOptions};
+use crate::lab::evaluate::{against_ground_truth, image_error, RelativeRms};
+use crate::lab::synth::check::GroundTruth;
+use crate::stages::normal_fit::{angle_degrees, frame_of, tilted_normal};
+
+/// Mean, median and 90th percentile of angles (degrees).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct AngleSummary {
+    pub count: usize,
+    pub mean: f64,
+    pub median: f64,
+    pub p90: f64,
+}
+
+pub fn summarise_angles(mut v: Vec<f64>) -> AngleSummary {
+    if v.is_empty() {
+        return AngleSummary::default();
+    }
+    v.sort_by(f64::total_cmp);
+    AngleSummary {
+        count: v.len(),
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+        median: v[v.len() / 2],
+        p90: v[(v.len() * 9 / 10).min(v.len() - 1)],
+    }
+}
+
+/// Angles between per-cell normals and the ground truth over the lumitexels with at
+/// least `min_samples` samples.
+pub fn normal_errors(
+    prepared: &Prepared,
+    normals: &[[f32; 3]],
+    truth: &GroundTruth,
+    min_samples: usize,
+) -> AngleSummary {
+    let v = (0..prepared.atlas.texels.len())
+        .filter(|&t| prepared.lumitexels.samples_of(t) >= min_samples)
+        .map(|t| {
+            let cell = prepared.atlas.cell(&prepared.atlas.texels[t]);
+            let gt = Vec3::new(
+                truth.normals[0][cell],
+                truth.normals[1][cell],
+                truth.normals[2][cell],
+            );
+            angle_degrees(Vec3::from_array(normals[cell]), gt)
+        })
+        .collect();
+    summarise_angles(v)
+}
+
+/// The first round's problems of a fit made without normal fitting: its weights, tilts
+/// from zero (what both backends are timed and compared on).
+pub fn first_round_problems(
+    prepared: &Prepared,
+    outcome: &FitOutcome,
+    options: &crate::backend::normal_problems::NormalFitOptions,
+) -> NormalProblems {
+    let lt = &prepared.lumitexels;
+    let atlas = &prepared.atlas;
+    let texels: Vec<u32> = (0..lt.texel_count() as u32)
+        .filter(|&t| lt.samples_of(t as usize) >= options.min_samples.max(1))
+        .collect();
+    NormalProblems::build(
+        lt,
+        &texels,
+        |t| frame_of(atlas, t),
+        |t| outcome.projection.of(t as usize).to_vec(),
+        |_| [0.0, 0.0],
+        outcome.params.len(),
+        options.prior,
+    )
+}
+
+/// Held-out re-rendering error of a fit: the relative RMS over all pixels, and where it
+/// comes from — the share of its squared error in the brightest 1% of the photographs'
+/// object pixels (highlights) and the relative RMS of the other pixels.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RerenderError {
+    pub overall: f64,
+    pub highlight_share: f64,
+    pub without_highlights: f64,
+}
+
+/// Re-render a written fit for the held-out scan and compare with its photographs.
+fn heldout_error(
+    fit_dir: &Path,
+    held: &Scan,
+    out: &Path,
+    quiet: bool,
+) -> anyhow::Result<RerenderError> {
+    render_fit(fit_dir, held, out, 4, quiet)?;
+    let mut err = RelativeRms::default();
+    // Per object pixel: photograph luminance, squared error, squared photograph value.
+    let mut pixels: Vec<(f32, f64, f64)> = Vec::new();
+    for (k, entry) in held.images.iter().enumerate() {
+        let photo = held.load_photo(k)?;
+        let rendered = crate::io::exr::read_exr_rgb(&out.join(&entry.name))?;
+        err.merge(&image_error(&rendered.rgb, &photo.rgb));
+        for (a, b) in rendered.rgb.iter().zip(&photo.rgb) {
+            let lum = b[0] + b[1] + b[2];
+            if lum > 0.0 || a.iter().any(|&v| v > 0.0) {
+                let num: f64 = (0..3).map(|c| ((a[c] - b[c]) as f64).powi(2)).sum();
+                let den: f64 = (0..3).map(|c| (b[c] as f64).powi(2)).sum();
+                pixels.push((lum, num, den));
+            }
+        }
+    }
+    pixels.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let top = pixels.len().div_ceil(100);
+    let (mut rest, mut top_num) = (RelativeRms::default(), 0.0);
+    for (i, p) in pixels.iter().enumerate() {
+        if i < top {
+            top_num += p.1;
+        } else {
+            rest.num += p.1;
+            rest.den += p.2;
+        }
+    }
+    Ok(RerenderError {
+        overall: err.value(),
+        highlight_share: top_num / err.num.max(f64::MIN_POSITIVE),
+        without_highlights: rest.value(),
+    })
+}
+
+/// Run the benchmark on `scan_dir` (with `ground_truth/`) and the held-out `held_dir`,
+/// fitting on `backends[0]` and timing the kernel on every backend. Prints its figures.
+pub fn run(
+    scan_dir: &Path,
+    held_dir: &Path,
+    work: &Path,
+    backends: &[Box<dyn Backend>],
+    repeat: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let scan = Scan::load(scan_dir, ScanLoadOptions::default())?;
+    let held = Scan::load(held_dir, ScanLoadOptions::default())?;
+    let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
+    let backend = backends[0].as_ref();
+    let mut outcomes = Vec::new();
+    for normal_fit_on in [false, true] {
+        let options = FitOptions {
+            normal_fit: normal_fit_on,
+            ..FitOptions::default()
+        };
+        let t = Instant::now();
+        let (mut outcome, prepared) = fit_scan(&scan, backend, &options, 0.0, quiet)?;
+        let dir = work.join(if normal_fit_on {
+            "fit"
+        } else {
+            "fit_no_normals"
+        });
+        write_fit(&dir, &scan, &prepared, &mut outcome, &options, quiet)?;
+        let render_dir = work.join(if normal_fit_on {
+            "heldout_render"
+        } else {
+            "heldout_render_no_normals"
+        });
+        let rerender = heldout_error(&dir, &held, &render_dir, quiet)?;
+        println!(
+            "fit {:<22} on {}: {} clusters, {:.1} s (normal fit {:.1} s)",
+            if normal_fit_on {
+                "with normal fitting"
+            } else {
+                "without normal fitting"
+            },
+            backend.name(),
+            outcome.materials.len(),
+            t.elapsed().as_secs_f64(),
+            outcome.report.seconds.normal_fit
+        );
+        if let Some(r) = &outcome.report.normal_fit {
+            for (i, round) in r.rounds.iter().enumerate() {
+                println!(
+                    "  round {}: {} texels, cost {:.4e} -> {:.4e}, projected error {:.4e}, mean tilt {:.2} deg, {:.2} s",
+                    i + 1,
+                    round.texels_fitted,
+                    round.cost_before,
+                    round.cost_after,
+                    round.projected_error,
+                    round.mean_tilt_degrees,
+                    round.seconds
+                );
+            }
+            println!(
+                "  {} texels with samples kept the mesh normal (fewer than {} samples); {} fitted texels went back to it after the last round (gain below min_gain)",
+                r.texels_too_few_samples, options.normals.min_samples, r.texels_back_to_mesh_normal
+            );
+        }
+        outcomes.push((outcome, prepared, rerender));
+    }
+    let (plain, plain_prep, plain_render) = &outcomes[0];
+    let (fitted, fitted_prep, fitted_render) = &outcomes[1];
+    let mesh_normals: Vec<[f32; 3]> = plain.maps.normals.clone();
+    let before = normal_errors(plain_prep, &mesh_normals, &truth, 8);
+    let after = normal_errors(fitted_prep, &fitted.maps.normals, &truth, 8);
+    println!(
+        "normals vs ground truth over {} texels with >= 8 samples: mesh normals mean {:.3} deg (median {:.3}, p90 {:.3}); fitted mean {:.3} deg (median {:.3}, p90 {:.3})",
+        before.count, before.mean, before.median, before.p90, after.mean, after.median, after.p90
+    );
+    let e_plain = against_ground_truth(plain, plain_prep, &truth);
+    let e_fitted = against_ground_truth(fitted, fitted_prep, &truth);
+    println!(
+        "per-texel BRDF error: without normal fitting {:.3}%, with {:.3}%",
+        100.0 * e_plain.overall,
+        100.0 * e_fitted.overall
+    );
+    println!(
+        "held-out re-rendering error ({} images): without normal fitting {:.3}%, with {:.3}%",
+        held.images.len(),
+        100.0 * plain_render.overall,
+        100.0 * fitted_render.overall
+    );
+    // The floor at this atlas resolution: the ground truth's own materials, weights
+    // and normals (per texel, interpolated as a fit's are) rendered the same way; the
+    // photographs' detail finer than a texel is not in it.
+    let floor = heldout_error(
+        &scan_dir.join("ground_truth"),
+        &held,
+        &work.join("heldout_render_truth"),
+        quiet,
+    )?;
+    println!(
+        "  the ground truth rendered from its atlas (materials, weights, normals.exr): {:.3}% (brightest 1%: {:.1}% of its squared error; the other pixels {:.3}%)",
+        100.0 * floor.overall,
+        100.0 * floor.highlight_share,
+        100.0 * floor.without_highlights
+    );
+    println!(
+        "  brightest 1% of object pixels: {:.1}% / {:.1}% of the squared error; the other pixels: {:.3}% / {:.3}%",
+        100.0 * plain_render.highlight_share,
+        100.0 * fitted_render.highlight_share,
+        100.0 * plain_render.without_highlights,
+        100.0 * fitted_render.without_highlights
+    );
+    println!(
+        "BRDF error per ground-truth region (without / with): {}",
+        e_plain
+            .per_region
+            .iter()
+            .zip(&e_fitted.per_region)
+            .map(|(a, b)| format!("{:.2}% / {:.2}%", 100.0 * a, 100.0 * b))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+
+    // The kernel on every backend, on the same first-round problems.
+    let options = crate::backend::normal_problems::NormalFitOptions::default();
+    let problems = first_round_problems(plain_prep, plain, &options);
+    let samples = problems.samples.len();
+    println!(
+        "normal_fit kernel: {} texels, {} samples ({:.1} per texel), {} basis BRDFs, up to {} iterations",
+        problems.len(),
+        samples,
+        samples as f64 / problems.len().max(1) as f64,
+        problems.k,
+        options.lm.max_iterations
+    );
+    let reference = normal_fit(&problems, &plain.params, &options);
+    let normal_of = |i: usize, r: &crate::backend::normal_problems::NormalResult| {
+        tilted_normal(frame_of(&plain_prep.atlas, problems.texels[i]), [r.a, r.b])
+    };
+    let mut rates = Vec::new();
+    for b in backends {
+        let mut best = f64::INFINITY;
+        let mut got = Vec::new();
+        for _ in 0..repeat.max(1) {
+            let t = Instant::now();
+            got = b.normal_fit(&problems, &plain.params, &options);
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        let diffs: Vec<f64> = got
+            .iter()
+            .zip(&reference)
+            .enumerate()
+            .map(|(i, (g, r))| angle_degrees(normal_of(i, g), normal_of(i, r)))
+            .collect();
+        let max = diffs.iter().copied().fold(0.0, f64::max);
+        let d = summarise_angles(diffs);
+        let iterations: u64 = got.iter().map(|r| r.iterations as u64).sum();
+        let rate = problems.len() as f64 / best;
+        println!(
+            "  {:<40} {:>8.3} s  {:>10.0} fits/s  ({:.1} iterations per fit)  vs CPU reference: mean {:.4} deg, max {:.4} deg",
+            b.name(),
+            best,
+            rate,
+            iterations as f64 / problems.len().max(1) as f64,
+            d.mean,
+            max
+        );
+        rates.push((b.name(), rate));
+    }
+    for (name, rate) in rates.iter().skip(1) {
+        println!("  {name} vs {}: {:.2}x", rates[0].0, rate / rates[0].1);
+    }
+    Ok(())
+}

@@ -1,0 +1,254 @@
+//! How close a fit is to a synthetic scan's ground truth.
+//!
+//! BRDF error: for texel t, `f_fit = sum_c w_c f_c` against `f_gt` at a fixed set of 200
+//! direction pairs over the upper hemisphere (including near-mirror pairs), both times
+//! `cos_i`; relative RMS = `sqrt(sum (f_fit cos_i - f_gt cos_i)² / sum (f_gt cos_i)²)`,
+//! summed over all covered texels with samples (and per ground-truth region, the
+//! material of largest weight).
+
+use crate::model::lafortune::{eval_blend, Lafortune, SampleGeometry};
+
+/// 8 incidence angles × (19 outgoing directions spread over the hemisphere + 6 near the
+/// mirror direction) = 200 pairs.
+pub fn direction_pairs() -> Vec<SampleGeometry> {
+    let mut pairs = Vec::with_capacity(200);
+    // The upper half of a spiral (its axis is y), turned so the axis is the normal z.
+    let outgoing: Vec<[f64; 3]> = crate::lab::synth::scenes::fibonacci_sphere(44, 0.21)
+        .into_iter()
+        .filter(|d| d.y > 0.05)
+        .map(|d| [d.x as f64, d.z as f64, d.y as f64])
+        .take(19)
+        .collect();
+    assert_eq!(outgoing.len(), 19);
+    for a in 0..8 {
+        let theta_i = (2.0 + 78.0 * a as f64 / 7.0).to_radians();
+        let w_i = [theta_i.sin(), 0.0, theta_i.cos()];
+        for d in &outgoing {
+            pairs.push(SampleGeometry::from_local(w_i, *d));
+        }
+        let mirror_theta = theta_i;
+        for (k, offset) in [0.0f64, 1.0, 2.5, 5.0, 8.0, 12.0].iter().enumerate() {
+            // Alternate between offsets in and across the plane of incidence.
+            let (t, phi) = if k % 2 == 0 {
+                (
+                    (mirror_theta + offset.to_radians()).min(88f64.to_radians()),
+                    std::f64::consts::PI,
+                )
+            } else {
+                (mirror_theta, std::f64::consts::PI + offset.to_radians())
+            };
+            pairs.push(SampleGeometry::from_local(
+                w_i,
+                [t.sin() * phi.cos(), t.sin() * phi.sin(), t.cos()],
+            ));
+        }
+    }
+    pairs
+}
+
+/// Sums of the relative RMS: numerator and denominator.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RelativeRms {
+    pub num: f64,
+    pub den: f64,
+}
+
+impl RelativeRms {
+    pub fn add_blends(
+        &mut self,
+        pairs: &[SampleGeometry],
+        fit: (&[Lafortune], &[f32]),
+        truth: (&[Lafortune], &[f32]),
+    ) {
+        for g in pairs {
+            let a = eval_blend(fit.0, fit.1, g);
+            let b = eval_blend(truth.0, truth.1, g);
+            for c in 0..3 {
+                self.num += ((a[c] - b[c]) * g.cos_i).powi(2);
+                self.den += (b[c] * g.cos_i).powi(2);
+            }
+        }
+    }
+    pub fn merge(&mut self, o: &RelativeRms) {
+        self.num += o.num;
+        self.den += o.den;
+    }
+    pub fn value(&self) -> f64 {
+        (self.num / self.den.max(f64::MIN_POSITIVE)).sqrt()
+    }
+}
+
+/// Relative RMS between two single BRDFs over [`direction_pairs`].
+pub fn brdf_distance(a: &Lafortune, b: &Lafortune) -> f64 {
+    let mut r = RelativeRms::default();
+    r.add_blends(
+        &direction_pairs(),
+        (std::slice::from_ref(a), &[1.0]),
+        (std::slice::from_ref(b), &[1.0]),
+    );
+    r.value()
+}
+
+/// Match ground-truth materials to clusters greedily by [`brdf_distance`] (the closest
+/// pair first). `matching[m]` is the cluster of material m, or None when there are fewer
+/// clusters than materials.
+pub fn match_clusters(fit: &[Lafortune], truth: &[Lafortune]) -> Vec<Option<usize>> {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (m, t) in truth.iter().enumerate() {
+        for (c, f) in fit.iter().enumerate() {
+            pairs.push((brdf_distance(f, t), m, c));
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut matching = vec![None; truth.len()];
+    let mut used = vec![false; fit.len()];
+    for (_, m, c) in pairs {
+        if matching[m].is_none() && !used[c] {
+            matching[m] = Some(c);
+            used[c] = true;
+        }
+    }
+    matching
+}
+
+/// A fit compared with ground truth.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Evaluation {
+    /// Per-texel BRDF error over all covered texels with samples.
+    pub overall: f64,
+    /// The same per ground-truth region (texels whose largest weight is that material).
+    pub per_region: Vec<f64>,
+    /// Each ground-truth material against its matched cluster.
+    pub per_basis: Vec<Option<f64>>,
+    pub matching: Vec<Option<usize>>,
+    /// Share of texels outside the blend bands (largest ground-truth weight ≥ 0.999)
+    /// whose largest fitted weight is on the matched cluster.
+    pub assignment_accuracy: f64,
+    pub texels: usize,
+    pub pure_texels: usize,
+}
+
+/// Compare per-cell weights of a fit (`fit_weights`, `k_fit` per cell) with the truth
+/// (`truth_weights[m][cell]`) over the cells in `cells`.
+pub fn evaluate(
+    fit_materials: &[Lafortune],
+    fit_weights: &[f32],
+    truth_materials: &[Lafortune],
+    truth_weights: &[Vec<f32>],
+    cells: &[usize],
+) -> Evaluation {
+    use rayon::prelude::*;
+    let pairs = direction_pairs();
+    let k_fit = fit_materials.len();
+    let k_gt = truth_materials.len();
+    let matching = match_clusters(fit_materials, truth_materials);
+    let per_cell: Vec<(usize, RelativeRms, bool, bool)> = cells
+        .par_iter()
+        .map(|&cell| {
+            let fw = &fit_weights[cell * k_fit..(cell + 1) * k_fit];
+            let tw: Vec<f32> = truth_weights.iter().map(|w| w[cell]).collect();
+            let mut r = RelativeRms::default();
+            r.add_blends(&pairs, (fit_materials, fw), (truth_materials, &tw));
+            let region = (0..k_gt)
+                .max_by(|&a, &b| tw[a].total_cmp(&tw[b]))
+                .unwrap_or(0);
+            let pure = tw[region] >= 0.999;
+            let best = (0..k_fit)
+                .max_by(|&a, &b| fw[a].total_cmp(&fw[b]))
+                .unwrap_or(0);
+            (region, r, pure, matching[region] == Some(best))
+        })
+        .collect();
+    let mut overall = RelativeRms::default();
+    let mut regions = vec![RelativeRms::default(); k_gt];
+    let (mut pure, mut right) = (0, 0);
+    for (region, r, is_pure, ok) in &per_cell {
+        overall.merge(r);
+        regions[*region].merge(r);
+        if *is_pure {
+            pure += 1;
+            right += usize::from(*ok);
+        }
+    }
+    Evaluation {
+        overall: overall.value(),
+        per_region: regions.iter().map(RelativeRms::value).collect(),
+        per_basis: matching
+            .iter()
+            .enumerate()
+            .map(|(m, c)| c.map(|c| brdf_distance(&fit_materials[c], &truth_materials[m])))
+            .collect(),
+        matching,
+        assignment_accuracy: right as f64 / pure.max(1) as f64,
+        texels: cells.len(),
+        pure_texels: pure,
+    }
+}
+
+/// Evaluate a finished fit against a synthetic scan's ground truth, over the covered
+/// texels that have samples.
+pub fn against_ground_truth(
+    outcome: &crate::fit::FitOutcome,
+    prepared: &crate::fit::pipeline::Prepared,
+    truth: &crate::lab::synth::check::GroundTruth,
+) -> Evaluation {
+    let cells: Vec<usize> = (0..prepared.atlas.texels.len())
+        .filter(|&t| prepared.lumitexels.samples_of(t) > 0)
+        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
+        .collect();
+    evaluate(
+        &outcome.materials,
+        &outcome.maps.weights,
+        &truth.materials,
+        &truth.weights,
+        &cells,
+    )
+}
+
+/// Relative RMS between a rendering and a photograph over all pixels.
+pub fn image_error(rendered: &[[f32; 3]], photo: &[[f32; 3]]) -> RelativeRms {
+    let mut r = RelativeRms::default();
+    for (a, b) in rendered.iter().zip(photo) {
+        for c in 0..3 {
+            r.num += ((a[c] - b[c]) as f64).powi(2);
+            r.den += (b[c] as f64).powi(2);
+        }
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_hundred_pairs_in_the_upper_hemisphere_with_mirror_pairs() {
+        let p = direction_pairs();
+        assert_eq!(p.len(), 200);
+        assert!(p.iter().all(|g| g.cos_i > 0.0 && g.cos_o > 0.0));
+        // Exact mirror pairs: cos_io = 2 cos_i cos_o - 1 when w_o = reflect(w_i).
+        let mirrors = p
+            .iter()
+            .filter(|g| (g.cos_io - (2.0 * g.cos_i * g.cos_o - 1.0)).abs() < 1e-9)
+            .count();
+        assert!(mirrors >= 8, "{mirrors}");
+    }
+
+    #[test]
+    fn distance_is_zero_to_itself_and_grows_with_the_exponent_error() {
+        let m = crate::lab::synth::scenes::basis_materials();
+        assert_eq!(brdf_distance(&m[1], &m[1]), 0.0);
+        let mut off = m[1].clone();
+        off.lobes[0].n = [66.0; 3];
+        let mut far = m[1].clone();
+        far.lobes[0].n = [90.0; 3];
+        assert!(
+            brdf_distance(&off, &m[1]) > 0.0
+                && brdf_distance(&far, &m[1]) > brdf_distance(&off, &m[1])
+        );
+        assert_eq!(
+            match_clusters(&[m[2].clone(), m[0].clone()], &m),
+            vec![Some(1), None, Some(0)]
+        );
+    }
+}

@@ -1,0 +1,420 @@
+//! The isotropic Lafortune BRDF (SPEC section 2), every parameter per RGB channel.
+//!
+//! `f_r(w_i, w_o) = rho_d / pi + sum_k max(0, Cxy_k (w_i.x w_o.x + w_i.y w_o.y) + Cz_k w_i.z w_o.z)^n_k`
+//! in the local shading frame. With a fixed normal a sample needs only
+//! `cos_i`, `cos_o` and `cos_io = dot(w_i, w_o)`, since `w_i.x w_o.x + w_i.y w_o.y = cos_io - cos_i cos_o`.
+
+use std::f64::consts::PI;
+
+use serde::{Deserialize, Serialize};
+
+use crate::math::lm::LmParameters;
+
+/// One specular lobe: `max(0, cxy (x·x') + cz (z·z'))^n` per channel.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Lobe {
+    pub cxy: [f64; 3],
+    pub cz: [f64; 3],
+    pub n: [f64; 3],
+}
+
+/// A Lafortune BRDF with a diffuse term and 1–3 lobes, as written in `materials.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Lafortune {
+    pub rho_d: [f64; 3],
+    pub lobes: Vec<Lobe>,
+}
+
+/// The geometry of one sample in the local frame: all an isotropic BRDF needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SampleGeometry {
+    pub cos_i: f64,
+    pub cos_o: f64,
+    /// `dot(w_i, w_o)`.
+    pub cos_io: f64,
+}
+
+impl SampleGeometry {
+    /// From unit directions in any frame where `normal` is the unit shading normal.
+    pub fn from_directions(normal: [f64; 3], w_i: [f64; 3], w_o: [f64; 3]) -> Self {
+        let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        SampleGeometry {
+            cos_i: dot(normal, w_i),
+            cos_o: dot(normal, w_o),
+            cos_io: dot(w_i, w_o),
+        }
+    }
+
+    /// From unit directions in the local frame (z = normal), as in the samples CSV.
+    pub fn from_local(w_i: [f64; 3], w_o: [f64; 3]) -> Self {
+        Self::from_directions([0.0, 0.0, 1.0], w_i, w_o)
+    }
+}
+
+/// `max(0, base)^n`, with the clamp: a non-positive base contributes nothing.
+#[inline]
+pub fn lobe_value(cxy: f64, cz: f64, n: f64, g: &SampleGeometry) -> f64 {
+    let tangential = g.cos_io - g.cos_i * g.cos_o;
+    let base = cxy * tangential + cz * g.cos_i * g.cos_o;
+    if base <= 0.0 {
+        0.0
+    } else {
+        base.powf(n)
+    }
+}
+
+impl Lafortune {
+    /// `f_r` of one channel.
+    pub fn eval_channel(&self, channel: usize, g: &SampleGeometry) -> f64 {
+        let mut f = self.rho_d[channel] / PI;
+        for lobe in &self.lobes {
+            f += lobe_value(lobe.cxy[channel], lobe.cz[channel], lobe.n[channel], g);
+        }
+        f
+    }
+
+    /// `f_r` of all three channels.
+    pub fn eval(&self, g: &SampleGeometry) -> [f64; 3] {
+        [0, 1, 2].map(|c| self.eval_channel(c, g))
+    }
+
+    /// A Lambertian material (no lobes).
+    pub fn lambertian(rho_d: [f64; 3]) -> Self {
+        Lafortune {
+            rho_d,
+            lobes: Vec::new(),
+        }
+    }
+
+    /// All parameters finite.
+    pub fn is_finite(&self) -> bool {
+        self.rho_d.iter().all(|v| v.is_finite())
+            && self.lobes.iter().all(|l| {
+                l.cxy
+                    .iter()
+                    .chain(l.cz.iter())
+                    .chain(l.n.iter())
+                    .all(|v| v.is_finite())
+            })
+    }
+}
+
+/// Blend of basis BRDFs `f = sum_c w_c f_c` (SPEC section 3), per channel.
+pub fn eval_blend(materials: &[Lafortune], weights: &[f32], g: &SampleGeometry) -> [f64; 3] {
+    let mut f = [0.0; 3];
+    for (material, &w) in materials.iter().zip(weights) {
+        if w != 0.0 {
+            let fc = material.eval(g);
+            for c in 0..3 {
+                f[c] += w as f64 * fc[c];
+            }
+        }
+    }
+    f
+}
+
+/// `materials.json` (SPEC section 3).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MaterialsFile {
+    pub model: String,
+    pub clusters: Vec<Lafortune>,
+}
+
+impl MaterialsFile {
+    pub fn new(clusters: Vec<Lafortune>) -> Self {
+        MaterialsFile {
+            model: "lafortune".to_string(),
+            clusters,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Parameters as the fit sees them: every parameter is per channel and the error sums over
+// channels, so a K-lobe fit is three independent problems of 1 + 3K parameters each.
+
+/// Most lobes a fit may use.
+pub const MAX_LOBES: usize = 3;
+
+/// Most parameters of one channel: rho_d, then (cxy, cz, n) per lobe.
+pub const MAX_PARAMS: usize = 1 + 3 * MAX_LOBES;
+
+/// The exponent is kept in this range during the fit: below 1 a lobe is no longer a
+/// lobe, above 10000 it is a mirror the photographs cannot resolve.
+pub const EXPONENT_RANGE: (f64, f64) = (1.0, 10000.0);
+
+/// The largest value a lobe may reach anywhere on the hemisphere. Photographs sample a
+/// few direction pairs: without this, LM could grow a lobe whose peak sits where no
+/// sample looks (a fit with `cz = 2.6`, `n = 8759` peaked above f64's range and made the
+/// BRDF error infinite). A mirror-like lobe of unit albedo (n = 10⁴) peaks near
+/// 1.6·10³, so 10⁶ bounds only what no material does.
+pub const MAX_LOBE_PEAK: f64 = 1e6;
+
+/// One channel's parameters: `[rho_d, cxy_1, cz_1, n_1, cxy_2, ...]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChannelParams {
+    pub lobes: usize,
+    pub p: [f64; MAX_PARAMS],
+}
+
+impl ChannelParams {
+    pub fn count(&self) -> usize {
+        1 + 3 * self.lobes
+    }
+
+    /// Lower and upper bound of parameter `i` (box constraints, as in Gpufit).
+    pub fn bounds(i: usize) -> (f64, f64) {
+        match i {
+            0 => (0.0, f64::INFINITY),
+            i if i % 3 == 0 => EXPONENT_RANGE,
+            _ => (f64::NEG_INFINITY, f64::INFINITY),
+        }
+    }
+
+    /// Project onto the box.
+    pub fn clamp(&mut self) {
+        for i in 0..self.count() {
+            let (lo, hi) = Self::bounds(i);
+            self.p[i] = self.p[i].clamp(lo, hi);
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.p[..self.count()].iter().all(|v| v.is_finite())
+    }
+
+    /// Whether every lobe's peak stays within [`MAX_LOBE_PEAK`]. A lobe's base
+    /// `cxy (u_x v_x + u_y v_y) + cz u_z v_z` is at most `max(|cxy|, |cz|)` over the
+    /// hemisphere (reached at a mirror pair), so its peak is at most that to the `n`.
+    pub fn is_admissible(&self) -> bool {
+        (0..self.lobes).all(|k| {
+            let (cxy, cz, n) = (self.p[1 + 3 * k], self.p[2 + 3 * k], self.p[3 + 3 * k]);
+            n * cxy.abs().max(cz.abs()).ln() <= MAX_LOBE_PEAK.ln()
+        })
+    }
+}
+
+impl Lafortune {
+    /// Channel `c` as fit parameters.
+    pub fn channel(&self, c: usize) -> ChannelParams {
+        let mut p = [0.0; MAX_PARAMS];
+        p[0] = self.rho_d[c];
+        for (k, lobe) in self.lobes.iter().enumerate().take(MAX_LOBES) {
+            p[1 + 3 * k] = lobe.cxy[c];
+            p[2 + 3 * k] = lobe.cz[c];
+            p[3 + 3 * k] = lobe.n[c];
+        }
+        ChannelParams {
+            lobes: self.lobes.len().min(MAX_LOBES),
+            p,
+        }
+    }
+
+    /// Assemble from three channels with the same lobe count.
+    pub fn from_channels(ch: &[ChannelParams; 3]) -> Lafortune {
+        let lobes = ch[0].lobes;
+        Lafortune {
+            rho_d: [ch[0].p[0], ch[1].p[0], ch[2].p[0]],
+            lobes: (0..lobes)
+                .map(|k| Lobe {
+                    cxy: [0, 1, 2].map(|c| ch[c].p[1 + 3 * k]),
+                    cz: [0, 1, 2].map(|c| ch[c].p[2 + 3 * k]),
+                    n: [0, 1, 2].map(|c| ch[c].p[3 + 3 * k]),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The model of one sample and channel, `f_r cos_i`, and its gradient with respect to
+/// the channel's parameters (written into `grad[..params.count()]`).
+///
+/// Where a lobe's base `b = cxy (cos_io - cos_i cos_o) + cz cos_i cos_o` is not positive
+/// the lobe is clamped to zero and so is its gradient (the subgradient of `max(0, b)^n`).
+#[inline]
+pub fn model_and_gradient(
+    params: &ChannelParams,
+    g: &SampleGeometry,
+    grad: &mut [f64; MAX_PARAMS],
+) -> f64 {
+    let tangential = g.cos_io - g.cos_i * g.cos_o;
+    let normal = g.cos_i * g.cos_o;
+    let p = &params.p;
+    let mut f = p[0] / PI;
+    grad[0] = g.cos_i / PI;
+    for k in 0..params.lobes {
+        let (cxy, cz, n) = (p[1 + 3 * k], p[2 + 3 * k], p[3 + 3 * k]);
+        let base = cxy * tangential + cz * normal;
+        if base > 0.0 {
+            // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
+            let ln_base = base.ln();
+            let lobe = (n * ln_base).exp();
+            // d/dC: n b^(n-1) * db/dC, with b^(n-1) = lobe / b.
+            let dlobe_dbase = n * lobe / base;
+            f += lobe;
+            grad[1 + 3 * k] = g.cos_i * dlobe_dbase * tangential;
+            grad[2 + 3 * k] = g.cos_i * dlobe_dbase * normal;
+            grad[3 + 3 * k] = g.cos_i * lobe * ln_base;
+        } else {
+            grad[1 + 3 * k] = 0.0;
+            grad[2 + 3 * k] = 0.0;
+            grad[3 + 3 * k] = 0.0;
+        }
+    }
+    f * g.cos_i
+}
+
+/// `f_r cos_i` of one channel (no gradient).
+#[inline]
+pub fn model(params: &ChannelParams, g: &SampleGeometry) -> f64 {
+    let tangential = g.cos_io - g.cos_i * g.cos_o;
+    let normal = g.cos_i * g.cos_o;
+    let p = &params.p;
+    let mut f = p[0] / PI;
+    for k in 0..params.lobes {
+        let base = p[1 + 3 * k] * tangential + p[2 + 3 * k] * normal;
+        if base > 0.0 {
+            f += base.powf(p[3 + 3 * k]);
+        }
+    }
+    f * g.cos_i
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clamp_zeroes_negative_base_and_mirror_peak_is_c_pow_n() {
+        let m = Lafortune {
+            rho_d: [0.0; 3],
+            lobes: vec![Lobe {
+                cxy: [-1.1; 3],
+                cz: [1.1; 3],
+                n: [10.0; 3],
+            }],
+        };
+        // Mirror configuration: w_o = reflect(w_i), the base is C (sin^2 + cos^2) = C.
+        let (s, c) = (0.6f64, 0.8f64);
+        let g = SampleGeometry::from_local([s, 0.0, c], [-s, 0.0, c]);
+        assert!((m.eval_channel(0, &g) - 1.1f64.powf(10.0)).abs() < 1e-9);
+        // Retro configuration: w_o = w_i, base = -1.1 s^2 + 1.1 c^2 > 0 here; flip to make it negative.
+        let g = SampleGeometry::from_local([c, 0.0, s], [c, 0.0, s]);
+        assert_eq!(m.eval_channel(0, &g), 0.0);
+    }
+
+    fn random_geometry(rng: &mut impl rand::Rng) -> SampleGeometry {
+        let mut dir = || loop {
+            let v = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(0.05..1.0f64),
+            ];
+            let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            if len > 0.1 && len <= 1.0 {
+                break v.map(|x| x / len);
+            }
+        };
+        SampleGeometry::from_local(dir(), dir())
+    }
+
+    fn random_params(rng: &mut impl rand::Rng, lobes: usize) -> ChannelParams {
+        let mut p = [0.0; MAX_PARAMS];
+        p[0] = rng.random_range(0.0..1.0);
+        for k in 0..lobes {
+            let c: f64 = rng.random_range(0.7..1.3);
+            p[1 + 3 * k] = -c * rng.random_range(0.8..1.2);
+            p[2 + 3 * k] = c * rng.random_range(0.8..1.2);
+            p[3 + 3 * k] = rng.random_range(1.5..80.0);
+        }
+        ChannelParams { lobes, p }
+    }
+
+    /// The analytic gradient against central differences, relative 1e-5, for 1–3 lobes.
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        use rand::SeedableRng;
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut checked = [0usize; 4];
+        for lobes in 1..=MAX_LOBES {
+            for _ in 0..300 {
+                let params = random_params(&mut rng, lobes);
+                let g = random_geometry(&mut rng);
+                let mut grad = [0.0; MAX_PARAMS];
+                let f = model_and_gradient(&params, &g, &mut grad);
+                assert!((f - model(&params, &g)).abs() <= 1e-14 * f.abs().max(1.0));
+                for i in 0..params.count() {
+                    let h = 1e-6 * params.p[i].abs().max(1e-3);
+                    let (mut up, mut down) = (params, params);
+                    up.p[i] += h;
+                    down.p[i] -= h;
+                    let (fu, fd) = (model(&up, &g), model(&down, &g));
+                    // Skip points where the step crosses the clamp's kink.
+                    let base = |q: &ChannelParams| {
+                        let k = (i - 1) / 3;
+                        q.p[1 + 3 * k] * (g.cos_io - g.cos_i * g.cos_o)
+                            + q.p[2 + 3 * k] * g.cos_i * g.cos_o
+                    };
+                    if i > 0 && (base(&up) > 0.0) != (base(&down) > 0.0) {
+                        continue;
+                    }
+                    let numeric = (fu - fd) / (2.0 * h);
+                    let scale = numeric.abs().max(grad[i].abs());
+                    // Central differences cannot resolve less than the rounding of f over h.
+                    let floor = 4.0 * f64::EPSILON * f.abs().max(1e-300) / h;
+                    if scale < 1e3 * floor {
+                        continue;
+                    }
+                    assert!(
+                        (numeric - grad[i]).abs() <= 1e-5 * scale + floor,
+                        "lobes {lobes} param {i}: analytic {} numeric {numeric} at {params:?} {g:?}",
+                        grad[i]
+                    );
+                    if grad[i] != 0.0 {
+                        checked[lobes] += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            checked[1] > 500 && checked[2] > 800 && checked[3] > 1000,
+            "{checked:?}"
+        );
+    }
+
+    #[test]
+    fn channels_round_trip() {
+        let m = crate::lab::synth::scenes::basis_materials()[2].clone();
+        let ch = [m.channel(0), m.channel(1), m.channel(2)];
+        assert_eq!(Lafortune::from_channels(&ch), m);
+    }
+
+    #[test]
+    fn diffuse_term_is_albedo_over_pi() {
+        let m = Lafortune::lambertian([0.5, 0.25, 1.0]);
+        let g = SampleGeometry::from_local([0.0, 0.0, 1.0], [0.6, 0.0, 0.8]);
+        let f = m.eval(&g);
+        assert!((f[0] - 0.5 / PI).abs() < 1e-15 && (f[2] - 1.0 / PI).abs() < 1e-15);
+    }
+}
+
+/// A cluster's BRDF as the fit sees it: three channels of parameters.
+pub type ClusterParams = [ChannelParams; 3];
+
+impl LmParameters for ChannelParams {
+    fn count(&self) -> usize {
+        ChannelParams::count(self)
+    }
+    fn values(&self) -> &[f64; MAX_PARAMS] {
+        &self.p
+    }
+    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS] {
+        &mut self.p
+    }
+    fn bounds(&self, i: usize) -> (f64, f64) {
+        ChannelParams::bounds(i)
+    }
+    fn is_admissible(&self) -> bool {
+        ChannelParams::is_admissible(self)
+    }
+}

@@ -1,0 +1,10 @@
+//! The measured object and its materials as data: the Lafortune BRDF, the lumitexel data
+//! set, cameras and poses, the mesh, its texture atlas and the geometric visibility rules.
+
+pub mod atlas;
+pub mod camera;
+pub mod lafortune;
+pub mod lumitexels;
+pub mod mesh;
+pub mod photo;
+pub mod visibility;

@@ -1,0 +1,554 @@
+//! `lumifit calibrate-lights`: light positions from photographs of mirror (chrome)
+//! spheres of known centres and radius, taken with calibrated cameras.
+//!
+//! Per photograph and sphere: the sphere's pixels are those whose viewing ray meets that
+//! sphere first; the highlight is the connected blob (8-neighbours) above
+//! `background + blob_level · (peak − background)` with the most energy
+//! `Σ (Y − background)` — a second reflection (the light seen via another sphere) is
+//! minified twice and dimmer, so it carries less — and its position is the
+//! energy-weighted centroid of the blob grown by one pixel (the antialiased rim belongs to
+//! it). The viewing ray through that sub-pixel position is reflected at the sphere; each
+//! light's position is the point nearest (least squares, weight cos² of the view at the
+//! sphere) to all its reflected rays, over all spheres and views, solved again without
+//! rays farther than `outlier_factor` times the median (counted), and its residual is the
+//! distance of those rays from it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use glam::{DMat3, DVec2, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::io::error::ScanError;
+use crate::io::scan::CameraFile;
+use crate::model::camera::{Intrinsics, Pose};
+
+pub const CALIBRATION_FORMAT: &str = "lumifit-light-calibration/1";
+
+/// The calibration input: cameras as in scan.json, spheres, photographs.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CalibrationFile {
+    pub format: String,
+    pub cameras: BTreeMap<String, CameraFile>,
+    pub spheres: Vec<SphereFile>,
+    pub images: Vec<CalibrationImage>,
+    /// Intensities of lights that the scan does not have yet (optional).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub intensities: BTreeMap<String, [f64; 3]>,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct SphereFile {
+    pub centre: [f64; 3],
+    pub radius: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CalibrationImage {
+    pub file: String,
+    pub camera: String,
+    pub light: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    #[error("{path}: {problem}", path = .path.display())]
+    Invalid { path: PathBuf, problem: String },
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+    #[error(transparent)]
+    Export(#[from] crate::io::error::ExportError),
+}
+
+/// Detection settings.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct HighlightOptions {
+    /// A blob is the pixels above `background + blob_level · (peak − background)`.
+    /// Default 0.1.
+    pub blob_level: f32,
+    /// A highlight needs a peak at least this many times the background (the sphere's
+    /// median luminance) plus a tiny floor. Default 5.
+    pub min_contrast: f32,
+    /// Rays whose reflection is more grazing than this (cosine between the normal and
+    /// the view direction) are skipped: the highlight is compressed at the limb.
+    /// Default 0.3.
+    pub min_cos_view: f64,
+    /// A ray farther from the first solution than this many times the median distance
+    /// is an outlier (a blob that was not this light's highlight); the light is solved
+    /// again without its outliers. Default 3.
+    pub outlier_factor: f64,
+}
+
+impl Default for HighlightOptions {
+    fn default() -> Self {
+        HighlightOptions {
+            blob_level: 0.1,
+            min_contrast: 5.0,
+            min_cos_view: 0.3,
+            outlier_factor: 3.0,
+        }
+    }
+}
+
+/// A reflected ray towards a light.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct LightRay {
+    pub image: usize,
+    pub sphere: usize,
+    /// Sub-pixel centroid of the highlight.
+    pub pixel: [f64; 2],
+    pub origin: [f64; 3],
+    pub direction: [f64; 3],
+    /// Cosine between the sphere's normal and the direction to the camera.
+    pub cos_view: f64,
+}
+
+/// Per light: the solution and how well its rays agree.
+#[derive(Clone, Debug, Serialize)]
+pub struct LightSolution {
+    pub light: String,
+    pub position: [f64; 3],
+    pub rays: usize,
+    /// RMS and largest distance of the reflected rays from the position.
+    pub residual_rms: f64,
+    pub residual_max: f64,
+}
+
+/// Why a (photograph, sphere) pair gave no ray.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct SkipCounts {
+    /// No pixel of the photograph sees the sphere.
+    pub sphere_not_visible: usize,
+    /// No blob bright enough against the sphere's background.
+    pub no_highlight: usize,
+    /// The highlight lies too near the sphere's limb (`min_cos_view`).
+    pub grazing: usize,
+    /// Rays left out of a light's solution as outliers (`outlier_factor`).
+    pub outliers: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Calibration {
+    pub lights: Vec<LightSolution>,
+    /// Every ray found, outliers included.
+    pub rays: Vec<LightRay>,
+    pub skipped: SkipCounts,
+}
+
+/// Load and validate a calibration file (cameras, spheres, image ids).
+pub fn load_calibration(path: &Path) -> Result<(CalibrationFile, PathBuf), CalibrateError> {
+    let invalid = |problem: String| CalibrateError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let text = std::fs::read_to_string(path).map_err(|source| ScanError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let file: CalibrationFile = serde_json::from_str(&text).map_err(|source| ScanError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if file.format != CALIBRATION_FORMAT {
+        return Err(invalid(format!(
+            "format is \"{}\", expected \"{CALIBRATION_FORMAT}\"",
+            file.format
+        )));
+    }
+    for (id, c) in &file.cameras {
+        crate::io::scan::camera_from_file(id, c).map_err(|e| invalid(e.to_string()))?;
+    }
+    if file.spheres.is_empty() {
+        return Err(invalid("no spheres listed".into()));
+    }
+    for (i, s) in file.spheres.iter().enumerate() {
+        if !(s.centre.iter().all(|v| v.is_finite()) && s.radius.is_finite() && s.radius > 0.0) {
+            return Err(invalid(format!(
+                "sphere {i}: centre must be finite and radius > 0"
+            )));
+        }
+    }
+    if file.images.is_empty() {
+        return Err(invalid("no images listed".into()));
+    }
+    for img in &file.images {
+        if !file.cameras.contains_key(&img.camera) {
+            return Err(invalid(format!(
+                "image {} refers to unknown camera id \"{}\"",
+                img.file, img.camera
+            )));
+        }
+    }
+    let dir = path
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    Ok((file, dir))
+}
+
+/// First hit of a ray with a sphere (t > 0), if any.
+pub(crate) fn hit_sphere(origin: DVec3, dir: DVec3, centre: DVec3, radius: f64) -> Option<f64> {
+    let oc = origin - centre;
+    let b = oc.dot(dir);
+    let c = oc.length_squared() - radius * radius;
+    let disc = b * b - c;
+    if disc < 0.0 {
+        return None;
+    }
+    let t = -b - disc.sqrt();
+    (t > 0.0).then_some(t)
+}
+
+/// World-space unit ray direction through continuous pixel coordinates.
+pub(crate) fn ray_direction(k: &Intrinsics, pose: &Pose, pixel: DVec2) -> DVec3 {
+    let d = DVec3::new((pixel.x - k.cx) / k.fx, (pixel.y - k.cy) / k.fy, 1.0);
+    (pose.rotation.transpose() * d).normalize()
+}
+
+/// The highlight of one sphere in one photograph: sub-pixel centroid, or why not.
+pub(crate) fn find_highlight(
+    luminance: &[f32],
+    usable: &[bool],
+    region: &[bool],
+    width: usize,
+    options: &HighlightOptions,
+) -> Result<DVec2, Skip> {
+    let pixels: Vec<usize> = (0..luminance.len())
+        .filter(|&i| region[i] && usable[i])
+        .collect();
+    if pixels.is_empty() {
+        return Err(Skip::NotVisible);
+    }
+    let mut values: Vec<f32> = pixels.iter().map(|&i| luminance[i]).collect();
+    values.sort_by(f32::total_cmp);
+    let background = values[values.len() / 2];
+    let peak = *values.last().expect("non-empty");
+    if peak <= options.min_contrast * background + 1e-12 {
+        return Err(Skip::NoHighlight);
+    }
+    let level = background + options.blob_level * (peak - background);
+    let height = luminance.len() / width;
+    let above = |i: usize| region[i] && usable[i] && luminance[i] > level;
+    let mut label = vec![usize::MAX; luminance.len()];
+    let mut best: Option<(f64, Vec<usize>)> = None;
+    for &seed in &pixels {
+        if !above(seed) || label[seed] != usize::MAX {
+            continue;
+        }
+        let mut blob = vec![seed];
+        label[seed] = seed;
+        let mut next = 0;
+        while next < blob.len() {
+            let i = blob[next];
+            next += 1;
+            let (x, y) = ((i % width) as i64, (i / width) as i64);
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * width + nx as usize;
+                    if label[j] == usize::MAX && above(j) {
+                        label[j] = seed;
+                        blob.push(j);
+                    }
+                }
+            }
+        }
+        let energy: f64 = blob
+            .iter()
+            .map(|&i| (luminance[i] - background) as f64)
+            .sum();
+        if best.as_ref().is_none_or(|(e, _)| energy > *e) {
+            best = Some((energy, blob));
+        }
+    }
+    let (_, blob) = best.ok_or(Skip::NoHighlight)?;
+    // The blob and its rim (one pixel around): antialiased edge pixels carry weight too.
+    let mut members = vec![false; luminance.len()];
+    for &i in &blob {
+        let (x, y) = ((i % width) as i64, (i / width) as i64);
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx >= 0 && ny >= 0 && nx < width as i64 && ny < height as i64 {
+                    let j = ny as usize * width + nx as usize;
+                    if region[j] && usable[j] {
+                        members[j] = true;
+                    }
+                }
+            }
+        }
+    }
+    let (mut sum, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+    for (i, _) in members.iter().enumerate().filter(|(_, m)| **m) {
+        let w = (luminance[i] - background).max(0.0) as f64;
+        sum += w;
+        sx += w * ((i % width) as f64 + 0.5);
+        sy += w * ((i / width) as f64 + 0.5);
+    }
+    Ok(DVec2::new(sx / sum, sy / sum))
+}
+
+pub(crate) enum Skip {
+    NotVisible,
+    NoHighlight,
+}
+
+/// The point nearest to a set of weighted lines `(origin, unit direction, weight)`
+/// (weighted least squares of the distances), or None when they are (nearly) parallel.
+pub fn nearest_point(rays: &[(DVec3, DVec3, f64)]) -> Option<DVec3> {
+    let mut a = DMat3::ZERO;
+    let mut b = DVec3::ZERO;
+    for (o, d, w) in rays {
+        let p = (DMat3::IDENTITY - DMat3::from_cols(*d * d.x, *d * d.y, *d * d.z)) * *w;
+        a += p;
+        b += p * *o;
+    }
+    // Condition: the smallest eigenvalue of A must not vanish against the largest.
+    let flat = a.transpose().to_cols_array();
+    let (values, _) = crate::math::linalg::symmetric_eigen(&flat, 3);
+    if values[0].is_nan() || values[0] <= 1e-9 * values[2] {
+        return None;
+    }
+    Some(a.inverse() * b)
+}
+
+/// Distance of point x from the line (o, unit d).
+pub(crate) fn line_distance(x: DVec3, o: DVec3, d: DVec3) -> f64 {
+    let v = x - o;
+    (v - d * v.dot(d)).length()
+}
+
+/// Find every light's highlights and triangulate the lights.
+pub fn calibrate_lights(
+    file: &CalibrationFile,
+    dir: &Path,
+    options: &HighlightOptions,
+    mut on_image: impl FnMut(usize, usize),
+) -> Result<Calibration, CalibrateError> {
+    let mut rays = Vec::new();
+    let mut skipped = SkipCounts::default();
+    for (index, img) in file.images.iter().enumerate() {
+        let cam = &file.cameras[&img.camera];
+        let k = Intrinsics::from_camera(cam);
+        let pose = Pose::from_rows(&cam.world_to_camera);
+        let path = dir.join(&img.file);
+        if !path.is_file() {
+            return Err(ScanError::MissingFile {
+                path,
+                what: "calibration image".into(),
+            }
+            .into());
+        }
+        let photo = crate::io::exr::read_exr_rgb(&path)?;
+        if photo.width != cam.width as usize || photo.height != cam.height as usize {
+            return Err(ScanError::ImageSize {
+                path,
+                camera: img.camera.clone(),
+                found_w: photo.width,
+                found_h: photo.height,
+                want_w: cam.width,
+                want_h: cam.height,
+            }
+            .into());
+        }
+        let (w, h) = (photo.width, photo.height);
+        let luminance: Vec<f32> = photo
+            .rgb
+            .iter()
+            .map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2])
+            .collect();
+        let usable: Vec<bool> = photo
+            .status
+            .iter()
+            .map(|s| *s == crate::model::photo::PixelStatus::Ok)
+            .collect();
+        // Which sphere each pixel's ray meets first.
+        let centre = pose.centre();
+        let mut owner = vec![usize::MAX; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let d = ray_direction(&k, &pose, DVec2::new(x as f64 + 0.5, y as f64 + 0.5));
+                let mut nearest = f64::INFINITY;
+                for (s, sphere) in file.spheres.iter().enumerate() {
+                    if let Some(t) =
+                        hit_sphere(centre, d, DVec3::from_array(sphere.centre), sphere.radius)
+                    {
+                        if t < nearest {
+                            nearest = t;
+                            owner[y * w + x] = s;
+                        }
+                    }
+                }
+            }
+        }
+        for (s, sphere) in file.spheres.iter().enumerate() {
+            let region: Vec<bool> = owner.iter().map(|&o| o == s).collect();
+            let pixel = match find_highlight(&luminance, &usable, &region, w, options) {
+                Ok(p) => p,
+                Err(Skip::NotVisible) => {
+                    skipped.sphere_not_visible += 1;
+                    continue;
+                }
+                Err(Skip::NoHighlight) => {
+                    skipped.no_highlight += 1;
+                    continue;
+                }
+            };
+            let d = ray_direction(&k, &pose, pixel);
+            let c = DVec3::from_array(sphere.centre);
+            let Some(t) = hit_sphere(centre, d, c, sphere.radius) else {
+                skipped.grazing += 1;
+                continue;
+            };
+            let hit = centre + d * t;
+            let n = (hit - c) / sphere.radius;
+            if -d.dot(n) < options.min_cos_view {
+                skipped.grazing += 1;
+                continue;
+            }
+            let reflected = d - 2.0 * d.dot(n) * n;
+            rays.push((
+                img.light.clone(),
+                LightRay {
+                    image: index,
+                    sphere: s,
+                    pixel: pixel.to_array(),
+                    origin: hit.to_array(),
+                    direction: reflected.to_array(),
+                    cos_view: -d.dot(n),
+                },
+            ));
+        }
+        on_image(index + 1, file.images.len());
+    }
+    let mut by_light: BTreeMap<String, Vec<LightRay>> = BTreeMap::new();
+    for img in &file.images {
+        by_light.entry(img.light.clone()).or_default();
+    }
+    for (light, ray) in &rays {
+        by_light.entry(light.clone()).or_default().push(*ray);
+    }
+    let mut lights = Vec::new();
+    for (light, list) in &by_light {
+        // Towards the limb the sphere compresses the highlight: a pixel of centroid error
+        // turns the normal by about 1/cos more, so rays weigh cos².
+        let mut lines: Vec<(DVec3, DVec3, f64)> = list
+            .iter()
+            .map(|r| {
+                (
+                    DVec3::from_array(r.origin),
+                    DVec3::from_array(r.direction),
+                    r.cos_view * r.cos_view,
+                )
+            })
+            .collect();
+        let mut position = if lines.len() >= 2 {
+            nearest_point(&lines)
+        } else {
+            None
+        };
+        if let Some(x) = position {
+            let d: Vec<f64> = lines
+                .iter()
+                .map(|(o, r, _)| line_distance(x, *o, *r))
+                .collect();
+            let mut sorted = d.clone();
+            sorted.sort_by(f64::total_cmp);
+            let cut = options.outlier_factor * sorted[sorted.len() / 2];
+            let kept: Vec<(DVec3, DVec3, f64)> = lines
+                .iter()
+                .zip(&d)
+                .filter(|(_, d)| **d <= cut)
+                .map(|(l, _)| *l)
+                .collect();
+            if kept.len() >= 2 && kept.len() < lines.len() {
+                if let Some(again) = nearest_point(&kept) {
+                    skipped.outliers += lines.len() - kept.len();
+                    lines = kept;
+                    position = Some(again);
+                }
+            }
+        }
+        let Some(x) = position else {
+            return Err(CalibrateError::Invalid {
+                path: dir.to_path_buf(),
+                problem: format!(
+                    "light \"{light}\": {} usable highlight ray(s) that do not meet (it needs at least two from different spheres or views)",
+                    lines.len()
+                ),
+            });
+        };
+        let distances: Vec<f64> = lines
+            .iter()
+            .map(|(o, d, _)| line_distance(x, *o, *d))
+            .collect();
+        lights.push(LightSolution {
+            light: light.clone(),
+            position: x.to_array(),
+            rays: lines.len(),
+            residual_rms: (distances.iter().map(|d| d * d).sum::<f64>() / distances.len() as f64)
+                .sqrt(),
+            residual_max: distances.iter().copied().fold(0.0, f64::max),
+        });
+    }
+    Ok(Calibration {
+        lights,
+        rays: rays.into_iter().map(|(_, r)| r).collect(),
+        skipped,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_point_of_meeting_and_parallel_lines() {
+        let x = DVec3::new(1.0, 2.0, -0.5);
+        let rays: Vec<(DVec3, DVec3, f64)> = [DVec3::X, DVec3::Y, DVec3::new(1.0, 1.0, 1.0)]
+            .iter()
+            .map(|d| {
+                let d = d.normalize();
+                (x - 3.0 * d, d, 0.5)
+            })
+            .collect();
+        let p = nearest_point(&rays).unwrap();
+        assert!(p.distance(x) < 1e-12, "{p}");
+        let parallel = [(DVec3::ZERO, DVec3::X, 1.0), (DVec3::Y, DVec3::X, 1.0)];
+        assert!(nearest_point(&parallel).is_none());
+    }
+
+    #[test]
+    fn highlight_centroid_is_sub_pixel_and_ignores_a_weaker_second_blob() {
+        let (w, h) = (40, 30);
+        let mut lum = vec![0.1f32; w * h];
+        // A 2x2 blob centred at (10.75, 12.5): weights 3:1 between columns 10 and 11.
+        for (x, y, v) in [
+            (10, 12, 30.0),
+            (10, 11, 30.0),
+            (11, 12, 10.0),
+            (11, 11, 10.0),
+        ] {
+            lum[y * w + x] = v;
+        }
+        // A second reflection: fainter and smaller.
+        lum[20 * w + 30] = 25.0;
+        let region = vec![true; w * h];
+        let usable = vec![true; w * h];
+        let c = find_highlight(&lum, &usable, &region, w, &HighlightOptions::default())
+            .ok()
+            .unwrap();
+        let want_x = (10.5 * 29.9 * 2.0 + 11.5 * 9.9 * 2.0) / (2.0 * 29.9 + 2.0 * 9.9);
+        assert!((c.x - want_x).abs() < 1e-4, "{c}");
+        assert!((c.y - 12.0).abs() < 1e-4, "{c}");
+        // Nothing stands out: no highlight.
+        let flat = vec![1.0f32; w * h];
+        assert!(matches!(
+            find_highlight(&flat, &usable, &region, w, &HighlightOptions::default()),
+            Err(Skip::NoHighlight)
+        ));
+    }
+}

@@ -1,0 +1,9 @@
+//! The pipeline's stages, written against the backend traits: resampling, clustering,
+//! projection, normal fitting, light calibration, registration.
+
+pub mod calibrate_lights;
+pub mod cluster;
+pub mod normal_fit;
+pub mod projection;
+pub mod register;
+pub mod resample;

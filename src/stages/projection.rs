@@ -1,0 +1,259 @@
+//! Projection: every texel's BRDF as a non-negative combination of the basis BRDFs.
+//!
+//! Per texel this is the linear least-squares problem `min |A w - b|², w ≥ 0` over the
+//! stacked samples of all channels (one column of `A` per basis BRDF, `f_c cos_i`). The
+//! backend forms its normal equations (`AᵀA`, `Aᵀb`, `bᵀb`); [`nnls`] solves them
+//! exactly with Lawson and Hanson's active-set method: it terminates after finitely
+//! many steps at the point satisfying the KKT conditions, each step an exact Cholesky
+//! solve on the passive set.
+//!
+//! A texel's few samples often miss its highlight, and then many blends fit them equally
+//! well (a diffuse–metal blend seen only off the metal's highlight says little about how
+//! much metal it holds). Two weak priors pick among them: materials blend as area
+//! fractions, so the weights should sum to about one, and a tie goes to the texel's
+//! nearest cluster (the one-hot weight `e_c`):
+//! `min |A w - b|²/m + λ_1 (1ᵀw - 1)² + λ_c |w - e_c|²` with `m` the number of equations,
+//! `λ_1 = SUM_TO_ONE · bᵀb/m` and `λ_c = RIDGE · bᵀb/m`. That is still a linear NNLS
+//! (its normal equations gain `λ_1 11ᵀ + λ_c I` and `λ_1 1 + λ_c e_c`), solved exactly
+//! the same way.
+
+use crate::backend::Backend;
+use crate::model::lafortune::ClusterParams;
+use crate::model::lumitexels::Lumitexels;
+
+/// The projection of every texel.
+#[derive(Clone, Debug)]
+pub struct Projection {
+    pub k: usize,
+    /// Per lumitexel (all of them), `k` weights; zero for texels without samples.
+    pub weights: Vec<f32>,
+    /// Per lumitexel: the seed's error (mean over samples, summed over channels) of its
+    /// projected BRDF; 0 without samples.
+    pub error: Vec<f64>,
+    /// Texels that had too few samples to project (see [`fill_sparse`]).
+    pub fallback: usize,
+    /// Which texels those are.
+    pub sparse: Vec<u32>,
+    /// Texels without samples (all weights zero).
+    pub empty: usize,
+}
+
+impl Projection {
+    pub fn total_error(&self) -> f64 {
+        self.error.iter().sum()
+    }
+    /// Summed error over some lumitexels.
+    pub fn error_of(&self, texels: &[u32]) -> f64 {
+        texels.iter().map(|&t| self.error[t as usize]).sum()
+    }
+    pub fn of(&self, texel: usize) -> &[f32] {
+        &self.weights[texel * self.k..(texel + 1) * self.k]
+    }
+}
+
+/// Project all lumitexels onto `basis`. Texels with fewer than `min_samples` samples take
+/// weight 1 on their nearest basis BRDF (by the seed's error).
+pub fn project(
+    backend: &dyn Backend,
+    data: &Lumitexels,
+    basis: &[ClusterParams],
+    min_samples: usize,
+) -> Projection {
+    let k = basis.len();
+    let n = data.texel_count();
+    let (full, few): (Vec<u32>, Vec<u32>) = (0..n as u32)
+        .filter(|&t| data.samples_of(t as usize) > 0)
+        .partition(|&t| data.samples_of(t as usize) >= min_samples.max(1));
+    let mut weights = vec![0.0f32; n * k];
+    let mut error = vec![0.0f64; n];
+    let nearest_errors = backend.texel_errors(data, &full, basis);
+    let nearest: Vec<u32> = (0..full.len())
+        .map(|i| {
+            let row = &nearest_errors[i * k..(i + 1) * k];
+            (0..k)
+                .min_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0) as u32
+        })
+        .collect();
+    let solved = backend.projection_weights(data, &full, basis, &nearest);
+    for (i, &t) in full.iter().enumerate() {
+        let t = t as usize;
+        for a in 0..k {
+            weights[t * k + a] = solved.weights[i * k + a] as f32;
+        }
+        error[t] = solved.squared_residual[i] / data.samples_of(t) as f64;
+    }
+    if !few.is_empty() {
+        // Provisional: the nearest cluster; fill_sparse can do better with neighbours.
+        let errs = backend.texel_errors(data, &few, basis);
+        for (i, &t) in few.iter().enumerate() {
+            let row = &errs[i * k..(i + 1) * k];
+            let best = (0..k)
+                .min_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0);
+            weights[t as usize * k + best] = 1.0;
+            error[t as usize] = row[best];
+        }
+    }
+    Projection {
+        k,
+        weights,
+        error,
+        fallback: few.len(),
+        empty: n - full.len() - few.len(),
+        sparse: few,
+    }
+}
+
+/// Texels too sparse to project take the mean weights of their neighbours
+/// (`neighbours(t)`, e.g. the atlas window around t) that are well sampled, or were filled
+/// in an earlier pass: the fill grows inwards from the well-sampled texels, so a sparse
+/// region (the inside of a torus) takes the blend around it. Texels no pass reaches keep
+/// their nearest cluster. Errors are recomputed for the new weights. Returns how many
+/// texels were filled.
+pub fn fill_sparse(
+    projection: &mut Projection,
+    backend: &dyn Backend,
+    data: &Lumitexels,
+    basis: &[ClusterParams],
+    neighbours: impl Fn(u32) -> Vec<u32>,
+) -> usize {
+    const MAX_PASSES: usize = 64;
+    let k = projection.k;
+    let mut known: Vec<bool> = (0..data.texel_count())
+        .map(|t| data.samples_of(t) > 0)
+        .collect();
+    for &t in &projection.sparse {
+        known[t as usize] = false;
+    }
+    let mut pending: Vec<u32> = projection.sparse.clone();
+    let mut filled: Vec<(u32, Vec<f32>)> = Vec::new();
+    for _ in 0..MAX_PASSES {
+        let mut this_pass = Vec::new();
+        let mut rest = Vec::new();
+        for &t in &pending {
+            let mut mean = vec![0.0f32; k];
+            let mut count = 0;
+            for u in neighbours(t) {
+                if known[u as usize] {
+                    for (m, w) in mean.iter_mut().zip(projection.of(u as usize)) {
+                        *m += w;
+                    }
+                    count += 1;
+                }
+            }
+            if count > 0 {
+                this_pass.push((
+                    t,
+                    mean.into_iter()
+                        .map(|m| m / count as f32)
+                        .collect::<Vec<f32>>(),
+                ));
+            } else {
+                rest.push(t);
+            }
+        }
+        if this_pass.is_empty() {
+            break;
+        }
+        // Commit after the pass, so the result does not depend on the visiting order.
+        for (t, w) in &this_pass {
+            let t = *t as usize;
+            projection.weights[t * k..(t + 1) * k].copy_from_slice(w);
+            known[t] = true;
+        }
+        filled.extend(this_pass);
+        pending = rest;
+    }
+    let texels: Vec<u32> = filled.iter().map(|f| f.0).collect();
+    let systems = backend.projection(data, &texels, basis);
+    for (i, (t, w)) in filled.iter().enumerate() {
+        let (gram, atb, btb) = systems.texel(i);
+        let mut sq = btb;
+        for a in 0..k {
+            sq -= 2.0 * w[a] as f64 * atb[a];
+            for b in 0..k {
+                sq += w[a] as f64 * gram[a * k + b] * w[b] as f64;
+            }
+        }
+        let t = *t as usize;
+        projection.error[t] = sq.max(0.0) / data.samples_of(t) as f64;
+    }
+    filled.len()
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::math::linalg::nnls;
+
+    fn normal_equations(a: &[Vec<f64>], b: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let k = a[0].len();
+        let mut g = vec![0.0; k * k];
+        let mut h = vec![0.0; k];
+        for (row, &bi) in a.iter().zip(b) {
+            for i in 0..k {
+                h[i] += row[i] * bi;
+                for j in 0..k {
+                    g[i * k + j] += row[i] * row[j];
+                }
+            }
+        }
+        (g, h)
+    }
+
+    #[test]
+    fn nnls_recovers_an_exact_non_negative_combination() {
+        let a: Vec<Vec<f64>> = (0..20)
+            .map(|i| {
+                let x = i as f64 / 19.0;
+                vec![1.0, x, x * x, (3.0 * x).sin()]
+            })
+            .collect();
+        let truth = [0.5, 0.0, 2.0, 0.25];
+        let b: Vec<f64> = a
+            .iter()
+            .map(|r| r.iter().zip(&truth).map(|(p, q)| p * q).sum())
+            .collect();
+        let (g, h) = normal_equations(&a, &b);
+        let w = nnls(&g, &h, 4);
+        for i in 0..4 {
+            assert!((w[i] - truth[i]).abs() < 1e-9, "{w:?}");
+        }
+    }
+
+    #[test]
+    fn nnls_satisfies_kkt_when_the_unconstrained_optimum_is_negative() {
+        let a: Vec<Vec<f64>> = (0..30)
+            .map(|i| {
+                let x = i as f64 / 29.0;
+                vec![1.0, x, 1.0 - x]
+            })
+            .collect();
+        // b = 1 - 3x: wants a negative weight on x.
+        let b: Vec<f64> = (0..30).map(|i| 1.0 - 3.0 * i as f64 / 29.0).collect();
+        let (g, h) = normal_equations(&a, &b);
+        let w = nnls(&g, &h, 3);
+        assert!(w.iter().all(|&x| x >= 0.0));
+        // KKT: gradient h - Gw is zero on positive weights and non-positive on zero ones.
+        for i in 0..3 {
+            let grad: f64 = h[i] - (0..3).map(|j| g[i * 3 + j] * w[j]).sum::<f64>();
+            if w[i] > 0.0 {
+                assert!(grad.abs() < 1e-9, "{w:?} {grad}");
+            } else {
+                assert!(grad <= 1e-9, "{w:?} {grad}");
+            }
+        }
+    }
+
+    #[test]
+    fn nnls_survives_duplicate_columns() {
+        let a: Vec<Vec<f64>> = (0..10).map(|i| vec![1.0, 1.0, i as f64]).collect();
+        let b: Vec<f64> = (0..10).map(|i| 2.0 + i as f64).collect();
+        let (g, h) = normal_equations(&a, &b);
+        let w = nnls(&g, &h, 3);
+        assert!(
+            (w[0] + w[1] - 2.0).abs() < 1e-9 && (w[2] - 1.0).abs() < 1e-9,
+            "{w:?}"
+        );
+    }
+}

@@ -1,0 +1,337 @@
+//! `lumifit register`: where the cameras were relative to the object, the seed's three
+//! ways. (a) `gantry`: the poses are given (a calibrated gantry); they are validated and
+//! their silhouette mismatch reported. (b) `points`: from 2D–3D correspondences, a
+//! linear pose (DLT on normalised coordinates) refined by LM ([`crate::math::lm`]) on the
+//! reprojection error, optionally with the focal length free. (c) `silhouette`: the
+//! mesh's silhouette is rendered ([`silhouette`] on the CPU, `gpu::silhouette` on the
+//! GPU) at 4x the resolution and box-filtered into coverage ([`Coverage`]), its L1
+//! distance to the photograph's object coverage (the anti-aliased XOR area) is minimised
+//! over the six pose parameters by downhill simplex, coarse to fine.
+//!
+//! Poses are `world_to_camera` = `[R | t]` in f64; SPEC camera conventions.
+
+use std::path::{Path, PathBuf};
+
+use glam::DVec3;
+
+use crate::backend::{Mask, SilhouetteRenderer};
+use crate::io::error::ScanError;
+use crate::math::simplex::downhill_simplex;
+use crate::model::camera::{rotation_exp, Intrinsics, Pose};
+use crate::model::mesh::Mesh;
+use crate::stages::register::RegisterError;
+
+/// The fraction of each pixel's area the object covers, in [0, 1], row 0 at the top: an
+/// anti-aliased silhouette. The XOR area of binary masks is piecewise constant in the
+/// pose (it changes only when an edge crosses a pixel centre), so a search on it stops
+/// anywhere within about a pixel; the L1 distance of coverages changes with every
+/// sub-pixel move of the outline.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Coverage {
+    pub width: usize,
+    pub height: usize,
+    pub values: Vec<f32>,
+}
+
+impl Coverage {
+    /// A binary mask as coverage 0 or 1.
+    pub fn from_mask(m: &Mask) -> Coverage {
+        Coverage {
+            width: m.width,
+            height: m.height,
+            values: m.inside.iter().map(|&b| f32::from(u8::from(b))).collect(),
+        }
+    }
+
+    /// The mean of every `factor`×`factor` block (partial blocks at the right and bottom
+    /// edges: of the pixels they have) of a binary mask rendered at `factor` times the
+    /// resolution, or of a finer coverage.
+    pub fn box_filtered(fine: &Coverage, factor: usize) -> Coverage {
+        if factor == 1 {
+            return fine.clone();
+        }
+        let (w, h) = (fine.width.div_ceil(factor), fine.height.div_ceil(factor));
+        let mut sum = vec![0.0f32; w * h];
+        let mut count = vec![0u32; w * h];
+        for y in 0..fine.height {
+            let row = &fine.values[y * fine.width..(y + 1) * fine.width];
+            let out = (y / factor) * w;
+            for (x, v) in row.iter().enumerate() {
+                sum[out + x / factor] += v;
+                count[out + x / factor] += 1;
+            }
+        }
+        Coverage {
+            width: w,
+            height: h,
+            values: sum.iter().zip(&count).map(|(s, &n)| s / n as f32).collect(),
+        }
+    }
+
+    /// Sum over pixels of |self - other|: the anti-aliased XOR area, in pixels.
+    pub fn mismatch(&self, other: &Coverage) -> f64 {
+        self.values
+            .iter()
+            .zip(&other.values)
+            .map(|(a, b)| (a - b).abs() as f64)
+            .sum()
+    }
+
+    /// The pixels more than half covered.
+    pub fn thresholded(&self) -> Mask {
+        Mask {
+            width: self.width,
+            height: self.height,
+            inside: self.values.iter().map(|&v| v > 0.5).collect(),
+        }
+    }
+
+    /// Covered area in pixels.
+    pub fn area(&self) -> f64 {
+        self.values.iter().map(|&v| v as f64).sum()
+    }
+}
+
+/// How the silhouette search runs.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SilhouetteOptions {
+    /// Resolution divisors from coarse to fine. Default 4, 2, 1.
+    pub levels: Vec<u32>,
+    /// Initial simplex step at the coarsest level, in pixels of the full image (each
+    /// parameter is scaled so that one unit moves the silhouette by about a pixel).
+    /// Default 6; each finer level starts at half the previous level's step.
+    pub initial_step_px: f64,
+    /// Most mismatch evaluations per level and restart. Default 400.
+    pub max_evaluations: usize,
+    /// Simplex runs at the finest level (a restart escapes a collapsed simplex). Default 3.
+    pub restarts: usize,
+    /// Samples per pixel side of the anti-aliased silhouettes (see [`Coverage`]); 1 is
+    /// the binary XOR. Default 4 (16 samples a pixel).
+    pub supersample: u32,
+}
+
+impl Default for SilhouetteOptions {
+    fn default() -> Self {
+        SilhouetteOptions {
+            levels: vec![4, 2, 1],
+            initial_step_px: 6.0,
+            max_evaluations: 400,
+            restarts: 3,
+            supersample: 4,
+        }
+    }
+}
+
+/// Result of silhouette registration of one camera.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SilhouetteFit {
+    #[serde(skip)]
+    pub pose: Pose,
+    /// The minimised mismatch (anti-aliased XOR area, pixels) at the start and the end,
+    /// and the end's as a fraction of the object's area.
+    pub initial_mismatch: f64,
+    pub final_mismatch: f64,
+    pub final_mismatch_fraction: f64,
+    pub mask_area: f64,
+    pub evaluations: usize,
+}
+
+/// The pose with parameters `x` relative to `start`, chosen so that they move the
+/// silhouette in nearly independent ways and each unit moves it (or, for the orbit, the
+/// object's front) by about one pixel: `x[0..2]` pan and tilt the camera about its centre
+/// (the image shifts), `x[2]` rolls it about its axis, `x[3..5]` orbit it about the
+/// object's centre `o` keeping `o` in place in the image (only the outline's shape
+/// changes), `x[5]` moves it towards `o` (the silhouette scales). `depth`: distance to
+/// `o`, `radius`: the object's.
+pub(crate) fn pose_at(
+    start: &Pose,
+    k: &Intrinsics,
+    o: DVec3,
+    depth: f64,
+    radius: f64,
+    x: &[f64],
+) -> Pose {
+    let f = 0.5 * (k.fx + k.fy);
+    let rim_px = f * radius / depth;
+    let front_px = f * radius / (depth - radius).max(0.1 * depth);
+    let r0 = start.rotation;
+    // Orbit: a rotation about o by angles about the camera's x and y axes.
+    let orbit_cam = rotation_exp(DVec3::new(x[3] / front_px, x[4] / front_px, 0.0));
+    let orbit = r0.transpose() * orbit_cam * r0;
+    let c1 = o + orbit * (start.centre() - o);
+    let r1 = r0 * orbit.transpose();
+    let away = (c1 - o).normalize();
+    let c2 = c1 + away * (x[5] * depth * depth / (f * radius));
+    let rotation = rotation_exp(DVec3::new(-x[1] / f, x[0] / f, x[2] / rim_px)) * r1;
+    Pose {
+        rotation,
+        translation: -(rotation * c2),
+    }
+}
+
+/// Minimise the mismatch of the mesh's anti-aliased silhouette and the object coverage
+/// `mask` over the pose, coarse to fine.
+pub fn register_silhouette(
+    renderer: &dyn SilhouetteRenderer,
+    mesh: &Mesh,
+    k: &Intrinsics,
+    start: &Pose,
+    mask: &Coverage,
+    options: &SilhouetteOptions,
+) -> SilhouetteFit {
+    let (lo, hi) = mesh.bounds();
+    let centre = ((lo + hi) * 0.5).as_dvec3();
+    let radius = (0.5 * (hi - lo).length() as f64).max(1e-9);
+    let depth = start.apply(centre).z.max(radius);
+    let ss = options.supersample.max(1);
+    let initial_mismatch = renderer.coverage(k, start, ss).mismatch(mask);
+    let mut x = vec![0.0; 6];
+    let mut step = options.initial_step_px;
+    let mut evaluations = 1;
+    let finest = *options.levels.last().unwrap_or(&1);
+    for &level in &options.levels {
+        let kl = k.scaled(level);
+        let ml = Coverage::box_filtered(mask, level as usize);
+        let runs = if level == finest {
+            options.restarts.max(1)
+        } else {
+            1
+        };
+        for _ in 0..runs {
+            // Parameters in full-resolution pixels; the coarse image's steps are `level` px.
+            let (best, _, used) = downhill_simplex(
+                |p| {
+                    let pose = pose_at(start, k, centre, depth, radius, p);
+                    renderer.coverage(&kl, &pose, ss).mismatch(&ml)
+                },
+                &x,
+                &[step; 6],
+                options.max_evaluations,
+                0.01 * level as f64,
+            );
+            evaluations += used;
+            x = best;
+            step = (step * 0.5).max(0.1 * level as f64);
+        }
+    }
+    let pose = pose_at(start, k, centre, depth, radius, &x);
+    let final_mismatch = renderer.coverage(k, &pose, ss).mismatch(mask);
+    let mask_area = mask.area();
+    SilhouetteFit {
+        pose,
+        initial_mismatch,
+        final_mismatch,
+        final_mismatch_fraction: final_mismatch / mask_area.max(1.0),
+        mask_area,
+        evaluations: evaluations + 1,
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Object masks
+
+/// How the object mask of a camera is found: an 8-bit PNG whose value / 255 (the largest
+/// colour channel) is the fraction of the pixel the object covers (a 0/255 mask is
+/// binary; partial values at the outline, as a matting or an anti-aliased segmentation
+/// gives, let the search place the outline to a fraction of a pixel), or where no PNG
+/// exists, the pixels where the brightest of the camera's photographs (luminance, max
+/// over the images of that camera) exceeds `threshold` times its 99.9th percentile
+/// (coverage 0 or 1).
+#[derive(Clone, Debug)]
+pub struct MaskSource {
+    /// Folder with `CAMERA_ID.png`; default `SCAN/silhouettes`.
+    pub dir: Option<PathBuf>,
+    /// Default 0.01.
+    pub threshold: f32,
+}
+
+impl Default for MaskSource {
+    fn default() -> Self {
+        MaskSource {
+            dir: None,
+            threshold: 0.01,
+        }
+    }
+}
+
+/// An 8-bit (or 16-bit, stripped to 8) PNG as coverage: the largest colour channel / 255.
+pub fn read_coverage(path: &Path) -> Result<Coverage, ScanError> {
+    let (width, height, levels) = crate::io::png::read_mask_levels(path)?;
+    Ok(Coverage {
+        width,
+        height,
+        values: levels.into_iter().map(|v| v as f32 / 255.0).collect(),
+    })
+}
+
+/// The object coverage of camera `camera` of `scan`, and where it came from.
+pub fn object_mask(
+    scan: &crate::io::scan::Scan,
+    camera: usize,
+    source: &MaskSource,
+) -> Result<(Coverage, String), RegisterError> {
+    let cam = &scan.cameras[camera];
+    let dir = source
+        .dir
+        .clone()
+        .unwrap_or_else(|| scan.dir.join("silhouettes"));
+    let png = dir.join(format!("{}.png", cam.id));
+    if png.is_file() {
+        let coverage = read_coverage(&png)?;
+        let (w, h) = (coverage.width, coverage.height);
+        if w != cam.width as usize || h != cam.height as usize {
+            return Err(RegisterError::Invalid {
+                path: png,
+                problem: format!(
+                    "mask is {w}x{h} but camera \"{}\" is {}x{}",
+                    cam.id, cam.width, cam.height
+                ),
+            });
+        }
+        return Ok((coverage, png.display().to_string()));
+    }
+    let images: Vec<usize> = (0..scan.images.len())
+        .filter(|&i| scan.images[i].camera == camera)
+        .collect();
+    if images.is_empty() {
+        return Err(RegisterError::Invalid {
+            path: png,
+            problem: format!(
+                "no object mask and no photograph of camera \"{}\" to threshold",
+                cam.id
+            ),
+        });
+    }
+    let n = (cam.width * cam.height) as usize;
+    let mut brightest = vec![0.0f32; n];
+    for &i in &images {
+        let photo = scan.load_photo(i)?;
+        for (b, (px, st)) in brightest
+            .iter_mut()
+            .zip(photo.rgb.iter().zip(&photo.status))
+        {
+            if *st == crate::model::photo::PixelStatus::Ok {
+                *b = b.max(0.2126 * px[0] + 0.7152 * px[1] + 0.0722 * px[2]);
+            }
+        }
+    }
+    let mut sorted = brightest.clone();
+    sorted.sort_by(f32::total_cmp);
+    let p999 = sorted[((n as f64 * 0.999) as usize).min(n - 1)];
+    let cut = source.threshold * p999;
+    Ok((
+        Coverage {
+            width: cam.width as usize,
+            height: cam.height as usize,
+            values: brightest
+                .iter()
+                .map(|&b| f32::from(u8::from(b > cut && cut > 0.0)))
+                .collect(),
+        },
+        format!(
+            "threshold {} x 99.9th percentile of {} photograph(s)",
+            source.threshold,
+            images.len()
+        ),
+    ))
+}
