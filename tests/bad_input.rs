@@ -247,7 +247,13 @@ fn uvs_outside_the_unit_square_are_rejected() {
 fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
     let dir = scan_dir();
     let scan = load(dir.path()).unwrap();
-    let clean = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let clean = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     // Poison every pixel of image 0 that has radiance: a third NaN, a third -1, a third +inf.
     let mut photo = scan.load_photo(0).unwrap();
     let mut poisoned = 0;
@@ -262,7 +268,13 @@ fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
     let reread = scan.load_photo(0).unwrap();
     assert_eq!(reread.bad_pixels, poisoned);
 
-    let p = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let p = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     assert_eq!(p.stats.bad_pixels[0], poisoned);
     assert_eq!(
         p.stats.samples_per_image[0], 0,
@@ -288,7 +300,13 @@ fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
 fn masks_exclude_pixels_and_must_match_the_camera() {
     let dir = scan_dir();
     let scan = load(dir.path()).unwrap();
-    let clean = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let clean = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     let (w, h) = (48u32, 36u32);
     // Left half unusable.
     let mut mask = vec![255u8; (w * h) as usize];
@@ -303,7 +321,13 @@ fn masks_exclude_pixels_and_must_match_the_camera() {
         v["images"][0]["mask"] = "masks/m0.png".into()
     });
     let scan = load(dir.path()).unwrap();
-    let p = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let p = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     assert_eq!(p.stats.masked_pixels[0], (w / 2 * h) as usize);
     assert!(p.stats.rejected.get(Rejection::Masked) > 0);
     assert!(p.stats.samples_per_image[0] < clean.stats.samples_per_image[0]);
@@ -347,7 +371,13 @@ fn texels_without_samples_are_kept_empty_and_counted() {
         v["images"] = serde_json::json!([first]);
     });
     let scan = load(dir.path()).unwrap();
-    let p = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let p = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     let summary = p.lumitexels.count_summary();
     assert!(summary.zero > p.atlas.texels.len() / 4, "{summary:?}");
     assert_eq!(summary.min, 0);

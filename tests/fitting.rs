@@ -159,7 +159,14 @@ fn fit_synthetic(options: &SynthOptions) -> Fitted {
     write_scan(options, &scan_dir);
     let scan = Scan::load(&scan_dir, ScanLoadOptions::default()).unwrap();
     let fit_options = FitOptions::default();
-    let (mut outcome, prepared) = fit_scan(&scan, &CpuBackend, &fit_options, 0.0, true).unwrap();
+    let (mut outcome, prepared) = fit_scan(
+        &scan,
+        lumifit::backend::cpu::device(),
+        &fit_options,
+        0.0,
+        true,
+    )
+    .unwrap();
     write_fit(
         &dir.path().join("fit"),
         &scan,
@@ -283,8 +290,14 @@ fn texels_without_samples_get_zero_weights_and_the_fit_goes_on() {
     };
     write_scan(&options, dir.path());
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let (outcome, prepared) =
-        fit_scan(&scan, &CpuBackend, &FitOptions::default(), 0.0, true).unwrap();
+    let (outcome, prepared) = fit_scan(
+        &scan,
+        lumifit::backend::cpu::device(),
+        &FitOptions::default(),
+        0.0,
+        true,
+    )
+    .unwrap();
     let lt = &prepared.lumitexels;
     let unseen: Vec<usize> = (0..lt.texel_count())
         .filter(|&t| lt.samples_of(t) == 0)
@@ -322,7 +335,7 @@ fn a_scan_where_no_texel_has_enough_samples_is_a_clear_error() {
         min_fit_samples: 1000,
         ..FitOptions::default()
     };
-    let e = fit_scan(&scan, &CpuBackend, &options, 0.0, true)
+    let e = fit_scan(&scan, lumifit::backend::cpu::device(), &options, 0.0, true)
         .err()
         .expect("an error");
     let m = e.to_string();

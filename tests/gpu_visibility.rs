@@ -4,12 +4,14 @@
 
 mod common;
 
+use lumifit::backend::cpu::resample_image::CpuResampler;
 use lumifit::backend::cpu::CpuBackend;
 use lumifit::backend::gpu::device::GpuContext;
 use lumifit::backend::gpu::resample_image::{GpuResampler, GpuVisibilityOptions, ACCEPTED};
 use lumifit::backend::gpu::GpuBackend;
 use lumifit::backend::Backend;
-use lumifit::fit::pipeline::prepare_on;
+use lumifit::backend::Device;
+use lumifit::fit::pipeline::prepare;
 use lumifit::io::scan::{Scan, ScanLoadOptions};
 use lumifit::lab::compare_visibility::{compare_visibility, print_comparison};
 use lumifit::lab::synth::{SceneKind, SynthOptions};
@@ -27,6 +29,12 @@ fn gpu() -> &'static GpuBackend {
         });
         GpuBackend::new(ctx)
     })
+}
+
+/// GPU resampling on the context of [`gpu`], so the backend reads what it leaves there.
+fn resampler() -> &'static GpuResampler {
+    static RESAMPLER: OnceLock<GpuResampler> = OnceLock::new();
+    RESAMPLER.get_or_init(|| GpuResampler::new(gpu().ctx.clone(), &GpuVisibilityOptions::default()))
 }
 
 /// A small self-shadowing scan: the torus, 6 photographs of 320x240, 64x64 atlas.
@@ -67,8 +75,14 @@ fn atlas_of(scan: &Scan) -> Atlas {
 fn gpu_visibility_agrees_with_the_ray_cast_reference_on_the_torus() {
     let dir = tempfile::tempdir().unwrap();
     let scan = torus_scan(dir.path());
-    let cmp = compare_visibility(&scan, &gpu().ctx, &ResampleOptions::default()).unwrap();
-    print_comparison(&cmp);
+    let cmp = compare_visibility(
+        &scan,
+        &gpu().ctx,
+        &ResampleOptions::default(),
+        &Default::default(),
+    )
+    .unwrap();
+    print_comparison(&cmp, &mut std::io::stdout().lock()).unwrap();
     assert!(cmp.pairs > 20_000, "{} pairs", cmp.pairs);
     assert!(
         cmp.agreement() >= 0.99,
@@ -122,13 +136,13 @@ fn no_texel_on_a_convex_part_lit_head_on_is_shadowed() {
     let texels = atlas.texels.len();
     let mut codes = vec![0u8; texels * scan.images.len()];
     let options = ResampleOptions::default();
-    let resampler = GpuResampler::new(&gpu().ctx, &options.gpu);
+    let resampler = resampler();
     resampler
         .resample(
             &scan,
             &atlas,
             &options.visibility,
-            &options.gpu,
+            &GpuVisibilityOptions::default(),
             |first, count, c| {
                 for (t, row) in c.chunks(count).enumerate() {
                     for (k, &code) in row.iter().enumerate() {
@@ -189,7 +203,7 @@ fn batches_and_windows_do_not_change_the_lumitexels() {
     let scan = torus_scan_with_atlas(dir.path(), 128);
     let atlas = atlas_of(&scan);
     let options = ResampleOptions::default();
-    let resampler = GpuResampler::new(&gpu().ctx, &options.gpu);
+    let resampler = resampler();
     let run = |gpu_options: GpuVisibilityOptions| {
         resampler
             .resample(
@@ -228,7 +242,7 @@ fn batches_and_windows_do_not_change_the_lumitexels() {
 fn the_gpu_backend_reads_the_samples_resampling_left_on_the_device() {
     let dir = tempfile::tempdir().unwrap();
     let scan = torus_scan(dir.path());
-    let prepared = prepare_on(&scan, &ResampleOptions::default(), Some(gpu()), true).unwrap();
+    let prepared = prepare(&scan, resampler(), &ResampleOptions::default(), true).unwrap();
     assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
     let lt = &prepared.lumitexels;
     let texels: Vec<u32> = (0..lt.texel_count() as u32).collect();
@@ -251,11 +265,7 @@ fn the_gpu_backend_reads_the_samples_resampling_left_on_the_device() {
         worst.0 % params.len()
     );
     // The CPU path on request.
-    let cpu_path = ResampleOptions {
-        path: Some(VisibilityPath::Cpu),
-        ..Default::default()
-    };
-    let prepared = prepare_on(&scan, &cpu_path, Some(gpu()), true).unwrap();
+    let prepared = prepare(&scan, &CpuResampler, &ResampleOptions::default(), true).unwrap();
     assert_eq!(prepared.visibility_path, VisibilityPath::Cpu);
 }
 
@@ -271,7 +281,7 @@ fn a_light_inside_the_bounds_is_an_error_naming_the_scan() {
         }
     });
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let err = prepare_on(&scan, &ResampleOptions::default(), Some(gpu()), true)
+    let err = prepare(&scan, resampler(), &ResampleOptions::default(), true)
         .err()
         .expect("an error");
     let msg = err.to_string();
@@ -304,16 +314,41 @@ fn a_gpu_fit_on_gpu_visibility_uploads_no_samples_from_the_host() {
         g
     };
     let (device, host) = (backend(true), backend(false));
+    let on =
+        |g: &'static GpuBackend| GpuResampler::new(g.ctx.clone(), &GpuVisibilityOptions::default());
+    let (device, host): (&'static GpuBackend, &'static GpuBackend) =
+        (Box::leak(Box::new(device)), Box::leak(Box::new(host)));
+    let (device_resampler, host_resampler) = (on(device), on(host));
     let fit = FitOptions::default();
     assert!(fit.normal_fit, "normal fitting is part of the default fit");
-    let (on_device, prepared) = fit_scan(&scan, &device, &fit, 0.0, true).unwrap();
+    let (on_device, prepared) = fit_scan(
+        &scan,
+        Device {
+            backend: device,
+            resampler: &device_resampler,
+        },
+        &fit,
+        0.0,
+        true,
+    )
+    .unwrap();
     assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
     assert_eq!(
         device.host_sample_bytes(),
         0,
         "a GPU fit on GPU visibility uploaded samples from the host"
     );
-    let (on_host, _) = fit_scan(&scan, &host, &fit, 0.0, true).unwrap();
+    let (on_host, _) = fit_scan(
+        &scan,
+        Device {
+            backend: host,
+            resampler: &host_resampler,
+        },
+        &fit,
+        0.0,
+        true,
+    )
+    .unwrap();
     let uploaded = host.host_sample_bytes();
     println!(
         "host-made samples: {uploaded} bytes uploaded for {} samples",

@@ -4,7 +4,6 @@
 mod common;
 
 use common::write_scan;
-use lumifit::backend::cpu::CpuBackend;
 use lumifit::fit::outputs::write_fit;
 use lumifit::fit::{fit_scan, FitOptions};
 use lumifit::io::scan::{Scan, ScanLoadOptions};
@@ -40,10 +39,23 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
         normal_fit: false,
         ..FitOptions::default()
     };
-    let (plain, prepared) = fit_scan(&scan, &CpuBackend, &plain_options, 0.0, true).unwrap();
+    let (plain, prepared) = fit_scan(
+        &scan,
+        lumifit::backend::cpu::device(),
+        &plain_options,
+        0.0,
+        true,
+    )
+    .unwrap();
     let fit_options = FitOptions::default();
-    let (mut fitted, prepared_again) =
-        fit_scan(&scan, &CpuBackend, &fit_options, 0.0, true).unwrap();
+    let (mut fitted, prepared_again) = fit_scan(
+        &scan,
+        lumifit::backend::cpu::device(),
+        &fit_options,
+        0.0,
+        true,
+    )
+    .unwrap();
     let fit_dir = dir.path().join("fit");
     write_fit(
         &fit_dir,
@@ -133,7 +145,7 @@ fn on_a_smooth_scan_the_fitted_normals_go_back_to_the_mesh_normals() {
             ..FitOptions::default()
         };
         o.normals.min_gain = min_gain;
-        fit_scan(&scan, &CpuBackend, &o, 0.0, true).unwrap()
+        fit_scan(&scan, lumifit::backend::cpu::device(), &o, 0.0, true).unwrap()
     };
     let (plain, prepared) = fit(false, None);
     let (unchecked, _) = fit(true, None);

@@ -66,7 +66,13 @@ fn synth_writes_exactly_the_spec_format() {
     let truth = GroundTruth::load(&gt).unwrap();
     assert_eq!((truth.width, truth.height), (16, 16));
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let p = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let p = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     for cell in 0..16 * 16 {
         let w: f32 = truth.weights_at(cell).iter().sum();
         let n = (0..3)
@@ -176,7 +182,13 @@ fn resampling_matches_the_ground_truth_on_the_bumpy_scene() {
     let dir = tempfile::tempdir().unwrap();
     write_scan(&test_scene(SceneKind::Bumpy), dir.path());
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let p = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let p = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     let truth = GroundTruth::load(&dir.path().join("ground_truth")).unwrap();
     let acc = resampling_accuracy(&scan, &p.atlas, &p.lumitexels, &truth, &p.bvh);
     println!(
@@ -202,7 +214,13 @@ fn shadow_and_occlusion_decisions_agree_with_the_renderer_on_the_torus() {
     let dir = tempfile::tempdir().unwrap();
     write_scan(&test_scene(SceneKind::Torus), dir.path());
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let p = prepare(&scan, &ResampleOptions::default(), true).unwrap();
+    let p = prepare(
+        &scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &ResampleOptions::default(),
+        true,
+    )
+    .unwrap();
     let truth = GroundTruth::load(&dir.path().join("ground_truth")).unwrap();
     let a = visibility_agreement(
         &scan,

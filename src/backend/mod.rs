@@ -1,15 +1,20 @@
 //! The bulk questions the fitting stages ask of the lumitexels, answered by a backend.
 //!
-//! Step control, clustering and projection are written once against [`Backend`]; the CPU
-//! backend ([`cpu::CpuBackend`]) is the reference, and every GPU kernel mirrors the CPU
-//! function of the same name.
+//! Step control, clustering and projection are written once against [`Backend`], and
+//! resampling against [`Resampler`]; this module names no implementation. The CPU
+//! backend (`cpu/`) is the reference, and every GPU kernel (`gpu/`, `shaders/`) mirrors
+//! the CPU function of the same name: `shaders/X.wgsl`, `cpu/X.rs`, `gpu/X.rs`.
 
+use crate::io::error::ScanError;
+use crate::io::scan::Scan;
 use crate::math::lm::NormalEquations;
+use crate::model::atlas::Atlas;
 use crate::model::camera::{Intrinsics, Pose};
 use crate::model::lafortune::ClusterParams;
 use crate::model::lumitexels::Lumitexels;
-use crate::model::visibility::RejectionCounts;
-use crate::stages::register::silhouette::Coverage;
+use crate::model::mask::{Coverage, Mask};
+use crate::model::visibility::{MeshBvh, RejectionCounts, VisibilityOptions};
+use normal_problems::{NormalFitOptions, NormalProblems, NormalResult};
 
 pub mod cpu;
 pub mod gpu;
@@ -80,12 +85,8 @@ pub trait Backend: Sync {
         None
     }
 
-    /// The GPU backend behind this one, for stages that run on its device (visibility).
-    fn gpu(&self) -> Option<&crate::backend::gpu::GpuBackend> {
-        None
-    }
-
-    /// Relative precision of the costs it returns (see [`crate::math::lm::LmOptions::cost_precision`]).
+    /// Relative precision of the costs it returns (see
+    /// [`crate::math::lm::LmOptions::cost_precision`]).
     fn cost_precision(&self) -> f64 {
         0.0
     }
@@ -113,40 +114,70 @@ pub trait Backend: Sync {
     ) -> ProjectionSystems;
 
     /// Per texel, the weights of its projection onto `basis` (the regularised NNLS of
-    /// [`crate::stages::projection`], a tie going to basis BRDF `nearest[i]`) and its squared
-    /// residual. By default the normal equations of [`Backend::projection`], solved on
-    /// the CPU ([`crate::backend::cpu::projection::projection_weights`], the reference).
+    /// [`crate::stages::projection`], a tie going to basis BRDF `nearest[i]`) and its
+    /// squared residual.
     fn projection_weights(
         &self,
         data: &Lumitexels,
         texels: &[u32],
         basis: &[ClusterParams],
         nearest: &[u32],
-    ) -> ProjectionWeights {
-        crate::backend::cpu::projection::projection_weights(
-            data,
-            texels,
-            &self.projection(data, texels, basis),
-            nearest,
-        )
-    }
+    ) -> ProjectionWeights;
 
-    /// `data` with the cosines taken against per-texel shading normals
-    /// ([`crate::backend::cpu::relit::relit`], the CPU reference). The GPU backend also relights
-    /// its copy on the device, so later calls on the result upload nothing.
-    fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels {
-        crate::backend::cpu::relit::relit(data, normals)
-    }
+    /// `data` with the cosines taken against per-texel shading normals. A backend that
+    /// keeps a device copy relights it there too, so later calls on the result upload
+    /// nothing.
+    fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels;
 
-    /// Per-texel normal refinement ([`crate::stages::normal_fit`]); the CPU reference by default.
+    /// Per-texel normal refinement (one small LM per texel; see
+    /// [`crate::backend::normal_problems`]).
     fn normal_fit(
         &self,
-        problems: &crate::backend::normal_problems::NormalProblems,
+        problems: &NormalProblems,
         basis: &[ClusterParams],
-        options: &crate::backend::normal_problems::NormalFitOptions,
-    ) -> Vec<crate::backend::normal_problems::NormalResult> {
-        crate::backend::cpu::normal_fit::normal_fit(problems, basis, options)
-    }
+        options: &NormalFitOptions,
+    ) -> Vec<NormalResult>;
+}
+
+/// What resampling made: the lumitexels (with their device copy attached when they were
+/// made on a device), what it saw, and the shadow-map side of a depth-map path.
+pub struct Resampled {
+    pub lumitexels: Lumitexels,
+    pub stats: ResampleStats,
+    pub shadow_map_size: Option<u32>,
+}
+
+/// Photographs → lumitexels (SPEC section 1): for every (texel, image) pair that the
+/// visibility rules accept, the radiance read bilinearly at the projected point, as a
+/// BRDF sample. The CPU reference ray-casts visibility; a GPU resampler decides it with
+/// depth and shadow maps and leaves the samples on its device.
+pub trait Resampler {
+    /// Short description for reports and progress ("cpu ray casting", "gpu (adapter)").
+    fn name(&self) -> String;
+
+    /// The path, as `report.json` and `inspect` name it.
+    fn path(&self) -> crate::model::visibility::VisibilityPath;
+
+    /// Progress steps of one resampling of `images` photographs (`on_step` is called that
+    /// often).
+    fn steps(&self, images: usize) -> u64;
+
+    fn resample(
+        &self,
+        scan: &Scan,
+        atlas: &Atlas,
+        bvh: &MeshBvh,
+        visibility: &VisibilityOptions,
+        on_step: &mut dyn FnMut(),
+    ) -> Result<Resampled, ScanError>;
+}
+
+/// Where a run computes: the backend of the fitting kernels and the resampler, chosen once
+/// (by the command line, from `--backend`, `--adapter` and `--visibility`).
+#[derive(Clone, Copy)]
+pub struct Device<'a> {
+    pub backend: &'a dyn Backend,
+    pub resampler: &'a dyn Resampler,
 }
 
 /// What resampling saw, for `inspect` and `report.json`.
@@ -163,32 +194,6 @@ pub struct ResampleStats {
     /// Per image: samples accepted.
     pub samples_per_image: Vec<usize>,
     pub seconds: f64,
-}
-
-// ---------------------------------------------------------------------------------------
-// (c) Silhouettes
-
-/// A binary image, row 0 at the top.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Mask {
-    pub width: usize,
-    pub height: usize,
-    pub inside: Vec<bool>,
-}
-
-impl Mask {
-    pub fn count(&self) -> usize {
-        self.inside.iter().filter(|&&b| b).count()
-    }
-
-    /// Pixels set in one and not the other.
-    pub fn xor_area(&self, other: &Mask) -> usize {
-        self.inside
-            .iter()
-            .zip(&other.inside)
-            .filter(|(a, b)| a != b)
-            .count()
-    }
 }
 
 /// Renders the silhouettes of one mesh: the CPU reference or the GPU render pass.

@@ -214,7 +214,9 @@ pub struct NormalProblems {
 /// See [`NormalProblems::source`].
 #[derive(Clone, Debug, Default)]
 pub struct ProblemSource {
-    pub data: crate::model::lumitexels::DataIdentity,
+    /// The data set's device copies (shared handles; see
+    /// [`crate::model::lumitexels::DeviceCopies::share`]).
+    pub device: Vec<crate::model::lumitexels::DeviceCopy>,
     /// Problem `i`'s samples are the runs `runs[run_offsets[i]..run_offsets[i + 1]]`,
     /// each (first sample in the data set, count), in order: one run per lumitexel, more
     /// where [`NormalProblems::drop_highlights`] left samples out.
@@ -240,7 +242,7 @@ impl NormalProblems {
             ..Default::default()
         };
         let mut source = ProblemSource {
-            data: data.identity(),
+            device: data.device.share(),
             run_offsets: vec![0],
             ..Default::default()
         };

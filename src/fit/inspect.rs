@@ -120,12 +120,13 @@ impl fmt::Display for InspectSummary {
 /// Run resampling on a scan, write the two pictures into `out_dir`, return the summary.
 pub fn inspect(
     scan: &Scan,
+    resampler: &dyn crate::backend::Resampler,
     options: &ResampleOptions,
     out_dir: &Path,
     image: usize,
     quiet: bool,
 ) -> Result<InspectSummary, crate::io::error::Error> {
-    let prepared = prepare(scan, options, quiet)?;
+    let prepared = prepare(scan, resampler, options, quiet)?;
     let image = image.min(scan.images.len() - 1);
     let registration = out_dir.join("registration.png");
     registration_picture(scan, &prepared.bvh, image)?.write_png(&registration)?;

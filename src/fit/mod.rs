@@ -14,8 +14,8 @@ use std::time::Instant;
 use glam::Vec3;
 use serde::Serialize;
 
-use crate::backend::Backend;
-use crate::fit::pipeline::{prepare_on, Prepared};
+use crate::backend::{Backend, Device};
+use crate::fit::pipeline::{prepare, Prepared};
 use crate::io::error::ScanError;
 use crate::io::exr::write_exr_channels;
 use crate::io::scan::Scan;
@@ -218,12 +218,13 @@ pub enum FitError {
 /// Fit a loaded scan. `load_seconds` is reported as the load stage.
 pub fn fit_scan(
     scan: &Scan,
-    backend: &dyn Backend,
+    device: Device<'_>,
     options: &FitOptions,
     load_seconds: f64,
     quiet: bool,
 ) -> Result<(FitOutcome, Prepared), FitError> {
-    let prepared = prepare_on(scan, &options.resample, backend.gpu(), quiet)?;
+    let backend = device.backend;
+    let prepared = prepare(scan, device.resampler, &options.resample, quiet)?;
     let lt = &prepared.lumitexels;
     let with_samples = (0..lt.texel_count())
         .filter(|&t| lt.samples_of(t) > 0)

@@ -1,19 +1,15 @@
 //! The stages up to lumitexels, run in order with progress and timings; shared by
-//! `inspect`, `demo`, `bench` and (later) `fit`.
+//! `fit`, `inspect`, `demo` and the benchmarks.
 
 use std::time::Instant;
 
-use crate::backend::cpu::resample_image::resample;
-use crate::backend::gpu::device::GpuContext;
-use crate::backend::gpu::resample_image::GpuResampler;
-use crate::backend::gpu::GpuBackend;
-use crate::backend::ResampleStats;
+use crate::backend::{ResampleStats, Resampler};
 use crate::io::error::ScanError;
 use crate::io::scan::Scan;
 use crate::model::atlas::{Atlas, AtlasOptions};
 use crate::model::lumitexels::Lumitexels;
 use crate::model::visibility::{MeshBvh, VisibilityPath};
-use crate::stages::resample::ResampleOptions;
+use crate::stages::resample::{resample, ResampleOptions};
 
 /// Everything resampling produced, with per-stage seconds.
 pub struct Prepared {
@@ -28,23 +24,13 @@ pub struct Prepared {
     pub shadow_map_size: Option<u32>,
 }
 
-pub fn prepare(scan: &Scan, options: &ResampleOptions, quiet: bool) -> Result<Prepared, ScanError> {
-    prepare_on(scan, options, None, quiet)
-}
-
-/// As [`prepare`], resampling on `gpu`'s device when the options' path says so (by
-/// default whenever `gpu` is given); the samples then stay on the device as `gpu`'s upload.
-pub fn prepare_on(
+/// Build the atlas and the mesh's BVH, then resample the scan on `resampler`.
+pub fn prepare(
     scan: &Scan,
+    resampler: &dyn Resampler,
     options: &ResampleOptions,
-    gpu: Option<&GpuBackend>,
     quiet: bool,
 ) -> Result<Prepared, ScanError> {
-    let path = options.path.unwrap_or(if gpu.is_some() {
-        VisibilityPath::Gpu
-    } else {
-        VisibilityPath::Cpu
-    });
     let t = Instant::now();
     let atlas = Atlas::build(
         &scan.mesh,
@@ -62,52 +48,15 @@ pub fn prepare_on(
     let t = Instant::now();
     let bvh = MeshBvh::build(&scan.mesh);
     let bvh_seconds = t.elapsed().as_secs_f64();
-    let (lumitexels, stats, shadow_map_size) = match path {
-        VisibilityPath::Gpu => {
-            // Without the GPU backend, a context of its own (LUMIFIT_ADAPTER picks it).
-            let own;
-            let ctx = match gpu {
-                Some(g) => &g.ctx,
-                None => {
-                    own = GpuContext::new(None).map_err(|e| ScanError::Invalid {
-                        path: scan.json_path.clone(),
-                        problem: format!("--visibility gpu: {e}"),
-                    })?;
-                    &own
-                }
-            };
-            // The count pass and (at least) one write pass each stream every photograph.
-            let bar = crate::progress::bar(quiet, 2 * scan.images.len() as u64, "resampling (GPU)");
-            let resampler = GpuResampler::new(ctx, &options.gpu);
-            let out = resampler.resample(
-                scan,
-                &atlas,
-                &options.visibility,
-                &options.gpu,
-                |_, _, _| {},
-                |_| bar.inc(1),
-            )?;
-            bar.finish_and_clear();
-            if let Some(g) = gpu {
-                g.adopt_samples(&out.lumitexels, out.textures, out.extras);
-            }
-            (out.lumitexels, out.stats, Some(out.shadow_map_size))
-        }
-        VisibilityPath::Cpu => {
-            let bar = crate::progress::bar(quiet, scan.images.len() as u64, "resampling");
-            let (lt, stats) = resample(scan, &atlas, &bvh, options, |_| bar.inc(1))?;
-            bar.finish_and_clear();
-            (lt, stats, None)
-        }
-    };
+    let out = resample(scan, &atlas, &bvh, resampler, options, quiet)?;
     Ok(Prepared {
         atlas,
         bvh,
-        lumitexels,
-        stats,
+        lumitexels: out.lumitexels,
+        stats: out.stats,
         atlas_seconds,
         bvh_seconds,
-        visibility_path: path,
-        shadow_map_size,
+        visibility_path: resampler.path(),
+        shadow_map_size: out.shadow_map_size,
     })
 }

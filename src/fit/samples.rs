@@ -53,6 +53,7 @@ pub(crate) fn strided_subsample(data: &Lumitexels, count: usize) -> Lumitexels {
         cos_o: pick.iter().map(|&s| data.cos_o[s]).collect(),
         cos_io: pick.iter().map(|&s| data.cos_io[s]).collect(),
         r: pick.iter().map(|&s| data.r[s]).collect(),
+        device: Default::default(),
     }
 }
 

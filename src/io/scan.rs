@@ -6,14 +6,12 @@ use std::path::{Path, PathBuf};
 use glam::{Mat3, Mat4, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
 
-use crate::io::error::ScanError;
+use crate::io::error::{Error, ScanError};
 use crate::io::exr::read_exr_rgb;
 use crate::io::png::read_mask;
 use crate::model::camera::{Camera, Intrinsics, Light};
 use crate::model::mesh::{Mesh, MeshLoadOptions};
 use crate::model::photo::{Photo, PixelStatus};
-use crate::stages::calibrate_lights::{CalibrateError, Calibration};
-use crate::stages::register::RegisterError;
 
 pub const SCAN_FORMAT: &str = "lumifit-scan/1";
 
@@ -391,41 +389,6 @@ pub(crate) fn check_image_header(entry: &ImageEntry, camera: &Camera) -> Result<
 // ---------------------------------------------------------------------------------------
 // Writing poses back
 
-/// Per camera id: its `world_to_camera` and, where refined, `(fx, fy)`.
-pub type CameraUpdates = BTreeMap<String, ([[f64; 4]; 4], Option<(f64, f64)>)>;
-
-/// Replace `world_to_camera` (and fx, fy where given) of the named cameras in
-/// `scan.json`, keeping every other field as the user wrote it; the new file is written
-/// beside the old one, loaded with the scan loader, and only then renamed over it.
-pub fn update_scan_cameras(json_path: &Path, poses: &CameraUpdates) -> Result<(), RegisterError> {
-    crate::io::scan::update_scan_json(json_path, |value| {
-        let cameras = value
-            .get_mut("cameras")
-            .and_then(|c| c.as_object_mut())
-            .ok_or_else(|| "has no \"cameras\" object".to_string())?;
-        for (id, (m, focal)) in poses {
-            let cam = cameras
-                .get_mut(id)
-                .and_then(|c| c.as_object_mut())
-                .ok_or_else(|| format!("has no camera \"{id}\""))?;
-            cam.insert("world_to_camera".into(), serde_json::json!(m));
-            if let Some((fx, fy)) = focal {
-                cam.insert("fx".into(), serde_json::json!(fx));
-                cam.insert("fy".into(), serde_json::json!(fy));
-            }
-        }
-        Ok(())
-    })
-    .map_err(|e| match e {
-        crate::stages::calibrate_lights::CalibrateError::Scan(s) => RegisterError::Scan(s),
-        crate::stages::calibrate_lights::CalibrateError::Export(x) => RegisterError::Export(x),
-        other => RegisterError::Invalid {
-            path: json_path.to_path_buf(),
-            problem: other.to_string(),
-        },
-    })
-}
-
 impl Intrinsics {
     pub fn from_camera(c: &CameraFile) -> Intrinsics {
         Intrinsics {
@@ -444,8 +407,8 @@ impl Intrinsics {
 pub fn update_scan_json(
     json_path: &Path,
     edit: impl FnOnce(&mut serde_json::Value) -> Result<(), String>,
-) -> Result<(), CalibrateError> {
-    let invalid = |problem: String| CalibrateError::Invalid {
+) -> Result<(), Error> {
+    let invalid = |problem: String| ScanError::Invalid {
         path: json_path.to_path_buf(),
         problem,
     };
@@ -494,40 +457,4 @@ pub fn update_scan_json(
             source: e.error,
         })?;
     Ok(())
-}
-
-/// Write the solved positions into the `lights` of a scan.json: existing lights keep
-/// their intensity (and any other field), new ones take `intensities` from the
-/// calibration file.
-pub fn update_scan_lights(
-    json_path: &Path,
-    calibration: &Calibration,
-    intensities: &BTreeMap<String, [f64; 3]>,
-) -> Result<(), CalibrateError> {
-    update_scan_json(json_path, |value| {
-        let lights = value
-            .get_mut("lights")
-            .and_then(|l| l.as_object_mut())
-            .ok_or_else(|| "has no \"lights\" object".to_string())?;
-        for s in &calibration.lights {
-            match lights.get_mut(&s.light).and_then(|l| l.as_object_mut()) {
-                Some(l) => {
-                    l.insert("position".into(), serde_json::json!(s.position));
-                }
-                None => {
-                    let intensity = intensities.get(&s.light).ok_or_else(|| {
-                        format!(
-                            "has no light \"{}\" and the calibration file gives no intensity for it (add it under \"intensities\")",
-                            s.light
-                        )
-                    })?;
-                    lights.insert(
-                        s.light.clone(),
-                        serde_json::json!({ "position": s.position, "intensity": intensity }),
-                    );
-                }
-            }
-        }
-        Ok(())
-    })
 }

@@ -7,7 +7,8 @@
 
 use std::time::Instant;
 
-use crate::backend::{Backend, ClusterJob};
+use crate::backend::ClusterJob;
+use crate::backend::Device;
 use crate::fit::{fit_scan, FitError, FitOptions, FitOutcome};
 use crate::io::scan::Scan;
 use crate::math::lm::NormalEquations;
@@ -89,17 +90,19 @@ fn frobenius_difference(a: &NormalEquations, b: &NormalEquations, n: usize) -> f
     s.sqrt()
 }
 
-/// Run the comparison; `reference` is the CPU backend.
+/// Run the comparison; `reference` is the CPU pair, and each fit resamples on its own
+/// resampler.
 pub fn compare(
     scan: &Scan,
-    reference: &dyn Backend,
-    other: &dyn Backend,
+    reference: Device<'_>,
+    other: Device<'_>,
     options: &FitOptions,
     repeats: usize,
     quiet: bool,
 ) -> Result<Vec<StageComparison>, FitError> {
     let (fit_ref, prepared) = fit_scan(scan, reference, options, 0.0, quiet)?;
     let (fit_other, _) = fit_scan(scan, other, options, 0.0, quiet)?;
+    let (reference, other) = (reference.backend, other.backend);
     let data = &prepared.lumitexels;
     let mut rows = Vec::new();
 

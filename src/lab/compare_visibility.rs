@@ -132,8 +132,9 @@ pub fn peak_memory_mib() -> f64 {
 /// comparison.
 pub fn compare_visibility(
     scan: &Scan,
-    ctx: &GpuContext,
+    ctx: &std::sync::Arc<GpuContext>,
     options: &ResampleOptions,
+    gpu: &crate::backend::gpu::resample_image::GpuVisibilityOptions,
 ) -> Result<VisibilityComparison, ScanError> {
     let atlas = Atlas::build(
         &scan.mesh,
@@ -147,7 +148,7 @@ pub fn compare_visibility(
 
     reset_peak_memory();
     let t = Instant::now();
-    let (cpu_lt, _) = resample(scan, &atlas, &bvh, options, |_| {})?;
+    let (cpu_lt, _) = resample(scan, &atlas, &bvh, &options.visibility, |_| {})?;
     let cpu = PathRun {
         path: "cpu",
         seconds: t.elapsed().as_secs_f64(),
@@ -155,7 +156,7 @@ pub fn compare_visibility(
         peak_mib: peak_memory_mib(),
     };
 
-    let resampler = GpuResampler::new(ctx, &options.gpu);
+    let resampler = GpuResampler::new(ctx.clone(), gpu);
     let mut gpu_codes = vec![0u8; texels * images];
     reset_peak_memory();
     let t = Instant::now();
@@ -163,7 +164,7 @@ pub fn compare_visibility(
         scan,
         &atlas,
         &options.visibility,
-        &options.gpu,
+        gpu,
         |first, count, codes| {
             for (t, row) in codes.chunks(count).enumerate() {
                 for (k, &c) in row.iter().enumerate() {
@@ -280,25 +281,31 @@ fn compare_values(reference: &Lumitexels, other: &Lumitexels, cmp: &mut Visibili
 }
 
 /// The comparison as the commands print it.
-pub fn print_comparison(cmp: &VisibilityComparison) {
-    println!(
+pub fn print_comparison(
+    cmp: &VisibilityComparison,
+    out: &mut dyn std::io::Write,
+) -> std::io::Result<()> {
+    writeln!(
+        out,
         "visibility+resampling, cpu (ray casting) against gpu (depth maps, shadow maps {0}x{0}):",
         cmp.shadow_map_size
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "  decisions identical: {} of {} pairs ({:.3}%); of the {} pairs the reference decides by its ray tests or later: {:.3}%",
         cmp.identical,
         cmp.pairs,
         100.0 * cmp.agreement(),
         cmp.depth_test_pairs,
         100.0 * cmp.depth_test_agreement()
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "  disagreements: {}, within two texels of a shadow or occlusion boundary: {} ({:.1}%)",
         cmp.disagreements(),
         cmp.near_boundary,
         100.0 * cmp.near_boundary_share()
-    );
+    )?;
     let name = |code: usize| {
         if code == ACCEPTED as usize {
             "accepted"
@@ -309,27 +316,32 @@ pub fn print_comparison(cmp: &VisibilityComparison) {
     for a in 0..11 {
         for b in 0..11 {
             if a != b && cmp.confusion[a][b] > 0 {
-                println!(
+                writeln!(
+                    out,
                     "    cpu {:<14} gpu {:<14} {:>9}",
                     name(a),
                     name(b),
                     cmp.confusion[a][b]
-                );
+                )?;
             }
         }
     }
-    println!(
+    writeln!(
+        out,
         "  values where both accept ({} samples): r max {:.3e} mean {:.3e} (relative to the sample's largest channel; worst at {}), cosines max {:.3e}",
         cmp.both_accepted, cmp.max_r_difference, cmp.mean_r_difference, cmp.worst_r, cmp.max_cos_difference
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "  {:<4} {:>9} {:>10} {:>10}",
         "path", "seconds", "samples", "peak MiB"
-    );
+    )?;
     for run in [&cmp.cpu, &cmp.gpu] {
-        println!(
+        writeln!(
+            out,
             "  {:<4} {:>9.3} {:>10} {:>10.0}",
             run.path, run.seconds, run.samples, run.peak_mib
-        );
+        )?;
     }
+    Ok(())
 }

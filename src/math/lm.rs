@@ -12,8 +12,9 @@
 //! `[min_diagonal, max_diagonal]` (Ceres' trust-region form of LM). Parameters are kept
 //! in their box ([`ChannelParams::bounds`]) by projecting every step, as Gpufit does.
 
-use crate::math::linalg::cholesky_solve;
-use crate::model::lafortune::MAX_PARAMS;
+/// Most parameters of one problem: the normal equations are fixed-size arrays of this
+/// side, so a step costs no allocation (a three-lobe Lafortune channel has 10).
+pub const MAX_PARAMS: usize = 10;
 
 /// A parameter vector the solver can step: at most [`MAX_PARAMS`] values, each in a box.
 /// Lafortune channels ([`ChannelParams`]) are one; camera poses (`register`) another.
@@ -354,6 +355,49 @@ pub(crate) fn judge<P: LmParameters>(
     } else {
         reject(options, s);
     }
+}
+
+/// Solve `(a) x = b` for a small symmetric positive definite `a` (Cholesky); None if
+/// not positive definite or not finite.
+pub fn cholesky_solve(
+    a: &[[f64; MAX_PARAMS]; MAX_PARAMS],
+    b: &[f64],
+    n: usize,
+) -> Option<[f64; MAX_PARAMS]> {
+    let mut l = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut sum = a[i][j];
+            for k in 0..j {
+                sum -= l[i][k] * l[j][k];
+            }
+            if i == j {
+                if sum.is_nan() || sum <= 0.0 || !sum.is_finite() {
+                    return None;
+                }
+                l[i][i] = sum.sqrt();
+            } else {
+                l[i][j] = sum / l[j][j];
+            }
+        }
+    }
+    let mut y = [0.0; MAX_PARAMS];
+    for i in 0..n {
+        let mut sum = b[i];
+        for k in 0..i {
+            sum -= l[i][k] * y[k];
+        }
+        y[i] = sum / l[i][i];
+    }
+    let mut x = [0.0; MAX_PARAMS];
+    for i in (0..n).rev() {
+        let mut sum = y[i];
+        for k in i + 1..n {
+            sum -= l[k][i] * x[k];
+        }
+        x[i] = sum / l[i][i];
+    }
+    x[..n].iter().all(|v| v.is_finite()).then_some(x)
 }
 
 #[cfg(test)]

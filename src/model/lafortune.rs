@@ -138,6 +138,7 @@ pub const MAX_LOBES: usize = 3;
 
 /// Most parameters of one channel: rho_d, then (cxy, cz, n) per lobe.
 pub const MAX_PARAMS: usize = 1 + 3 * MAX_LOBES;
+const _: () = assert!(MAX_PARAMS == crate::math::lm::MAX_PARAMS);
 
 /// The exponent is kept in this range during the fit: below 1 a lobe is no longer a
 /// lobe, above 10000 it is a mirror the photographs cannot resolve.

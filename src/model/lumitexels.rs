@@ -1,12 +1,127 @@
-//! Resampling: photographs → lumitexels.
-//!
-//! For every (texel, image) pair that [`visibility::classify`] accepts, the radiance is
-//! read bilinearly at the projected point and turned into a BRDF sample per channel,
-//! `r = L_o d² / I = f_r(w_i, w_o) cos_i` (SPEC section 1).
+//! The lumitexels: every BRDF sample of every texel, `r = L_o d² / I = f_r(w_i, w_o) cos_i`
+//! per channel (SPEC section 1), and where those samples live.
 //!
 //! Lumitexels are stored flat: `offsets[t]..offsets[t + 1]` are the samples of texel `t`
 //! (the atlas texel of the same index) in structure-of-arrays columns, ordered by image.
 //! That is the layout the GPU consumes.
+//!
+//! A data set says where its samples are: always in the host columns, and in the copies
+//! that backends keep on their devices ([`DeviceCopies`]), attached to the data set by the
+//! resampler that made them there or by the backend's first upload. A backend finds its
+//! copy through the data set it is handed, so nothing is uploaded twice and no copy can
+//! be mistaken for another data set's. A data set is not changed once built (stages make
+//! new ones, as `relit` does), and a clone starts with no device copy.
+
+use std::any::Any;
+use std::sync::{Arc, Mutex};
+
+/// A backend's copy of a data set on its device; the model knows its type only as `Any`.
+pub type DeviceCopy = Arc<dyn Any + Send + Sync>;
+
+/// The device copies attached to one data set (see the module documentation), and the
+/// data set's identity.
+pub struct DeviceCopies {
+    id: u64,
+    copies: Mutex<Vec<DeviceCopy>>,
+}
+
+impl Default for DeviceCopies {
+    fn default() -> Self {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        DeviceCopies {
+            id: NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+            copies: Mutex::default(),
+        }
+    }
+}
+
+impl Clone for DeviceCopies {
+    /// A clone is a new data set: its columns may be changed before it is used, so it
+    /// starts on the host alone, with an identity of its own.
+    fn clone(&self) -> Self {
+        DeviceCopies::default()
+    }
+}
+
+impl std::fmt::Debug for DeviceCopies {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "DeviceCopies {{ id: {}, copies: {} }}",
+            self.id,
+            self.lock().len()
+        )
+    }
+}
+
+impl DeviceCopies {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<DeviceCopy>> {
+        // A panic while a copy was attached leaves the list as it was: still usable.
+        self.copies.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The data set's identity: unique in the process, new for every data set built and
+    /// every clone (what a backend keys work derived from the data set by).
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
+    /// The attached copy of type `T` that `belongs` accepts (e.g. "made on my device").
+    pub fn find<T: Any + Send + Sync>(&self, belongs: impl Fn(&T) -> bool) -> Option<Arc<T>> {
+        find_in(&self.lock(), belongs)
+    }
+
+    /// As [`DeviceCopies::find`]; when there is none, `make` one and attach it (once: other
+    /// callers wait for it).
+    pub fn find_or_attach<T: Any + Send + Sync>(
+        &self,
+        belongs: impl Fn(&T) -> bool,
+        make: impl FnOnce() -> T,
+    ) -> Arc<T> {
+        let mut copies = self.lock();
+        if let Some(found) = find_in(&copies, belongs) {
+            return found;
+        }
+        let made = Arc::new(make());
+        copies.push(made.clone());
+        made
+    }
+
+    /// Attach a copy made elsewhere (by the resampler that wrote the samples on a device).
+    pub fn attach<T: Any + Send + Sync>(&self, copy: Arc<T>) {
+        self.lock().push(copy);
+    }
+
+    /// Handles to every attached copy, for work derived from the data set that reads its
+    /// samples on the device (the normal fit's problems).
+    pub fn share(&self) -> Vec<DeviceCopy> {
+        self.lock().clone()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.lock().is_empty()
+    }
+}
+
+/// The copy of type `T` among `copies` that `belongs` accepts.
+pub fn find_in<T: Any + Send + Sync>(
+    copies: &[DeviceCopy],
+    belongs: impl Fn(&T) -> bool,
+) -> Option<Arc<T>> {
+    copies
+        .iter()
+        .filter_map(|c| c.clone().downcast::<T>().ok())
+        .find(|t| belongs(t))
+}
+
+/// Where a data set's samples live.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum Residency {
+    /// In the host columns only.
+    Host,
+    /// In the host columns and in at least one device copy.
+    HostAndDevice,
+}
 
 /// All lumitexels of a scan, CSR over the atlas texels.
 #[derive(Clone, Debug, Default)]
@@ -24,21 +139,18 @@ pub struct Lumitexels {
     pub cos_io: Vec<f32>,
     /// `L_o d² / I` per channel.
     pub r: Vec<[f32; 3]>,
+    /// Copies of these samples on devices (see the module documentation).
+    pub device: DeviceCopies,
 }
 
-/// A data set's identity, cheap to take: its address, sizes, and a sample of its values.
-/// The GPU backend keys what it holds on the device by it.
-pub type DataIdentity = (usize, usize, usize, u64);
-
 impl Lumitexels {
-    pub fn identity(&self) -> DataIdentity {
-        let mut h: u64 = 1469598103934665603;
-        let n = self.r.len();
-        for i in (0..n).step_by((n / 64).max(1)) {
-            h = (h ^ self.r[i][0].to_bits() as u64 ^ (self.cos_i[i].to_bits() as u64) << 32)
-                .wrapping_mul(1099511628211);
+    /// Where the samples live.
+    pub fn residency(&self) -> Residency {
+        if self.device.is_empty() {
+            Residency::Host
+        } else {
+            Residency::HostAndDevice
         }
-        (self.r.as_ptr() as usize, n, self.offsets.len(), h)
     }
 
     pub fn texel_count(&self) -> usize {

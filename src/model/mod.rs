@@ -5,6 +5,7 @@ pub mod atlas;
 pub mod camera;
 pub mod lafortune;
 pub mod lumitexels;
+pub mod mask;
 pub mod mesh;
 pub mod photo;
 pub mod visibility;

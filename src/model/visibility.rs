@@ -24,8 +24,9 @@ use crate::model::camera::{Camera, Light};
 use crate::model::mesh::Mesh;
 
 /// Which path decides visibility and resamples: the CPU reference (obvhs ray casting) or
-/// the GPU's depth and shadow maps (src/gpu/visibility.rs), which follow the same rules.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+/// the GPU's depth and shadow maps (`backend/gpu/resample_image.rs`), which follow the
+/// same rules.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum VisibilityPath {
     Cpu,

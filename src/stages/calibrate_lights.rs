@@ -60,6 +60,15 @@ pub enum CalibrateError {
     Export(#[from] crate::io::error::ExportError),
 }
 
+impl From<crate::io::error::Error> for CalibrateError {
+    fn from(e: crate::io::error::Error) -> Self {
+        match e {
+            crate::io::error::Error::Scan(s) => CalibrateError::Scan(s),
+            crate::io::error::Error::Export(x) => CalibrateError::Export(x),
+        }
+    }
+}
+
 /// Detection settings.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct HighlightOptions {
@@ -499,6 +508,43 @@ pub fn calibrate_lights(
         rays: rays.into_iter().map(|(_, r)| r).collect(),
         skipped,
     })
+}
+
+/// Write the solved positions into the `lights` of a scan.json: existing lights keep
+/// their intensity (and any other field), new ones take `intensities` from the
+/// calibration file.
+pub fn update_scan_lights(
+    json_path: &Path,
+    calibration: &Calibration,
+    intensities: &BTreeMap<String, [f64; 3]>,
+) -> Result<(), CalibrateError> {
+    crate::io::scan::update_scan_json(json_path, |value| {
+        let lights = value
+            .get_mut("lights")
+            .and_then(|l| l.as_object_mut())
+            .ok_or_else(|| "has no \"lights\" object".to_string())?;
+        for s in &calibration.lights {
+            match lights.get_mut(&s.light).and_then(|l| l.as_object_mut()) {
+                Some(l) => {
+                    l.insert("position".into(), serde_json::json!(s.position));
+                }
+                None => {
+                    let intensity = intensities.get(&s.light).ok_or_else(|| {
+                        format!(
+                            "has no light \"{}\" and the calibration file gives no intensity for it (add it under \"intensities\")",
+                            s.light
+                        )
+                    })?;
+                    lights.insert(
+                        s.light.clone(),
+                        serde_json::json!({ "position": s.position, "intensity": intensity }),
+                    );
+                }
+            }
+        }
+        Ok(())
+    })
+    .map_err(CalibrateError::from)
 }
 
 #[cfg(test)]

@@ -14,7 +14,7 @@
 //! number of lumitexels): the spread of the parameters each lumitexel pulls towards.
 
 use crate::backend::{Backend, ClusterJob};
-use crate::math::linalg::cholesky_solve;
+use crate::math::lm::cholesky_solve;
 use crate::math::lm::{LmOptions, NormalEquations, Summary};
 use crate::model::lafortune::{ChannelParams, ClusterParams, MAX_PARAMS};
 use crate::model::lumitexels::Lumitexels;

@@ -349,7 +349,7 @@ mod tests {
             samples,
             // Where the samples sit in a data set, as the GPU reads them.
             source: Some(ProblemSource {
-                data: (0, 0, 0, 0),
+                device: Vec::new(),
                 run_offsets: vec![0, 1, 2],
                 runs: vec![[100, 9], [500, 9]],
                 frames: vec![[[0.0; 4]; 3]; 2],
@@ -396,6 +396,7 @@ mod tests {
             cos_o: vec![0.8, 0.8],
             cos_io: vec![0.8, 0.28],
             r: vec![[0.1; 3]; 2],
+            device: Default::default(),
         };
         let n = Vec3::new(-0.8, 0.0, 0.6);
         let out = relit(&lt, &[n]);

@@ -1,22 +1,40 @@
-//! Resampling: photographs → lumitexels.
+//! Resampling, the stage: photographs → lumitexels on the chosen [`Resampler`], with
+//! progress.
 //!
-//! For every (texel, image) pair that [`visibility::classify`] accepts, the radiance is
-//! read bilinearly at the projected point and turned into a BRDF sample per channel,
-//! `r = L_o d² / I = f_r(w_i, w_o) cos_i` (SPEC section 1).
-//!
-//! Lumitexels are stored flat: `offsets[t]..offsets[t + 1]` are the samples of texel `t`
-//! (the atlas texel of the same index) in structure-of-arrays columns, ordered by image.
-//! That is the layout the GPU consumes.
+//! For every (texel, image) pair that the visibility rules
+//! ([`crate::model::visibility::classify`]) accept, the radiance is read bilinearly at the
+//! projected point and turned into a BRDF sample per channel,
+//! `r = L_o d² / I = f_r(w_i, w_o) cos_i` (SPEC section 1); see
+//! [`crate::model::lumitexels`] for the layout.
 
-use crate::model::visibility::VisibilityOptions;
+use crate::backend::{Resampled, Resampler};
+use crate::io::error::ScanError;
+use crate::io::scan::Scan;
+use crate::model::atlas::Atlas;
+use crate::model::visibility::{MeshBvh, VisibilityOptions};
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ResampleOptions {
     pub visibility: VisibilityOptions,
-    /// Which path runs it; None: the GPU when the fit's backend is the GPU, else the CPU.
-    pub path: Option<crate::model::visibility::VisibilityPath>,
-    /// Settings of the GPU path.
-    pub gpu: crate::backend::gpu::resample_image::GpuVisibilityOptions,
+}
+
+/// Resample `scan` on `resampler` with a progress bar (hidden when `quiet`).
+pub fn resample(
+    scan: &Scan,
+    atlas: &Atlas,
+    bvh: &MeshBvh,
+    resampler: &dyn Resampler,
+    options: &ResampleOptions,
+    quiet: bool,
+) -> Result<Resampled, ScanError> {
+    let label = match resampler.path() {
+        crate::model::visibility::VisibilityPath::Gpu => "resampling (GPU)",
+        crate::model::visibility::VisibilityPath::Cpu => "resampling",
+    };
+    let bar = crate::progress::bar(quiet, resampler.steps(scan.images.len()), label);
+    let out = resampler.resample(scan, atlas, bvh, &options.visibility, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    Ok(out)
 }
 
 #[cfg(test)]

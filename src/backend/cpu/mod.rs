@@ -4,7 +4,8 @@
 use crate::backend::cpu::lm_normal_equations::lm_normal_equations;
 use crate::backend::cpu::projection::projection;
 use crate::backend::cpu::texel_errors::texel_errors;
-use crate::backend::{Backend, ClusterJob, ProjectionSystems};
+use crate::backend::normal_problems::{NormalFitOptions, NormalProblems, NormalResult};
+use crate::backend::{Backend, ClusterJob, ProjectionSystems, ProjectionWeights};
 use crate::math::lm::NormalEquations;
 use crate::model::lafortune::{model_and_gradient, ClusterParams, SampleGeometry, MAX_PARAMS};
 use crate::model::lumitexels::Lumitexels;
@@ -131,5 +132,36 @@ impl Backend for CpuBackend {
         basis: &[ClusterParams],
     ) -> ProjectionSystems {
         projection(data, texels, basis)
+    }
+
+    fn projection_weights(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        basis: &[ClusterParams],
+        nearest: &[u32],
+    ) -> ProjectionWeights {
+        projection::projection_weights(data, texels, &projection(data, texels, basis), nearest)
+    }
+
+    fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels {
+        relit::relit(data, normals)
+    }
+
+    fn normal_fit(
+        &self,
+        problems: &NormalProblems,
+        basis: &[ClusterParams],
+        options: &NormalFitOptions,
+    ) -> Vec<NormalResult> {
+        normal_fit::normal_fit(problems, basis, options)
+    }
+}
+
+/// The CPU pair of a run: the reference backend and ray-cast resampling.
+pub fn device() -> crate::backend::Device<'static> {
+    crate::backend::Device {
+        backend: &CpuBackend,
+        resampler: &resample_image::CpuResampler,
     }
 }

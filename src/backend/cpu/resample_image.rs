@@ -17,7 +17,6 @@ use crate::model::atlas::Atlas;
 use crate::model::lumitexels::Lumitexels;
 use crate::model::photo::{Photo, PixelStatus};
 use crate::model::visibility::{classify, MeshBvh, Rejection, RejectionCounts, VisibilityOptions};
-use crate::stages::resample::ResampleOptions;
 
 /// One accepted sample before it is placed in the CSR arrays.
 #[derive(Clone, Copy)]
@@ -31,13 +30,47 @@ pub(crate) struct RawSample {
     pub(crate) r: [f32; 3],
 }
 
+/// The CPU reference of resampling: visibility by ray casting ([`classify`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CpuResampler;
+
+impl crate::backend::Resampler for CpuResampler {
+    fn name(&self) -> String {
+        "cpu ray casting".into()
+    }
+
+    fn path(&self) -> crate::model::visibility::VisibilityPath {
+        crate::model::visibility::VisibilityPath::Cpu
+    }
+
+    fn steps(&self, images: usize) -> u64 {
+        images as u64
+    }
+
+    fn resample(
+        &self,
+        scan: &Scan,
+        atlas: &Atlas,
+        bvh: &MeshBvh,
+        visibility: &VisibilityOptions,
+        on_step: &mut dyn FnMut(),
+    ) -> Result<crate::backend::Resampled, ScanError> {
+        let (lumitexels, stats) = resample(scan, atlas, bvh, visibility, |_| on_step())?;
+        Ok(crate::backend::Resampled {
+            lumitexels,
+            stats,
+            shadow_map_size: None,
+        })
+    }
+}
+
 /// Resample every photograph of the scan into lumitexels, one photograph in memory at a
 /// time. `on_image` is called after each image (progress).
 pub fn resample(
     scan: &Scan,
     atlas: &Atlas,
     bvh: &MeshBvh,
-    options: &ResampleOptions,
+    visibility: &VisibilityOptions,
     mut on_image: impl FnMut(usize),
 ) -> Result<(Lumitexels, ResampleStats), ScanError> {
     let start = std::time::Instant::now();
@@ -50,8 +83,7 @@ pub fn resample(
         let photo = scan.load_photo(k)?;
         let camera = &scan.cameras[entry.camera];
         let light = &scan.lights[entry.light];
-        let (samples, rejected) =
-            resample_image(atlas, bvh, &options.visibility, camera, light, &photo);
+        let (samples, rejected) = resample_image(atlas, bvh, visibility, camera, light, &photo);
         stats.pairs += atlas.texels.len() as u64;
         stats.rejected.merge(&rejected);
         stats.bad_pixels.push(photo.bad_pixels);
@@ -151,6 +183,7 @@ pub(crate) fn assemble(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexel
         cos_o: vec![0.0; total],
         cos_io: vec![0.0; total],
         r: vec![[0.0; 3]; total],
+        device: Default::default(),
     };
     let mut cursor = offsets;
     for (k, samples) in per_image.iter().enumerate() {

@@ -12,8 +12,9 @@
 
 use glam::DVec3;
 
-use crate::backend::{Mask, SilhouetteRenderer};
+use crate::backend::SilhouetteRenderer;
 use crate::model::camera::{Intrinsics, Pose};
+use crate::model::mask::Mask;
 use crate::model::mesh::Mesh;
 
 /// Clip-space position of a camera-frame point (`silhouette_vertex` in

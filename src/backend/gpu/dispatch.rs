@@ -15,7 +15,7 @@
 use wgpu::util::DeviceExt;
 
 use crate::backend::gpu::device::GpuContext;
-use crate::backend::gpu::resident::Uploaded;
+use crate::backend::gpu::resident::DeviceSamples;
 use crate::backend::gpu::GpuBackend;
 use crate::backend::layout::{GpuSample, GpuSegment, GpuUniforms, SAMPLES_PER_ROW};
 use crate::model::lafortune::ClusterParams;
@@ -312,7 +312,7 @@ impl GpuBackend {
     pub(crate) fn run_pieces(
         &self,
         kernel: &Kernel,
-        up: &Uploaded,
+        up: &DeviceSamples,
         per_chunk: &[Vec<(usize, GpuSegment)>],
         lobes: usize,
         k: usize,
@@ -378,7 +378,7 @@ impl GpuBackend {
     /// Per chunk, the pieces of the listed texels' sample ranges that lie in it, each as
     /// (index into `texels`, chunk-local start, count), split at most `max_piece` samples.
     pub(crate) fn pieces(
-        up: &Uploaded,
+        up: &DeviceSamples,
         data: &Lumitexels,
         texels: &[u32],
         max_piece: usize,

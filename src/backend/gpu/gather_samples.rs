@@ -13,7 +13,7 @@
 //! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
 
 use crate::backend::gpu::dispatch::copy_sample_rows;
-use crate::backend::gpu::resident::{SampleTexture, Uploaded};
+use crate::backend::gpu::resident::{DeviceSamples, SampleTexture};
 use crate::backend::gpu::GpuBackend;
 use crate::backend::layout::{GatherSegment, GpuSample, GpuUniforms, SAMPLES_PER_ROW};
 use crate::model::lumitexels::Lumitexels;
@@ -45,7 +45,7 @@ impl GpuBackend {
     /// samples in those frames (`gather_normal_samples`; `up` must hold the directions).
     pub(crate) fn gather_on_device(
         &self,
-        up: &Uploaded,
+        up: &DeviceSamples,
         copies: &[(usize, usize, usize, u32)],
         total: usize,
         frames: Option<&wgpu::Buffer>,
@@ -126,10 +126,7 @@ impl GpuBackend {
                     None => &self.gather,
                     Some(frames) => {
                         bindings.push(frames.as_entire_binding());
-                        let extras = up.chunks[c]
-                            .extras
-                            .as_ref()
-                            .expect("directions on the device");
+                        let extras = up.chunks[c].extras.get().expect("directions on the device");
                         bindings.push(wgpu::BindingResource::TextureView(&extras.view));
                         &self.gather_normal
                     }

@@ -14,9 +14,9 @@
 
 use std::sync::Mutex;
 
-use crate::backend::gpu::device::GpuContext;
+use crate::backend::gpu::device::{GpuContext, GpuOptions};
 use crate::backend::gpu::dispatch::{kernel, shader_module, Kernel};
-use crate::backend::gpu::resident::{MemberCache, Uploaded};
+use crate::backend::gpu::resident::MemberCache;
 use crate::backend::{Backend, ClusterJob, ProjectionSystems, ProjectionWeights};
 use crate::math::lm::NormalEquations;
 use crate::model::lafortune::ClusterParams;
@@ -48,18 +48,17 @@ pub(crate) struct Kernels {
 
 /// The GPU backend.
 pub struct GpuBackend {
-    pub ctx: GpuContext,
+    pub ctx: std::sync::Arc<GpuContext>,
     /// Index = lobes (0..=MAX_LOBES).
     pub(crate) kernels: Vec<Kernels>,
-    pub(crate) uploaded: Mutex<Vec<Uploaded>>,
     pub(crate) members: Mutex<MemberCache>,
-    /// Where `projection_weights` solves the NNLS (see [`PROJECTION_SOLVE_ENV`]).
+    /// Where `projection_weights` solves the NNLS (see [`GpuOptions::solve_projection_on_gpu`]).
     pub solve_projection_on_gpu: bool,
     pub(crate) normal_fit: normal_fit::NormalFitKernels,
     pub(crate) gather: Kernel,
     pub(crate) gather_normal: Kernel,
     pub(crate) relit: Kernel,
-    /// Derive samples on the device (see [`SAMPLES_ENV`]).
+    /// Derive samples on the device (see [`GpuOptions::samples_on_device`]).
     pub samples_on_device: bool,
     /// Most texture rows per sample chunk (default 8192: 1 GiB) and per gather output
     /// piece (default: what one storage binding holds). Tests lower them to cross the
@@ -73,20 +72,17 @@ pub struct GpuBackend {
     pub(crate) member_upload_samples: std::sync::atomic::AtomicU64,
 }
 
-/// Environment variable choosing where the samples a GPU fit derives from its data set
-/// are made: `device` (the default: `gather_samples` copies LM member uploads and `relit`
-/// relights the samples on the device, from the samples already there) or `host` (the
-/// CPU references make them from the lumitexels, and they are uploaded).
-pub const SAMPLES_ENV: &str = "LUMIFIT_SAMPLES";
-
-/// Environment variable choosing where the GPU backend solves the projection's NNLS:
-/// `gpu` (the default: the whole projection in `projection_nnls`, up to four basis BRDFs;
-/// `lumifit compare` measured it 2.4x faster than the other way on lavapipe) or `cpu` (the
-/// kernel returns the normal equations and the CPU solves them).
-pub const PROJECTION_SOLVE_ENV: &str = "LUMIFIT_PROJECTION_SOLVE";
-
 impl GpuBackend {
-    pub fn new(ctx: GpuContext) -> GpuBackend {
+    /// The backend on `ctx` with the default [`GpuOptions`].
+    pub fn new(ctx: impl Into<std::sync::Arc<GpuContext>>) -> GpuBackend {
+        GpuBackend::with_options(ctx, GpuOptions::default())
+    }
+
+    pub fn with_options(
+        ctx: impl Into<std::sync::Arc<GpuContext>>,
+        options: GpuOptions,
+    ) -> GpuBackend {
+        let ctx = ctx.into();
         let device = &ctx.device;
         let stages = shaders::stages();
         let module = |name: &str| shader_module(device, &stages, name);
@@ -164,17 +160,15 @@ impl GpuBackend {
             gather,
             gather_normal,
             relit,
-            samples_on_device: std::env::var(SAMPLES_ENV).map_or(true, |v| v != "host"),
+            samples_on_device: options.samples_on_device,
             host_sample_bytes: Default::default(),
             member_upload_nanos: Default::default(),
             member_upload_samples: Default::default(),
             max_chunk_rows: 8192,
             max_gather_piece_rows: usize::MAX,
             kernels,
-            uploaded: Mutex::new(Vec::new()),
             members: Mutex::new(MemberCache::default()),
-            solve_projection_on_gpu: std::env::var(PROJECTION_SOLVE_ENV)
-                .map_or(true, |v| v != "cpu"),
+            solve_projection_on_gpu: options.solve_projection_on_gpu,
             ctx,
         }
     }
@@ -209,10 +203,6 @@ impl Backend for GpuBackend {
 
     fn adapter(&self) -> Option<serde_json::Value> {
         serde_json::to_value(&self.ctx.adapter).ok()
-    }
-
-    fn gpu(&self) -> Option<&GpuBackend> {
-        Some(self)
     }
 
     fn cost_precision(&self) -> f64 {

@@ -147,7 +147,7 @@ pub fn normal_fit(
             .source
             .as_ref()
             .filter(|_| gpu.samples_on_device)
-            .and_then(|source| Some((source, gpu.resident_with_extras(source.data)?)));
+            .and_then(|source| Some((source, gpu.resident_with_extras(&source.device)?)));
         let mut samples: Vec<GpuSample> = Vec::new();
         let mut copies = Vec::new();
         let mut frames: Vec<[[f32; 4]; 3]> = Vec::new();

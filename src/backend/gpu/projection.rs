@@ -13,7 +13,7 @@
 //! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
 
 use crate::backend::gpu::dispatch::params_words;
-use crate::backend::gpu::resident::Uploaded;
+use crate::backend::gpu::resident::DeviceSamples;
 use crate::backend::gpu::GpuBackend;
 use crate::backend::layout::LOOP_LIMIT;
 use crate::backend::{Backend, ProjectionSystems, ProjectionWeights};
@@ -52,7 +52,7 @@ pub(crate) fn projection(
     }
     let lobes = basis[0][0].lobes;
     let guard = gpu.ensure_uploaded(data);
-    let up: &Uploaded = &guard;
+    let up: &DeviceSamples = &guard;
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(basis)));
     // Loop iterations per sample in the kernel: pieces stay under LOOP_LIMIT.
     let (kernel, per_sample) = if k <= VECTOR_BASIS {
@@ -107,7 +107,7 @@ pub(crate) fn projection_weights(
     }
     let lobes = basis[0][0].lobes;
     let guard = gpu.ensure_uploaded(data);
-    let up: &Uploaded = &guard;
+    let up: &DeviceSamples = &guard;
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(basis)));
     // A texel is solved whole: one piece, under the loop limit with the 15 supports.
     let max_piece = LOOP_LIMIT / 2 - 16;

@@ -13,7 +13,7 @@
 //! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
 
 use crate::backend::gpu::dispatch::copy_sample_rows;
-use crate::backend::gpu::resident::{Chunk, SampleTexture, Uploaded};
+use crate::backend::gpu::resident::{Chunk, DeviceSamples, SampleTexture};
 use crate::backend::gpu::GpuBackend;
 use crate::backend::layout::{GpuSample, GpuUniforms, SAMPLES_PER_ROW};
 use crate::model::lumitexels::Lumitexels;
@@ -28,7 +28,7 @@ impl GpuBackend {
         normals: &[glam::Vec3],
         out: &Lumitexels,
     ) {
-        let mut guard = self.ensure_extras(data);
+        let guard = self.ensure_extras(data);
         let texels = data.texel_count();
         if texels == 0 || data.sample_count() == 0 {
             return;
@@ -49,7 +49,7 @@ impl GpuBackend {
         });
         let mut chunks = Vec::with_capacity(guard.chunks.len());
         for chunk in &guard.chunks {
-            let extras = chunk.extras.as_ref().expect("ensured");
+            let extras = chunk.extras.get().expect("ensured");
             let texture = self.empty_sample_texture(chunk.len);
             for first in (0..chunk.len).step_by(piece) {
                 let count = piece.min(chunk.len - first);
@@ -91,16 +91,13 @@ impl GpuBackend {
                     view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
                     _texture: texture,
                 },
-                extras: Some(extras.clone()),
+                extras: extras.clone().into(),
             });
         }
-        Self::keep(
-            &mut guard.guard,
-            Uploaded {
-                key: out.identity(),
-                chunks,
-            },
-        );
+        out.device.attach(std::sync::Arc::new(DeviceSamples {
+            context: self.ctx.id,
+            chunks,
+        }));
     }
 }
 

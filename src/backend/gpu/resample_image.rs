@@ -30,6 +30,7 @@ use wgpu::util::DeviceExt;
 
 use crate::backend::gpu::depth::DepthView;
 use crate::backend::gpu::device::GpuContext;
+use crate::backend::gpu::resident::{Chunk, DeviceSamples, SampleTexture};
 use crate::backend::layout::{GpuSample, SAMPLES_PER_ROW};
 use crate::backend::ResampleStats;
 use crate::io::error::ScanError;
@@ -37,7 +38,7 @@ use crate::io::scan::Scan;
 use crate::model::atlas::Atlas;
 use crate::model::lumitexels::Lumitexels;
 use crate::model::photo::PixelStatus;
-use crate::model::visibility::{Rejection, VisibilityOptions};
+use crate::model::visibility::{MeshBvh, Rejection, VisibilityOptions, VisibilityPath};
 
 pub const DEPTH_VIEW: &str = include_str!("../../../shaders/shared/depth_view.wgsl");
 
@@ -181,11 +182,6 @@ pub struct GpuResampled {
     pub lumitexels: Lumitexels,
     pub stats: ResampleStats,
     pub shadow_map_size: u32,
-    /// The samples as the GPU backend's sample textures: (first sample, samples, texture).
-    pub textures: Vec<(usize, usize, wgpu::Texture)>,
-    /// Their directions (`SampleExtra`: w_i and image, w_o) in the same layout, one
-    /// texture per chunk: what relighting and the normal fit read on the device.
-    pub extras: Vec<wgpu::Texture>,
 }
 
 pub(crate) const WORKGROUP: u32 = 64;
@@ -193,8 +189,10 @@ pub(crate) const WORKGROUP: u32 = 64;
 pub(crate) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
 /// The two pipelines of this stage, built once per context.
-pub struct GpuResampler<'a> {
-    pub(crate) ctx: &'a GpuContext,
+pub struct GpuResampler {
+    pub(crate) ctx: std::sync::Arc<GpuContext>,
+    /// The settings every resampling of this resampler uses.
+    pub options: GpuVisibilityOptions,
     pub(crate) shadow_pipeline: wgpu::RenderPipeline,
     pub(crate) camera_pipeline: wgpu::RenderPipeline,
     pub(crate) depth_layout: wgpu::BindGroupLayout,
@@ -246,8 +244,12 @@ pub(crate) struct BatchResources {
     pub(crate) shadow_depth: wgpu::Texture,
 }
 
-impl<'a> GpuResampler<'a> {
-    pub fn new(ctx: &'a GpuContext, options: &GpuVisibilityOptions) -> GpuResampler<'a> {
+impl GpuResampler {
+    pub fn new(
+        ctx: impl Into<std::sync::Arc<GpuContext>>,
+        options: &GpuVisibilityOptions,
+    ) -> GpuResampler {
+        let ctx = ctx.into();
         let device = &ctx.device;
         let stages = stages();
         let module =
@@ -350,6 +352,7 @@ impl<'a> GpuResampler<'a> {
         });
         GpuResampler {
             ctx,
+            options: *options,
             shadow_pipeline,
             camera_pipeline,
             depth_layout,
@@ -409,7 +412,7 @@ impl<'a> GpuResampler<'a> {
         buffer: &wgpu::Buffer,
         bytes: u64,
     ) -> Vec<u8> {
-        crate::backend::gpu::dispatch::read_back_bytes(self.ctx, encoder, buffer, bytes)
+        crate::backend::gpu::dispatch::read_back_bytes(&self.ctx, encoder, buffer, bytes)
     }
 
     fn encoder(&self) -> wgpu::CommandEncoder {
@@ -870,6 +873,7 @@ impl<'a> GpuResampler<'a> {
             cos_o: Vec::with_capacity(total),
             cos_io: Vec::with_capacity(total),
             r: Vec::with_capacity(total),
+            device: Default::default(),
         };
         let mut window_start = 0;
         while window_start < total {
@@ -966,12 +970,71 @@ impl<'a> GpuResampler<'a> {
             window_start += len;
         }
         stats.seconds = start.elapsed().as_secs_f64();
+        // The samples stay on the device as the data set's copy there, in the GPU backend's
+        // layout, with their directions (`SampleExtra`: w_i and image, w_o), what
+        // relighting and the normal fit read: a GPU backend on this context uploads nothing.
+        let view = |texture: wgpu::Texture| SampleTexture {
+            view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
+            _texture: texture,
+        };
+        let chunks = textures
+            .into_iter()
+            .zip(extras)
+            .filter(|((_, len, _), _)| *len > 0)
+            .map(|((base, len, texture), extras)| Chunk {
+                base,
+                len,
+                samples: view(texture),
+                extras: std::sync::Arc::new(view(extras)).into(),
+            })
+            .collect();
+        lt.device.attach(std::sync::Arc::new(DeviceSamples {
+            context: self.ctx.id,
+            chunks,
+        }));
         Ok(GpuResampled {
             lumitexels: lt,
             stats,
             shadow_map_size: shadow_size,
-            textures,
-            extras,
+        })
+    }
+}
+
+impl crate::backend::Resampler for GpuResampler {
+    fn name(&self) -> String {
+        format!("gpu ({})", self.ctx.adapter.name)
+    }
+
+    fn path(&self) -> VisibilityPath {
+        VisibilityPath::Gpu
+    }
+
+    fn steps(&self, images: usize) -> u64 {
+        // The count pass and (at least) one write pass each stream every photograph.
+        2 * images as u64
+    }
+
+    fn resample(
+        &self,
+        scan: &Scan,
+        atlas: &Atlas,
+        _bvh: &MeshBvh,
+        visibility: &VisibilityOptions,
+        on_step: &mut dyn FnMut(),
+    ) -> Result<crate::backend::Resampled, ScanError> {
+        let out = GpuResampler::resample(
+            self,
+            scan,
+            atlas,
+            visibility,
+            &self.options,
+            |_, _, _| {},
+            |_| on_step(),
+        )?;
+        Ok(crate::backend::Resampled {
+            lumitexels: out.lumitexels,
+            stats: out.stats,
+            shadow_map_size: Some(out.shadow_map_size),
         })
     }
 }

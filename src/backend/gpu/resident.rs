@@ -17,7 +17,9 @@ use bytemuck::Zeroable;
 use crate::backend::cpu::gather_samples::gather_samples;
 use crate::backend::gpu::GpuBackend;
 use crate::backend::layout::{gpu_sample, GpuSample, SAMPLES_PER_ROW, SAMPLE_STEP};
-use crate::model::lumitexels::{DataIdentity, Lumitexels};
+use std::sync::{Arc, OnceLock};
+
+use crate::model::lumitexels::{find_in, DeviceCopy, Lumitexels};
 
 /// Samples in an `rgba32float` texture ([`SAMPLES_PER_ROW`] per row).
 pub(crate) struct SampleTexture {
@@ -33,28 +35,21 @@ pub(crate) struct Chunk {
     pub(crate) samples: SampleTexture,
     /// The same samples' directions (`SampleExtra` of shaders/resample_image.wgsl: w_i and
     /// image, w_o), for relighting and the normal fit; shared by a data set and its
-    /// relit copies. None until needed when the data came from the host.
-    pub(crate) extras: Option<std::sync::Arc<SampleTexture>>,
+    /// relit copies. Empty until needed when the data came from the host.
+    pub(crate) extras: OnceLock<Arc<SampleTexture>>,
 }
 
-pub(crate) struct Uploaded {
-    pub(crate) key: DataIdentity,
+/// A data set's samples on one GPU context: the device copy this backend attaches to the
+/// data set ([`crate::model::lumitexels::DeviceCopies`]).
+pub(crate) struct DeviceSamples {
+    /// The [`crate::backend::gpu::device::GpuContext::id`] it lives on.
+    pub(crate) context: u64,
     pub(crate) chunks: Vec<Chunk>,
 }
 
-/// Data sets kept on the device, most recently used last: the normal fit alternates
-/// between the lumitexels and their relit copy.
-pub(crate) const KEPT_DATA_SETS: usize = 2;
-
-/// One data set on the device, held locked while a call uses it.
-pub(crate) struct UploadedGuard<'a> {
-    pub(crate) guard: std::sync::MutexGuard<'a, Vec<Uploaded>>,
-}
-
-impl std::ops::Deref for UploadedGuard<'_> {
-    type Target = Uploaded;
-    fn deref(&self) -> &Uploaded {
-        self.guard.last().expect("ensured")
+impl DeviceSamples {
+    pub(crate) fn has_extras(&self) -> bool {
+        self.chunks.iter().all(|c| c.extras.get().is_some())
     }
 }
 
@@ -87,7 +82,8 @@ pub(crate) type MemberKey = std::sync::Arc<[u32]>;
 /// lists stay the same. Lists a call needs that are not uploaded yet go up together.
 #[derive(Default)]
 pub(crate) struct MemberCache {
-    pub(crate) data: Option<DataIdentity>,
+    /// The data set ([`crate::model::lumitexels::DeviceCopies::id`]) the runs are of.
+    pub(crate) data: Option<u64>,
     pub(crate) uploads: Vec<MemberUpload>,
     /// Where each list is: (upload, run).
     pub(crate) index: std::collections::HashMap<MemberKey, (usize, usize)>,
@@ -183,15 +179,16 @@ impl GpuBackend {
 }
 
 impl GpuBackend {
-    /// Upload the lumitexels once; later calls with the same data reuse them.
-    pub(crate) fn ensure_uploaded(&self, data: &Lumitexels) -> UploadedGuard<'_> {
-        let key = data.identity();
-        let mut guard = self.uploaded.lock().expect("not poisoned");
-        if let Some(at) = guard.iter().position(|u| u.key == key) {
-            let up = guard.remove(at);
-            guard.push(up);
-            return UploadedGuard { guard };
-        }
+    /// The data set's samples on this device: the copy attached to `data` (by the GPU
+    /// resampler or an earlier call), or uploaded now and attached.
+    pub(crate) fn ensure_uploaded(&self, data: &Lumitexels) -> Arc<DeviceSamples> {
+        data.device.find_or_attach(
+            |d: &DeviceSamples| d.context == self.ctx.id,
+            || self.upload(data),
+        )
+    }
+
+    fn upload(&self, data: &Lumitexels) -> DeviceSamples {
         let mut weight = vec![0f32; data.sample_count()];
         for t in 0..data.texel_count() {
             let range = data.range(t);
@@ -210,66 +207,52 @@ impl GpuBackend {
                     base,
                     len,
                     samples: self.sample_texture(&samples),
-                    extras: None,
+                    extras: OnceLock::new(),
                 }
             })
             .collect();
-        Self::keep(&mut guard, Uploaded { key, chunks });
-        UploadedGuard { guard }
-    }
-}
-
-impl GpuBackend {
-    /// The data set with identity `key`, if it is on the device with its directions.
-    pub(crate) fn resident_with_extras(&self, key: DataIdentity) -> Option<UploadedGuard<'_>> {
-        let mut guard = self.uploaded.lock().expect("not poisoned");
-        let at = guard
-            .iter()
-            .position(|u| u.key == key && u.chunks.iter().all(|c| c.extras.is_some()))?;
-        let up = guard.remove(at);
-        guard.push(up);
-        Some(UploadedGuard { guard })
-    }
-}
-
-impl GpuBackend {
-    /// Keep `up` as the most recent data set, dropping the oldest beyond
-    /// [`KEPT_DATA_SETS`].
-    pub(crate) fn keep(kept: &mut Vec<Uploaded>, up: Uploaded) {
-        kept.retain(|u| u.key != up.key);
-        if kept.len() >= KEPT_DATA_SETS {
-            kept.remove(0);
+        DeviceSamples {
+            context: self.ctx.id,
+            chunks,
         }
-        kept.push(up);
+    }
+}
+
+impl GpuBackend {
+    /// Among a data set's device copies (see
+    /// [`crate::backend::normal_problems::ProblemSource::device`]), this device's, if it
+    /// holds the samples' directions too.
+    pub(crate) fn resident_with_extras(&self, copies: &[DeviceCopy]) -> Option<Arc<DeviceSamples>> {
+        find_in(copies, |d: &DeviceSamples| {
+            d.context == self.ctx.id && d.has_extras()
+        })
     }
 }
 
 impl GpuBackend {
     /// As [`GpuBackend::ensure_uploaded`], with the samples' directions on the device too
     /// (uploaded from `data` when resampling did not leave them there).
-    pub(crate) fn ensure_extras(&self, data: &Lumitexels) -> UploadedGuard<'_> {
-        let mut up = self.ensure_uploaded(data);
-        let last = up.guard.last_mut().expect("ensured");
-        for chunk in &mut last.chunks {
-            if chunk.extras.is_some() {
-                continue;
-            }
-            let extras: Vec<GpuSample> = (chunk.base..chunk.base + chunk.len)
-                .map(|s| {
-                    let (w_i, w_o) = (data.w_i[s], data.w_o[s]);
-                    GpuSample {
-                        cos_i: w_i[0],
-                        cos_o: w_i[1],
-                        cos_io: w_i[2],
-                        weight: f32::from_bits(data.image[s]),
-                        r: w_o[0],
-                        g: w_o[1],
-                        b: w_o[2],
-                        pad: 0.0,
-                    }
-                })
-                .collect();
-            chunk.extras = Some(std::sync::Arc::new(self.sample_texture(&extras)));
+    pub(crate) fn ensure_extras(&self, data: &Lumitexels) -> Arc<DeviceSamples> {
+        let up = self.ensure_uploaded(data);
+        for chunk in &up.chunks {
+            chunk.extras.get_or_init(|| {
+                let extras: Vec<GpuSample> = (chunk.base..chunk.base + chunk.len)
+                    .map(|s| {
+                        let (w_i, w_o) = (data.w_i[s], data.w_o[s]);
+                        GpuSample {
+                            cos_i: w_i[0],
+                            cos_o: w_i[1],
+                            cos_io: w_i[2],
+                            weight: f32::from_bits(data.image[s]),
+                            r: w_o[0],
+                            g: w_o[1],
+                            b: w_o[2],
+                            pad: 0.0,
+                        }
+                    })
+                    .collect();
+                Arc::new(self.sample_texture(&extras))
+            });
         }
         up
     }
@@ -309,7 +292,7 @@ impl GpuBackend {
         on_device: bool,
     ) -> (std::sync::MutexGuard<'a, MemberCache>, Vec<(usize, usize)>) {
         let mut cache = self.members.lock().expect("not poisoned");
-        let data_key = data.identity();
+        let data_key = data.device.id();
         if cache.data != Some(data_key) {
             *cache = MemberCache {
                 data: Some(data_key),
@@ -434,41 +417,5 @@ impl GpuBackend {
                 .all(|(&l, f)| cache.index.get(l) == Some(f)));
         }
         (cache, found)
-    }
-}
-
-impl GpuBackend {
-    /// Take samples that are already on this device, in the backend's layout (written by
-    /// `resample_image`), as the upload of `data`, with their directions (`extras`, one
-    /// texture per chunk): the kernels then read them without uploading `data` again.
-    pub fn adopt_samples(
-        &self,
-        data: &Lumitexels,
-        textures: Vec<(usize, usize, wgpu::Texture)>,
-        extras: Vec<wgpu::Texture>,
-    ) {
-        let view = |texture: wgpu::Texture| SampleTexture {
-            view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
-            _texture: texture,
-        };
-        let chunks = textures
-            .into_iter()
-            .zip(extras)
-            .filter(|((_, len, _), _)| *len > 0)
-            .map(|((base, len, texture), extras)| Chunk {
-                base,
-                len,
-                samples: view(texture),
-                extras: Some(std::sync::Arc::new(view(extras))),
-            })
-            .collect();
-        let mut kept = self.uploaded.lock().expect("not poisoned");
-        GpuBackend::keep(
-            &mut kept,
-            Uploaded {
-                key: data.identity(),
-                chunks,
-            },
-        );
     }
 }

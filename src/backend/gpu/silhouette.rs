@@ -15,8 +15,9 @@ use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
 use crate::backend::gpu::device::GpuContext;
-use crate::backend::{Mask, SilhouetteRenderer};
+use crate::backend::SilhouetteRenderer;
 use crate::model::camera::{Intrinsics, Pose};
+use crate::model::mask::Mask;
 use crate::model::mesh::Mesh;
 
 /// The pose and intrinsics (`SilhouetteCamera` in shaders/silhouette.wgsl).

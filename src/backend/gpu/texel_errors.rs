@@ -13,7 +13,7 @@
 //! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
 
 use crate::backend::gpu::dispatch::params_words;
-use crate::backend::gpu::resident::Uploaded;
+use crate::backend::gpu::resident::DeviceSamples;
 use crate::backend::gpu::GpuBackend;
 use crate::model::lafortune::ClusterParams;
 use crate::model::lumitexels::Lumitexels;
@@ -34,7 +34,7 @@ pub(crate) fn texel_errors(
     }
     let lobes = candidates[0][0].lobes;
     let guard = gpu.ensure_uploaded(data);
-    let up: &Uploaded = &guard;
+    let up: &DeviceSamples = &guard;
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(candidates)));
     let per_chunk = GpuBackend::pieces(up, data, texels, SEGMENT_SAMPLES as usize);
     gpu.run_pieces(

@@ -9,7 +9,7 @@ use std::time::Instant;
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
 
-use crate::backend::{Backend, SilhouetteRenderer};
+use crate::backend::SilhouetteRenderer;
 use crate::io::scan::{Scan, ScanLoadOptions};
 use crate::lab::synth::calibration::{perturb_scan, true_poses, write_mirror_spheres, MirrorRig};
 use crate::lab::synth::{SynthOptions, SynthScene};
@@ -65,9 +65,10 @@ fn read_scan_file(path: &Path) -> anyhow::Result<crate::io::scan::ScanFile> {
 /// Run the bench and print its figures; silhouettes on `gpu` when given, else the CPU.
 pub fn run(
     bench: &CalibrateBench,
-    backend: &dyn Backend,
+    device: crate::backend::Device<'_>,
     gpu: Option<&crate::backend::gpu::device::GpuContext>,
     quiet: bool,
+    out: &mut dyn std::io::Write,
 ) -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let scene = SynthScene::build(&bench.synth)?;
@@ -110,7 +111,8 @@ pub fn run(
             .map(|l| l.residual_rms)
             .fold(0.0, f64::max);
         let rays: usize = cal.lights.iter().map(|l| l.rays).sum();
-        println!(
+        writeln!(
+            out,
             "lights     noise {:>4.1}%: {} lights from {} rays ({} photographs of {}x{}, {} spheres): position error mean {:.3}%, max {:.3}% of the distance to the spheres' centroid; worst RMS ray residual {:.4}; skipped {:?}; {:.1} s synth, {:.1} s calibrate",
             100.0 * noise,
             cal.lights.len(),
@@ -125,7 +127,7 @@ pub fn run(
             cal.skipped,
             synth_s,
             t.elapsed().as_secs_f64()
-        );
+        )?;
     }
 
     // 2. Poses from 12 correspondences with pixel noise.
@@ -215,7 +217,8 @@ pub fn run(
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let worst = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
-    println!(
+    writeln!(
+        out,
         "points     {} cameras, {} correspondences each with {} px noise: mean reprojection error of the {} mesh vertices {:.3} px (mean over cameras), worst camera {:.3} px; of the vertices each camera sees {:.3} px (worst {:.3}); LM from the DLT pose vs LM from the true pose: {:.2e} px apart (worst {:.2e})",
         point_errors.len(),
         bench.points,
@@ -227,7 +230,7 @@ pub fn run(
         worst(&seen_errors),
         mean(&from_truth),
         worst(&from_truth),
-    );
+    )?;
 
     // 3. Silhouette registration of a perturbed scan.
     let t = Instant::now();
@@ -279,7 +282,8 @@ pub fn run(
         .iter()
         .filter_map(|r| r.silhouette_evaluations)
         .sum();
-    println!(
+    writeln!(
+        out,
         "silhouette {} cameras of {}x{} perturbed by {}° and {}% of the distance: mean reprojection error {:.3} px before (worst camera {:.3}), {:.3} px after (worst camera {:.3}); XOR {} -> {} pixels in all; {} silhouettes on {} in {:.1} s ({:.1} s synth)",
         reports.len(),
         bench.synth.width,
@@ -296,7 +300,7 @@ pub fn run(
         renderer.name(),
         register_s,
         synth_s
-    );
+    )?;
 
     // 4. Full fits: true poses and registered poses.
     if bench.fit {
@@ -306,16 +310,17 @@ pub fn run(
             let t = Instant::now();
             let scan = Scan::load(&scan_dir.join(file), ScanLoadOptions::default())?;
             let options = crate::fit::FitOptions::default();
-            let (outcome, prepared) = crate::fit::fit_scan(&scan, backend, &options, 0.0, quiet)?;
+            let (outcome, prepared) = crate::fit::fit_scan(&scan, device, &options, 0.0, quiet)?;
             let e = crate::lab::evaluate::against_ground_truth(&outcome, &prepared, &ground);
-            println!(
+            writeln!(
+                out,
                 "fit        {label:<11}: overall per-texel BRDF error {:.3}% over {} texels, {} clusters, {:.1} s on {}",
                 100.0 * e.overall,
                 e.texels,
                 outcome.report.counts.clusters,
                 t.elapsed().as_secs_f64(),
-                backend.name()
-            );
+                device.backend.name()
+            )?;
             results.push(100.0 * e.overall);
             if !e.overall.is_finite() {
                 // Say why: a lobe whose peak over the hemisphere, max(|C_xy|, C_z)^n,
@@ -325,20 +330,22 @@ pub fn run(
                         for ch in 0..3 {
                             let peak = lobe.cxy[ch].abs().max(lobe.cz[ch]).powf(lobe.n[ch]);
                             if peak.is_nan() || peak >= 1e6 {
-                                println!(
+                                writeln!(
+                                    out,
                                     "fit        {label:<11}: cluster {c} lobe {l} channel {ch}: C_xy {:.4}, C_z {:.4}, n {:.1}: peak {peak:.3e}",
                                     lobe.cxy[ch], lobe.cz[ch], lobe.n[ch]
-                                );
+                                )?;
                             }
                         }
                     }
                 }
             }
         }
-        println!(
+        writeln!(
+            out,
             "fit        registered minus true poses: {:+.3} percentage points",
             results[1] - results[0]
-        );
+        )?;
     }
     Ok(())
 }

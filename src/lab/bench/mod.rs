@@ -171,10 +171,6 @@ impl Backend for TimedBackend<'_> {
         self.inner.adapter()
     }
 
-    fn gpu(&self) -> Option<&crate::backend::gpu::GpuBackend> {
-        self.inner.gpu()
-    }
-
     fn cost_precision(&self) -> f64 {
         self.inner.cost_precision()
     }
@@ -234,5 +230,22 @@ impl Backend for TimedBackend<'_> {
         self.record(2, evaluations, || {
             self.inner.projection(data, texels, basis)
         })
+    }
+
+    /// The timed normal equations of [`Backend::projection`], solved by the CPU reference:
+    /// the benchmark times the projection kernel on every backend alike.
+    fn projection_weights(
+        &self,
+        data: &Lumitexels,
+        texels: &[u32],
+        basis: &[ClusterParams],
+        nearest: &[u32],
+    ) -> crate::backend::ProjectionWeights {
+        crate::backend::cpu::projection::projection_weights(
+            data,
+            texels,
+            &self.projection(data, texels, basis),
+            nearest,
+        )
     }
 }

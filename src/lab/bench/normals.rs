@@ -141,19 +141,21 @@ fn heldout_error(
 }
 
 /// Run the benchmark on `scan_dir` (with `ground_truth/`) and the held-out `held_dir`,
-/// fitting on `backends[0]` and timing the kernel on every backend. Prints its figures.
+/// fitting on `device` and timing the kernel on every backend of `backends`. Prints its
+/// figures.
 pub fn run(
     scan_dir: &Path,
     held_dir: &Path,
     work: &Path,
-    backends: &[Box<dyn Backend>],
+    device: crate::backend::Device<'_>,
+    backends: &[&dyn Backend],
     repeat: usize,
     quiet: bool,
+    out: &mut dyn std::io::Write,
 ) -> anyhow::Result<()> {
     let scan = Scan::load(scan_dir, ScanLoadOptions::default())?;
     let held = Scan::load(held_dir, ScanLoadOptions::default())?;
     let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
-    let backend = backends[0].as_ref();
     let mut outcomes = Vec::new();
     for normal_fit_on in [false, true] {
         let options = FitOptions {
@@ -161,7 +163,7 @@ pub fn run(
             ..FitOptions::default()
         };
         let t = Instant::now();
-        let (mut outcome, prepared) = fit_scan(&scan, backend, &options, 0.0, quiet)?;
+        let (mut outcome, prepared) = fit_scan(&scan, device, &options, 0.0, quiet)?;
         let dir = work.join(if normal_fit_on {
             "fit"
         } else {
@@ -174,21 +176,23 @@ pub fn run(
             "heldout_render_no_normals"
         });
         let rerender = heldout_error(&dir, &held, &render_dir, quiet)?;
-        println!(
+        writeln!(
+            out,
             "fit {:<22} on {}: {} clusters, {:.1} s (normal fit {:.1} s)",
             if normal_fit_on {
                 "with normal fitting"
             } else {
                 "without normal fitting"
             },
-            backend.name(),
+            device.backend.name(),
             outcome.materials.len(),
             t.elapsed().as_secs_f64(),
             outcome.report.seconds.normal_fit
-        );
+        )?;
         if let Some(r) = &outcome.report.normal_fit {
             for (i, round) in r.rounds.iter().enumerate() {
-                println!(
+                writeln!(
+                    out,
                     "  round {}: {} texels, cost {:.4e} -> {:.4e}, projected error {:.4e}, mean tilt {:.2} deg, {:.2} s",
                     i + 1,
                     round.texels_fitted,
@@ -197,12 +201,13 @@ pub fn run(
                     round.projected_error,
                     round.mean_tilt_degrees,
                     round.seconds
-                );
+                )?;
             }
-            println!(
+            writeln!(
+                out,
                 "  {} texels with samples kept the mesh normal (fewer than {} samples); {} fitted texels went back to it after the last round (gain below min_gain)",
                 r.texels_too_few_samples, options.normals.min_samples, r.texels_back_to_mesh_normal
-            );
+            )?;
         }
         outcomes.push((outcome, prepared, rerender));
     }
@@ -211,23 +216,26 @@ pub fn run(
     let mesh_normals: Vec<[f32; 3]> = plain.maps.normals.clone();
     let before = normal_errors(plain_prep, &mesh_normals, &truth, 8);
     let after = normal_errors(fitted_prep, &fitted.maps.normals, &truth, 8);
-    println!(
+    writeln!(
+        out,
         "normals vs ground truth over {} texels with >= 8 samples: mesh normals mean {:.3} deg (median {:.3}, p90 {:.3}); fitted mean {:.3} deg (median {:.3}, p90 {:.3})",
         before.count, before.mean, before.median, before.p90, after.mean, after.median, after.p90
-    );
+    )?;
     let e_plain = against_ground_truth(plain, plain_prep, &truth);
     let e_fitted = against_ground_truth(fitted, fitted_prep, &truth);
-    println!(
+    writeln!(
+        out,
         "per-texel BRDF error: without normal fitting {:.3}%, with {:.3}%",
         100.0 * e_plain.overall,
         100.0 * e_fitted.overall
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "held-out re-rendering error ({} images): without normal fitting {:.3}%, with {:.3}%",
         held.images.len(),
         100.0 * plain_render.overall,
         100.0 * fitted_render.overall
-    );
+    )?;
     // The floor at this atlas resolution: the ground truth's own materials, weights
     // and normals (per texel, interpolated as a fit's are) rendered the same way; the
     // photographs' detail finer than a texel is not in it.
@@ -237,20 +245,23 @@ pub fn run(
         &work.join("heldout_render_truth"),
         quiet,
     )?;
-    println!(
+    writeln!(
+        out,
         "  the ground truth rendered from its atlas (materials, weights, normals.exr): {:.3}% (brightest 1%: {:.1}% of its squared error; the other pixels {:.3}%)",
         100.0 * floor.overall,
         100.0 * floor.highlight_share,
         100.0 * floor.without_highlights
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "  brightest 1% of object pixels: {:.1}% / {:.1}% of the squared error; the other pixels: {:.3}% / {:.3}%",
         100.0 * plain_render.highlight_share,
         100.0 * fitted_render.highlight_share,
         100.0 * plain_render.without_highlights,
         100.0 * fitted_render.without_highlights
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "BRDF error per ground-truth region (without / with): {}",
         e_plain
             .per_region
@@ -259,20 +270,21 @@ pub fn run(
             .map(|(a, b)| format!("{:.2}% / {:.2}%", 100.0 * a, 100.0 * b))
             .collect::<Vec<_>>()
             .join(", ")
-    );
+    )?;
 
     // The kernel on every backend, on the same first-round problems.
     let options = crate::backend::normal_problems::NormalFitOptions::default();
     let problems = first_round_problems(plain_prep, plain, &options);
     let samples = problems.samples.len();
-    println!(
+    writeln!(
+        out,
         "normal_fit kernel: {} texels, {} samples ({:.1} per texel), {} basis BRDFs, up to {} iterations",
         problems.len(),
         samples,
         samples as f64 / problems.len().max(1) as f64,
         problems.k,
         options.lm.max_iterations
-    );
+    )?;
     let reference = normal_fit(&problems, &plain.params, &options);
     let normal_of = |i: usize, r: &crate::backend::normal_problems::NormalResult| {
         tilted_normal(frame_of(&plain_prep.atlas, problems.texels[i]), [r.a, r.b])
@@ -296,7 +308,8 @@ pub fn run(
         let d = summarise_angles(diffs);
         let iterations: u64 = got.iter().map(|r| r.iterations as u64).sum();
         let rate = problems.len() as f64 / best;
-        println!(
+        writeln!(
+            out,
             "  {:<40} {:>8.3} s  {:>10.0} fits/s  ({:.1} iterations per fit)  vs CPU reference: mean {:.4} deg, max {:.4} deg",
             b.name(),
             best,
@@ -304,11 +317,11 @@ pub fn run(
             iterations as f64 / problems.len().max(1) as f64,
             d.mean,
             max
-        );
+        )?;
         rates.push((b.name(), rate));
     }
     for (name, rate) in rates.iter().skip(1) {
-        println!("  {name} vs {}: {:.2}x", rates[0].0, rate / rates[0].1);
+        writeln!(out, "  {name} vs {}: {:.2}x", rates[0].0, rate / rates[0].1)?;
     }
     Ok(())
 }

@@ -26,41 +26,30 @@ use crate::model::lafortune::MaterialsFile;
 use crate::model::mesh::Mesh;
 use crate::model::visibility::MeshBvh;
 
-/// Generator options (the `synth` command's flags).
-#[derive(Clone, Debug, clap::Args, serde::Serialize, serde::Deserialize)]
+/// Generator options (the `synth` command's flags, `cli::synth::SynthArgs`).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct SynthOptions {
     /// Which procedural object.
-    #[arg(long, value_enum, default_value = "bumpy")]
     pub scene: SceneKind,
     /// Number of camera positions, spread over a sphere around the object.
-    #[arg(long, default_value_t = 24)]
     pub views: usize,
     /// Number of light positions, spread over a larger sphere.
-    #[arg(long, default_value_t = 16)]
     pub lights: usize,
     /// Photographs per view: the light nearest the camera plus others on its side.
-    #[arg(long, default_value_t = 2)]
     pub lights_per_view: usize,
     /// Image width and height in pixels.
-    #[arg(long, default_value_t = 640)]
     pub width: u32,
-    #[arg(long, default_value_t = 480)]
     pub height: u32,
     /// Atlas size (texture_size is atlas x atlas).
-    #[arg(long, default_value_t = 256)]
     pub atlas: u32,
     /// Samples per pixel (rounded to a square grid, jittered).
-    #[arg(long, default_value_t = 4)]
     pub spp: usize,
     /// Relative multiplicative Gaussian noise per pixel and channel (0.02 = 2%).
-    #[arg(long, default_value_t = 0.0)]
     pub noise: f32,
     /// Random seed (jitter, noise, light pairing).
-    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Rotation of the camera spiral in turns: another value gives other viewpoints of
     /// the same object (held-out views).
-    #[arg(long, default_value_t = 0.13)]
     pub camera_turn: f32,
 }
 

@@ -6,9 +6,7 @@ use crate::model::lafortune::{Lafortune, Lobe};
 use crate::model::mesh::Mesh;
 
 /// Which procedural object to build.
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SceneKind {
     /// A closed sphere with smooth low-frequency bumps; latitude–longitude atlas.

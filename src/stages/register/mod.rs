@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use crate::backend::SilhouetteRenderer;
 use crate::io::error::ScanError;
-use crate::io::scan::update_scan_cameras;
+use crate::io::scan::update_scan_json;
 use crate::model::camera::{Intrinsics, Pose};
 use crate::stages::register::points::{pose_from_points, Correspondence, PointsPose};
 use crate::stages::register::silhouette::{
@@ -33,15 +33,22 @@ pub enum RegisterError {
     Scan(#[from] ScanError),
     #[error(transparent)]
     Export(#[from] crate::io::error::ExportError),
-    #[error(transparent)]
-    Gpu(#[from] crate::backend::gpu::device::GpuError),
+}
+
+impl From<crate::io::error::Error> for RegisterError {
+    fn from(e: crate::io::error::Error) -> Self {
+        match e {
+            crate::io::error::Error::Scan(s) => RegisterError::Scan(s),
+            crate::io::error::Error::Export(x) => RegisterError::Export(x),
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------
 // The command
 
 /// Which of the seed's three ways places the cameras.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// Poses given by a calibrated gantry: validate them, report the mismatch.
@@ -220,6 +227,34 @@ pub fn write_registration(json_path: &Path, reports: &[CameraReport]) -> Result<
     update_scan_cameras(json_path, &poses)
 }
 
+/// Per camera id: its `world_to_camera` and, where refined, `(fx, fy)`.
+pub type CameraUpdates = BTreeMap<String, ([[f64; 4]; 4], Option<(f64, f64)>)>;
+
+/// Replace `world_to_camera` (and fx, fy where given) of the named cameras in
+/// `scan.json`, keeping every other field as the user wrote it; the new file is written
+/// beside the old one, loaded with the scan loader, and only then renamed over it.
+pub fn update_scan_cameras(json_path: &Path, poses: &CameraUpdates) -> Result<(), RegisterError> {
+    update_scan_json(json_path, |value| {
+        let cameras = value
+            .get_mut("cameras")
+            .and_then(|c| c.as_object_mut())
+            .ok_or_else(|| "has no \"cameras\" object".to_string())?;
+        for (id, (m, focal)) in poses {
+            let cam = cameras
+                .get_mut(id)
+                .and_then(|c| c.as_object_mut())
+                .ok_or_else(|| format!("has no camera \"{id}\""))?;
+            cam.insert("world_to_camera".into(), serde_json::json!(m));
+            if let Some((fx, fy)) = focal {
+                cam.insert("fx".into(), serde_json::json!(fx));
+                cam.insert("fy".into(), serde_json::json!(fy));
+            }
+        }
+        Ok(())
+    })
+    .map_err(RegisterError::from)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,12 +266,12 @@ mod tests {
     use crate::math::simplex::downhill_simplex;
     use crate::model::camera::rotation_exp;
     use crate::model::lafortune::MAX_PARAMS;
+    use crate::model::mask::Coverage;
     use crate::model::mesh::Mesh;
     use crate::stages::register::points::dlt_pose;
     use crate::stages::register::points::mean_reprojection_error;
     use crate::stages::register::points::reprojection_residuals;
     use crate::stages::register::points::PoseParams;
-    use crate::stages::register::silhouette::Coverage;
     use glam::{DMat3, DVec3};
     use rand::{Rng, SeedableRng};
 

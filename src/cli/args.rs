@@ -1,0 +1,212 @@
+//! Flag groups several commands share, and their conversion into the library's options.
+
+use anyhow::Result;
+use clap::Args;
+
+use crate::cli::device::{BackendChoice, VisibilityChoice};
+use crate::fit::FitOptions;
+use crate::io::scan::ScanLoadOptions;
+use crate::lab::synth::scenes::SceneKind;
+use crate::lab::synth::SynthOptions;
+use crate::model::mesh::MeshLoadOptions;
+use crate::model::visibility::VisibilityOptions;
+use crate::stages::cluster::ClusterOptions;
+use crate::stages::resample::ResampleOptions;
+
+#[derive(Args)]
+pub struct FitArgs {
+    /// Number of basis BRDFs; by default chosen by the projected-error criterion.
+    #[arg(long)]
+    pub clusters: Option<usize>,
+    /// Lobes per basis BRDF (1-3).
+    #[arg(long, default_value_t = 1)]
+    pub lobes: usize,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: BackendChoice,
+    /// Keep the mesh normals: skip the per-texel normal fit.
+    #[arg(long)]
+    pub no_normal_fit: bool,
+}
+
+impl FitArgs {
+    pub fn options(&self, visibility: &VisibilityArgs) -> Result<FitOptions> {
+        fit_options(self.clusters, self.lobes, !self.no_normal_fit, visibility)
+    }
+}
+
+/// The fit's options from the flags `fit` and `compare` share.
+pub fn fit_options(
+    clusters: Option<usize>,
+    lobes: usize,
+    normal_fit: bool,
+    visibility: &VisibilityArgs,
+) -> Result<FitOptions> {
+    if !(1..=crate::model::lafortune::MAX_LOBES).contains(&lobes) {
+        anyhow::bail!("--lobes must be 1, 2 or 3");
+    }
+    if clusters == Some(0) {
+        anyhow::bail!("--clusters must be at least 1");
+    }
+    Ok(FitOptions {
+        cluster: ClusterOptions {
+            lobes,
+            clusters,
+            ..ClusterOptions::default()
+        },
+        resample: visibility.options(),
+        normal_fit,
+        ..FitOptions::default()
+    })
+}
+
+#[derive(Args)]
+pub struct LoadArgs {
+    /// Drop degenerate triangles (zero area in 3D or UV) instead of failing; they are counted.
+    #[arg(long)]
+    pub skip_degenerate: bool,
+}
+
+impl LoadArgs {
+    pub fn options(&self) -> ScanLoadOptions {
+        ScanLoadOptions {
+            mesh: MeshLoadOptions {
+                skip_degenerate: self.skip_degenerate,
+            },
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct VisibilityArgs {
+    /// Minimum cosine between normal and view direction for a sample.
+    #[arg(long, default_value_t = VisibilityOptions::default().min_cos_view)]
+    pub min_cos_view: f32,
+    /// Minimum cosine between normal and light direction for a sample.
+    #[arg(long, default_value_t = VisibilityOptions::default().min_cos_light)]
+    pub min_cos_light: f32,
+    /// Where visibility and resampling run: cpu (ray casting, the reference) or gpu (depth
+    /// and shadow maps); default: the fit's backend.
+    #[arg(long, value_enum)]
+    pub visibility: Option<VisibilityChoice>,
+}
+
+impl VisibilityArgs {
+    pub fn options(&self) -> ResampleOptions {
+        ResampleOptions {
+            visibility: VisibilityOptions {
+                min_cos_view: self.min_cos_view,
+                min_cos_light: self.min_cos_light,
+                ..VisibilityOptions::default()
+            },
+        }
+    }
+}
+
+/// Which procedural object to build (`lab::synth::scenes::SceneKind`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneArg {
+    /// A closed sphere with smooth low-frequency bumps; latitude–longitude atlas.
+    Bumpy,
+    /// A torus: strong self-shadowing and self-occlusion on its inner side; (φ, θ) atlas.
+    Torus,
+    /// The bumpy sphere's mesh, photographed with fine detail it lacks: small bumps,
+    /// grooves and an engraving (the shading normals of a height field on the surface).
+    Engraved,
+    /// The bumpy sphere with four large, low-frequency lobes in unrelated directions: an
+    /// outline that pins the camera pose from every side (silhouette registration of a
+    /// near-sphere or a torus about its axis is ill-posed); same atlas and materials.
+    Lumpy,
+}
+
+impl From<SceneArg> for SceneKind {
+    fn from(s: SceneArg) -> SceneKind {
+        match s {
+            SceneArg::Bumpy => SceneKind::Bumpy,
+            SceneArg::Torus => SceneKind::Torus,
+            SceneArg::Engraved => SceneKind::Engraved,
+            SceneArg::Lumpy => SceneKind::Lumpy,
+        }
+    }
+}
+
+/// The generator's flags ([`SynthOptions`], whose defaults they show).
+#[derive(Args, Clone)]
+pub struct SynthArgs {
+    /// Which procedural object.
+    #[arg(long, value_enum, default_value = "bumpy")]
+    pub scene: SceneArg,
+    /// Number of camera positions, spread over a sphere around the object.
+    #[arg(long, default_value_t = SynthOptions::default().views)]
+    pub views: usize,
+    /// Number of light positions, spread over a larger sphere.
+    #[arg(long, default_value_t = SynthOptions::default().lights)]
+    pub lights: usize,
+    /// Photographs per view: the light nearest the camera plus others on its side.
+    #[arg(long, default_value_t = SynthOptions::default().lights_per_view)]
+    pub lights_per_view: usize,
+    /// Image width and height in pixels.
+    #[arg(long, default_value_t = SynthOptions::default().width)]
+    pub width: u32,
+    #[arg(long, default_value_t = SynthOptions::default().height)]
+    pub height: u32,
+    /// Atlas size (texture_size is atlas x atlas).
+    #[arg(long, default_value_t = SynthOptions::default().atlas)]
+    pub atlas: u32,
+    /// Samples per pixel (rounded to a square grid, jittered).
+    #[arg(long, default_value_t = SynthOptions::default().spp)]
+    pub spp: usize,
+    /// Relative multiplicative Gaussian noise per pixel and channel (0.02 = 2%).
+    #[arg(long, default_value_t = SynthOptions::default().noise)]
+    pub noise: f32,
+    /// Random seed (jitter, noise, light pairing).
+    #[arg(long, default_value_t = SynthOptions::default().seed)]
+    pub seed: u64,
+    /// Rotation of the camera spiral in turns: another value gives other viewpoints of
+    /// the same object (held-out views).
+    #[arg(long, default_value_t = SynthOptions::default().camera_turn)]
+    pub camera_turn: f32,
+}
+
+impl SynthArgs {
+    pub fn options(&self) -> SynthOptions {
+        SynthOptions {
+            scene: self.scene.into(),
+            views: self.views,
+            lights: self.lights,
+            lights_per_view: self.lights_per_view,
+            width: self.width,
+            height: self.height,
+            atlas: self.atlas,
+            spp: self.spp,
+            noise: self.noise,
+            seed: self.seed,
+            camera_turn: self.camera_turn,
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct CalibrationSynthArgs {
+    /// Also write photographs of mirror spheres under the scan's lights into
+    /// OUT/calibration (calibration.json for calibrate-lights).
+    #[arg(long)]
+    pub mirror_spheres: bool,
+    /// Perturb the camera poses by DEG degrees and FRAC of their distance (true poses in
+    /// ground_truth/cameras.json, object masks in silhouettes/).
+    #[arg(long, value_name = "DEG,FRAC", value_parser = parse_pair)]
+    pub perturb_poses: Option<(f64, f64)>,
+}
+
+pub fn parse_pair(s: &str) -> std::result::Result<(f64, f64), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected two numbers A,B, got \"{s}\""))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x >= 0.0)
+            .ok_or_else(|| format!("\"{v}\" is not a finite number >= 0"))
+    };
+    Ok((parse(a)?, parse(b)?))
+}

@@ -1,0 +1,123 @@
+//! `lumifit demo`: synthesise the default scan, fit it, and print how close the fit is to
+//! the truth.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+
+use crate::cli::device::{choose, BackendChoice, Global};
+use crate::cli::fit::fit_and_write;
+use crate::cli::synth::synthesise;
+use crate::fit::render::render_fit;
+use crate::io::scan::{Scan, ScanLoadOptions};
+use crate::lab::evaluate::{against_ground_truth, image_error, RelativeRms};
+use crate::lab::synth::check::{resampling_accuracy, GroundTruth};
+use crate::lab::synth::SynthOptions;
+
+#[derive(Args)]
+pub struct DemoCommand {
+    #[arg(long, default_value = "lumifit-demo")]
+    out: PathBuf,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+}
+
+impl DemoCommand {
+    pub fn run(self, global: &Global) -> Result<()> {
+        demo(&self.out, self.backend, global)
+    }
+}
+
+fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
+    let quiet = global.quiet;
+    let total = Instant::now();
+    let chosen = choose(choice, None, global)?;
+    let backend = chosen.backend();
+    let options = SynthOptions::default();
+    let scan_dir = out.join("scan");
+    println!(
+        "1. synthesising the default scan ({} scene, {} views x {} lights) into {}",
+        options.scene.name(),
+        options.views,
+        options.lights_per_view,
+        scan_dir.display()
+    );
+    let s = synthesise(&options, &scan_dir, quiet)?;
+    // Held-out views: the same object from other viewpoints, not fitted.
+    let held_out = SynthOptions {
+        views: 6,
+        lights_per_view: 1,
+        camera_turn: 0.61,
+        seed: 99,
+        ..options.clone()
+    };
+    let held_dir = out.join("heldout");
+    synthesise(&held_out, &held_dir, quiet)?;
+    println!(
+        "   {} images in {:.1} s (+ {} held-out views)",
+        s.images, s.total_seconds, held_out.views
+    );
+
+    println!("2. fitting on {}", backend.name());
+    let fit_dir = out.join("fit");
+    let (scan, outcome, prepared) = fit_and_write(&scan_dir, chosen.device(), &fit_dir, quiet)?;
+
+    println!("3. against the ground truth");
+    let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
+    let e = against_ground_truth(&outcome, &prepared, &truth);
+    let names = ["diffuse", "shiny", "metal"];
+    for (m, name) in names.iter().enumerate().take(truth.materials.len()) {
+        println!(
+            "   {name:<8} basis BRDF error {:>7}   per-texel BRDF error in its region {:.3}%",
+            e.per_basis[m].map_or("unmatched".to_string(), |v| format!("{:.3}%", 100.0 * v)),
+            100.0 * e.per_region[m]
+        );
+    }
+    println!(
+        "   overall per-texel BRDF error {:.3}% over {} texels",
+        100.0 * e.overall,
+        e.texels
+    );
+    println!(
+        "   cluster assignment accuracy {:.2}% of {} texels outside the blend bands",
+        100.0 * e.assignment_accuracy,
+        e.pure_texels
+    );
+    let accuracy = resampling_accuracy(
+        &scan,
+        &prepared.atlas,
+        &prepared.lumitexels,
+        &truth,
+        &prepared.bvh,
+    );
+    println!(
+        "   resampled samples vs f_gt cos_i: median {:.3}%, 99th percentile {:.3}% ({} samples at silhouettes/shadow edges aside)",
+        100.0 * accuracy.clean.median,
+        100.0 * accuracy.clean.p99,
+        accuracy.edge.count
+    );
+
+    println!("4. re-rendering the held-out views");
+    let held = Scan::load(&held_dir, ScanLoadOptions::default())?;
+    let render_dir = out.join("heldout_render");
+    render_fit(&fit_dir, &held, &render_dir, 4, quiet)?;
+    let mut err = RelativeRms::default();
+    for (k, entry) in held.images.iter().enumerate() {
+        let photo = held.load_photo(k)?;
+        let rendered = crate::io::exr::read_exr_rgb(&render_dir.join(&entry.name))?;
+        err.merge(&image_error(&rendered.rgb, &photo.rgb));
+    }
+    println!(
+        "   relative RMS error over {} held-out images: {:.3}%",
+        held.images.len(),
+        100.0 * err.value()
+    );
+    println!(
+        "done in {:.1} s; pictures in {}",
+        total.elapsed().as_secs_f64(),
+        fit_dir.join("previews").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,80 @@
+//! `lumifit fit-samples`: one BRDF from samples of a homogeneous material (SPEC section 4).
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use crate::cli::device::{kernels, BackendChoice, Global};
+use crate::fit::samples::fit_samples;
+use crate::io::samples_csv::read_samples_csv;
+
+#[derive(Args)]
+pub struct FitSamplesCommand {
+    csv: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    lobes: usize,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+    /// Exponent starts (1-3); the best per channel is kept.
+    #[arg(long, default_value_t = 3)]
+    starts: usize,
+}
+
+impl FitSamplesCommand {
+    pub fn run(self, global: &Global) -> Result<()> {
+        let FitSamplesCommand {
+            csv,
+            out,
+            lobes,
+            backend: choice,
+            starts,
+        } = self;
+        if !(1..=crate::model::lafortune::MAX_LOBES).contains(&lobes) {
+            anyhow::bail!("--lobes must be 1, 2 or 3");
+        }
+        let kernels = kernels(choice, global)?;
+        let backend = kernels.backend();
+        let set = read_samples_csv(&csv)?;
+        if set.skipped_non_finite + set.skipped_below_horizon > 0 {
+            eprintln!(
+                "warning: {}: skipped {} rows with NaN/inf values and {} with a direction at or below the horizon",
+                csv.display(),
+                set.skipped_non_finite,
+                set.skipped_below_horizon
+            );
+        }
+        let fit = fit_samples(backend, &set, lobes, starts, &Default::default());
+        crate::io::atomic::write_json(
+            &out.join("materials.json"),
+            &crate::model::lafortune::MaterialsFile::new(vec![fit.material.clone()]),
+        )?;
+        crate::io::atomic::write_json(
+            &out.join("report.json"),
+            &serde_json::json!({
+                "lumifit": env!("CARGO_PKG_VERSION"),
+                "samples": set.rows,
+                "skipped_non_finite": set.skipped_non_finite,
+                "skipped_below_horizon": set.skipped_below_horizon,
+                "renormalised_directions": set.renormalised,
+                "backend": backend.name(),
+                "lobes": lobes,
+                "final_error": fit.cost,
+                "iterations": fit.lm.map(|s| s.iterations),
+                "lm": fit.lm,
+                "evaluations": fit.evaluations,
+                "start_samples": fit.start_samples,
+                "start_evaluations": fit.start_evaluations,
+                "seconds": fit.seconds,
+            }),
+        )?;
+        println!("{}", serde_json::to_string(&fit.material)?);
+        println!(
+            "samples={} seconds={:.3} cost={:.6e}",
+            set.rows, fit.seconds, fit.cost
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,140 @@
+//! `lumifit register`: place the cameras (gantry, points, silhouettes).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use crate::cli::args::LoadArgs;
+use crate::cli::device::{silhouette_context, silhouette_renderer, BackendChoice, Global};
+use crate::io::scan::Scan;
+use crate::stages::register::Method;
+
+/// `--method`: which of the seed's three ways places the cameras.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// Poses given by a calibrated gantry: validate them, report the mismatch.
+    Gantry,
+    /// 2D–3D correspondences: DLT, then LM on the reprojection error.
+    Points,
+    /// Silhouette XOR minimised by downhill simplex, coarse to fine.
+    Silhouette,
+}
+
+impl From<MethodArg> for Method {
+    fn from(m: MethodArg) -> Method {
+        match m {
+            MethodArg::Gantry => Method::Gantry,
+            MethodArg::Points => Method::Points,
+            MethodArg::Silhouette => Method::Silhouette,
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct RegisterCommand {
+    scan: PathBuf,
+    #[arg(long, value_enum)]
+    method: MethodArg,
+    /// Correspondences per camera (method points).
+    #[arg(long)]
+    points: Option<PathBuf>,
+    /// Let LM refine the focal length too (method points).
+    #[arg(long)]
+    focal_free: bool,
+    /// Object masks as CAMERA_ID.png, value/255 = the object's coverage of the pixel
+    /// (default SCAN/silhouettes).
+    #[arg(long)]
+    masks: Option<PathBuf>,
+    /// Without a mask: object = brightest photograph above this fraction of its
+    /// 99.9th percentile.
+    #[arg(long, default_value_t = 0.01)]
+    threshold: f32,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+    /// Report only; leave scan.json as it is.
+    #[arg(long)]
+    dry_run: bool,
+    /// Where the per-camera report goes as JSON.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    #[command(flatten)]
+    load: LoadArgs,
+}
+
+impl RegisterCommand {
+    pub fn run(self, global: &Global) -> Result<()> {
+        let RegisterCommand {
+            scan,
+            method,
+            points,
+            focal_free,
+            masks,
+            threshold,
+            backend: choice,
+            dry_run,
+            report,
+            load,
+        } = self;
+        let method = Method::from(method);
+        let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
+        let ctx = if method == Method::Points && choice == BackendChoice::Auto {
+            // Silhouettes only report the mismatch here: no warning without a GPU.
+            crate::backend::gpu::device::GpuContext::new(global.adapter.as_deref())
+                .ok()
+                .map(std::sync::Arc::new)
+        } else {
+            silhouette_context(choice, global)?
+        };
+        let renderer = silhouette_renderer(ctx.as_deref(), &scan.mesh);
+        let bar = crate::progress::bar(global.quiet, scan.cameras.len() as u64, "registering");
+        let reports = crate::stages::register::register_scan(
+            &scan,
+            method,
+            points.as_deref(),
+            focal_free,
+            &crate::stages::register::silhouette::MaskSource {
+                dir: masks,
+                threshold,
+            },
+            renderer.as_ref(),
+            &Default::default(),
+            |done, _| bar.set_position(done as u64),
+        )?;
+        bar.finish_and_clear();
+        println!("silhouettes on {}", renderer.name());
+        for r in &reports {
+            let xor = |v: Option<usize>| v.map_or("-".to_string(), |x| x.to_string());
+            let extra = r.points.as_ref().map_or(String::new(), |p| {
+                format!(
+                    ", {} points: RMS {:.3} px linear, {:.3} px refined, fx {:.2}",
+                    p.points, p.linear_rms_px, p.refined_rms_px, p.fx
+                )
+            });
+            let aa = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.1}"));
+            println!(
+                "{:<10} silhouette mismatch {} -> {} of {} object pixels (anti-aliased {} -> {}) ({} images: {}){extra}",
+                r.camera,
+                xor(r.xor_before),
+                xor(r.xor_after),
+                xor(r.mask_pixels),
+                aa(r.mismatch_before),
+                aa(r.mismatch_after),
+                r.images.len(),
+                r.images.join(", ")
+            );
+        }
+        if let Some(path) = report {
+            crate::io::atomic::write_json(&path, &reports)?;
+        }
+        if method != Method::Gantry && !dry_run {
+            crate::stages::register::write_registration(&scan.json_path, &reports)?;
+            println!(
+                "wrote the poses of {} cameras into {}",
+                reports.len(),
+                scan.json_path.display()
+            );
+        }
+        Ok(())
+    }
+}

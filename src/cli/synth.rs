@@ -1,0 +1,99 @@
+//! `lumifit synth`: a synthetic scan with ground truth.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use crate::cli::args::{CalibrationSynthArgs, SynthArgs};
+use crate::cli::device::Global;
+use crate::lab::synth::{SynthOptions, SynthSummary};
+
+#[derive(Args)]
+pub struct SynthCommand {
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    options: SynthArgs,
+    #[command(flatten)]
+    calibration: CalibrationSynthArgs,
+}
+
+impl SynthCommand {
+    pub fn run(self, global: &Global) -> Result<()> {
+        let (out, options) = (self.out, self.options.options());
+        let summary = synthesise(&options, &out, global.quiet)?;
+        synth_calibration(&options, &self.calibration, &out)?;
+        println!(
+            "wrote {} ({} images, {} triangles, {} covered texels) in {:.1} s ({:.1} s rendering)",
+            out.display(),
+            summary.images,
+            summary.triangles,
+            summary.covered_texels,
+            summary.total_seconds,
+            summary.render_seconds
+        );
+        Ok(())
+    }
+}
+
+/// Write the scan of `options` into `out`, with a progress bar.
+pub fn synthesise(options: &SynthOptions, out: &Path, quiet: bool) -> Result<SynthSummary> {
+    let scene = crate::lab::synth::SynthScene::build(options)?;
+    let bar = crate::progress::bar(quiet, scene.scan.images.len() as u64, "rendering");
+    let summary =
+        crate::lab::synth::generate(options, out, |done, _| bar.set_position(done as u64))
+            .with_context(|| format!("writing the synthetic scan to {}", out.display()))?;
+    bar.finish_and_clear();
+    Ok(summary)
+}
+
+/// `synth --mirror-spheres` and `--perturb-poses`, after the scan is written.
+pub fn synth_calibration(
+    options: &SynthOptions,
+    args: &CalibrationSynthArgs,
+    out: &Path,
+) -> Result<()> {
+    if !args.mirror_spheres && args.perturb_poses.is_none() {
+        return Ok(());
+    }
+    let scene = crate::lab::synth::SynthScene::build(options)?;
+    if args.mirror_spheres {
+        let radius = scene
+            .mesh
+            .positions
+            .iter()
+            .map(|p| p.length())
+            .fold(0.0, f32::max);
+        let rig = crate::lab::synth::calibration::MirrorRig {
+            noise: options.noise,
+            seed: options.seed,
+            ..Default::default()
+        };
+        let dir = out.join("calibration");
+        let file = crate::lab::synth::calibration::write_mirror_spheres(
+            &dir,
+            &scene.scan,
+            radius as f64,
+            &rig,
+        )?;
+        println!(
+            "wrote {} mirror-sphere photographs and {}",
+            file.images.len(),
+            dir.join("calibration.json").display()
+        );
+    }
+    if let Some((degrees, fraction)) = args.perturb_poses {
+        crate::lab::synth::calibration::perturb_scan(
+            out,
+            &scene.mesh,
+            degrees,
+            fraction,
+            options.seed,
+        )?;
+        println!(
+            "perturbed the camera poses by {degrees}° and {fraction} of their distance (true poses in ground_truth/cameras.json, object masks in silhouettes/)"
+        );
+    }
+    Ok(())
+}
