@@ -1,9 +1,9 @@
 // gather_samples: a member upload of lm_normal_equations built on the device from the
 // samples already there (the data set's chunk textures), so that a GPU fit never sends
-// samples back up. The CPU reference is `gather_samples` in src/gpu/mod.rs, which builds
+// samples back up. The CPU reference is `gather_samples` in src/backend/cpu/gather_samples.rs, which builds
 // the same run from the lumitexels. gather_normal_samples makes the normal fit's samples
 // the same way: the directions in the texel's frame, as `NormalProblems::build` (its CPU
-// reference, src/normal_fit.rs) makes them.
+// reference, NormalProblems::build in src/backend/normal_problems.rs) makes them.
 //
 // One thread per GATHER_RUN consecutive samples to copy. The copies are GatherSegments (a
 // lumitexel's samples, or the part of them in this source chunk and output piece), sorted

@@ -1,6 +1,6 @@
 // lm_normal_equations: per cluster and channel, cost, Jᵀr and the upper triangle of JᵀJ
 // over all samples of its lumitexels, each sample weighted 1/n_t (the seed's mean per
-// lumitexel). Mirrors src/backend/cpu.rs lm_normal_equations.
+// lumitexel). Mirrors src/backend/cpu/lm_normal_equations.rs.
 //
 // The samples are the job's: grouped by cluster, each cluster's a contiguous run cut into
 // tiles. Pass 1 (tile_sums): one thread per tile sums its samples in order, for each
@@ -12,7 +12,7 @@
 
 // Values per (cluster, channel): cost, Jᵀr (10), JᵀJ upper triangle (55).
 const SUMS: u32 = 66u;
-// Samples per loop iteration of tile_sums (SAMPLE_STEP in src/gpu).
+// Samples per loop iteration of tile_sums (SAMPLE_STEP in src/backend/layout.rs).
 const SAMPLE_STEP: u32 = 8u;
 
 struct Uniforms {

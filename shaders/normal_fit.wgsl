@@ -1,6 +1,6 @@
 // normal_fit: per-texel normal refinement, one texel per thread (Gpufit's layout of many
 // small fits): Levenberg-Marquardt over the tilt (a, b) of the normal normalize(a, b, 1)
-// in the texel's mesh frame, with its projected BRDF fixed. Mirrors src/normal_fit.rs
+// in the texel's mesh frame, with its projected BRDF fixed. Mirrors src/backend/cpu/normal_fit.rs
 // (normal_fit_texel, texel_sums, normal_model, brdf_and_geometry_gradient, texel_cost,
 // normal_value, brdf_value) line by line.
 //
@@ -17,7 +17,7 @@ const STOP_TRUST_REGION: u32 = 5u;
 const STOP_MAX_ITERATIONS: u32 = 6u;
 const STOP_NO_DATA: u32 = 7u;
 
-// NormalFitUniforms in src/gpu/normal_fit.rs: the LM options as f32.
+// NormalFitUniforms in src/backend/gpu/normal_fit.rs: the LM options as f32.
 struct Uniforms {
     basis: u32,
     texels: u32,
@@ -70,7 +70,7 @@ struct NormalResult {
 // The basis BRDFs, three vectors per (BRDF, channel) in Params' packing, in a uniform
 // buffer: llvmpipe loads a uniform buffer at a thread-independent index once per SIMD
 // vector, a storage buffer inside a branch once per lane (1.5x the whole kernel).
-// MAX_BASIS is NORMAL_FIT_MAX_BASIS in src/gpu/normal_fit.rs.
+// MAX_BASIS is NORMAL_FIT_MAX_BASIS in src/backend/gpu/normal_fit.rs.
 const MAX_BASIS: u32 = 16u;
 @group(0) @binding(2) var<uniform> basis_params: array<vec4<f32>, 144>;
 @group(0) @binding(3) var<storage, read> texels: array<NormalTexel>;
@@ -98,7 +98,7 @@ fn fetch_normal_sample(s: u32) -> NormalSample {
     let y = s / SAMPLES_PER_ROW;
     let a = textureLoad(samples, vec2<u32>(x, y), 0);
     let b = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
-    // w_o.z = cos_o on the mesh normal is positive (see NormalSample in src/normal_fit.rs).
+    // w_o.z = cos_o on the mesh normal is positive (see NormalSample in src/backend/normal_problems.rs).
     let wo_z = sqrt(max(0.0, 1.0 - a.w * a.w - b.x * b.x));
     return NormalSample(a.xyz, vec3<f32>(a.w, b.x, wo_z), b.yzw);
 }

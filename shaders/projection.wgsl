@@ -1,7 +1,7 @@
 // projection: per lumitexel the normal equations of its non-negative projection onto the
 // basis BRDFs: AᵀA (k×k), Aᵀb and bᵀb over the stacked samples of all channels. One
 // thread per lumitexel; the small NNLS is solved on the CPU. Mirrors
-// src/backend/cpu.rs projection.
+// src/backend/cpu/projection.rs.
 //
 // `projection` holds up to VECTOR_BASIS columns in vectors: on SIMD CPU drivers
 // (llvmpipe) private arrays indexed in loops live in memory, vectors in registers (4x
@@ -188,7 +188,7 @@ fn projection_wide(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // projection_nnls: the whole projection of a lumitexel on the GPU, for up to four basis
 // BRDFs (the other path returns the normal equations and the CPU solves them). The
-// regularised normal equations of src/projection.rs (RIDGE, SUM_TO_ONE, the tie to
+// regularised normal equations of src/backend/cpu/projection.rs (RIDGE, SUM_TO_ONE, the tie to
 // `nearest`) are solved exactly by enumeration: the system is positive definite, so the
 // NNLS optimum is the unconstrained optimum on its support, and it is the feasible
 // support solution of least objective. Output per texel: k weights, then |Aw - b|².

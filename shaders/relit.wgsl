@@ -1,6 +1,6 @@
 // relit: the lumitexels with cos_i, cos_o taken against per-texel shading normals, made
 // on the device from the samples and their directions already there (the CPU reference
-// is `relit` in src/normal_fit.rs, with the same rules). cos_io, the weight and the
+// is `relit` in src/backend/cpu/relit.rs, with the same rules). cos_io, the weight and the
 // value do not depend on the normal and are copied.
 //
 // One thread per sample of a piece of one chunk; a sample finds its lumitexel by binary

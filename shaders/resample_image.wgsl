@@ -1,6 +1,6 @@
 // resample_image: visibility and resampling of a batch of photographs, one thread per
-// texel looping over the batch's images in order. Mirrors src/resample.rs
-// (resample_image, bilinear_taps, tap_status, bilinear) and src/visibility.rs (classify,
+// texel looping over the batch's images in order. Mirrors src/backend/cpu/resample_image.rs
+// (resample_image, bilinear_taps, tap_status, bilinear) and src/model/visibility.rs (classify,
 // footprint_check) rule for rule, with one difference: "is the segment clear" is asked of
 // depth maps (shaders/depth.wgsl) instead of ray casts.
 //

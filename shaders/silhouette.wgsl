@@ -1,6 +1,6 @@
 // The mesh's silhouette at a camera pose: every triangle rasterised (pixel-centre
 // coverage, no depth test, no culling) into an r8unorm target cleared to 0.
-// CPU reference: `silhouette_vertex` and `silhouette` in src/register.rs.
+// CPU reference: `silhouette_vertex` and `silhouette` in src/backend/cpu/silhouette.rs.
 
 struct SilhouetteCamera {
     // world_to_camera rows: xyz = R row, w = t (camera frame = R p + t).

@@ -1,6 +1,6 @@
 // texel_errors: the seed's error of every lumitexel against every candidate BRDF, the
 // mean over its samples of the channel-summed squared error. Mirrors
-// src/backend/cpu.rs texel_errors.
+// src/backend/cpu/texel_errors.rs.
 //
 // One thread per (segment, candidate): a segment is at most SEGMENT_SAMPLES consecutive
 // samples of one lumitexel (llvmpipe stops any loop after 65535 iterations, and a

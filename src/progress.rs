@@ -1,36 +1,42 @@
-//! Progress bars for long stages; silent when `quiet` (and when stderr is not a terminal,
-//! indicatif hides them by itself).
+//! Progress of long stages, as the library reports it: a [`Progress`] hands out bars and
+//! spinners; what they look like is the command line's business (`cli/progress.rs` draws
+//! them on the terminal), and [`Quiet`] shows nothing (tests, `--quiet`).
 
-use indicatif::{ProgressBar, ProgressStyle};
-
-/// A bar of `len` steps labelled `stage`, or a hidden one.
-pub fn bar(quiet: bool, len: u64, stage: &str) -> ProgressBar {
-    if quiet {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{msg:>12} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}",
-        )
-        .expect("static template")
-        .progress_chars("=> "),
-    );
-    bar.set_message(stage.to_string());
-    bar
+/// Where long stages report their progress.
+pub trait Progress: Sync {
+    /// A bar of `len` steps labelled `stage`.
+    fn bar(&self, len: u64, stage: &str) -> Box<dyn Bar>;
+    /// A spinner for a stage whose length is unknown; `set_message` tells what it does.
+    fn spinner(&self, stage: &str) -> Box<dyn Bar>;
 }
 
-/// A spinner for stages whose length is unknown; `set_message` tells what it does.
-pub fn spinner(quiet: bool, stage: &str) -> ProgressBar {
-    if quiet {
-        return ProgressBar::hidden();
+/// One bar or spinner of a [`Progress`].
+pub trait Bar: Send + Sync {
+    fn inc(&self, steps: u64);
+    fn set_position(&self, done: u64);
+    fn set_message(&self, message: String);
+    /// The stage is done: the bar goes away.
+    fn finish_and_clear(&self);
+}
+
+/// Shows nothing.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Quiet;
+
+struct Hidden;
+
+impl Bar for Hidden {
+    fn inc(&self, _: u64) {}
+    fn set_position(&self, _: u64) {}
+    fn set_message(&self, _: String) {}
+    fn finish_and_clear(&self) {}
+}
+
+impl Progress for Quiet {
+    fn bar(&self, _: u64, _: &str) -> Box<dyn Bar> {
+        Box::new(Hidden)
     }
-    let bar = ProgressBar::new_spinner();
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} {prefix:>12} {msg} {elapsed_precise}")
-            .expect("static template"),
-    );
-    bar.set_prefix(stage.to_string());
-    bar.enable_steady_tick(std::time::Duration::from_millis(120));
-    bar
+    fn spinner(&self, _: &str) -> Box<dyn Bar> {
+        Box::new(Hidden)
+    }
 }

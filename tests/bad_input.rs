@@ -251,7 +251,7 @@ fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     // Poison every pixel of image 0 that has radiance: a third NaN, a third -1, a third +inf.
@@ -272,7 +272,7 @@ fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     assert_eq!(p.stats.bad_pixels[0], poisoned);
@@ -304,7 +304,7 @@ fn masks_exclude_pixels_and_must_match_the_camera() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let (w, h) = (48u32, 36u32);
@@ -325,7 +325,7 @@ fn masks_exclude_pixels_and_must_match_the_camera() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     assert_eq!(p.stats.masked_pixels[0], (w / 2 * h) as usize);
@@ -375,7 +375,7 @@ fn texels_without_samples_are_kept_empty_and_counted() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let summary = p.lumitexels.count_summary();

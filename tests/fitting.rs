@@ -164,7 +164,7 @@ fn fit_synthetic(options: &SynthOptions) -> Fitted {
         lumifit::backend::cpu::device(),
         &fit_options,
         0.0,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     write_fit(
@@ -173,7 +173,7 @@ fn fit_synthetic(options: &SynthOptions) -> Fitted {
         &prepared,
         &mut outcome,
         &fit_options,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let truth = GroundTruth::load(&scan_dir.join("ground_truth")).unwrap();
@@ -251,7 +251,7 @@ fn fit_recovers_the_bumpy_scene_noise_free() {
     // `render` reproduces the photographs it was fitted to.
     let scan = Scan::load(&f.dir.path().join("scan"), ScanLoadOptions::default()).unwrap();
     let out = f.dir.path().join("render");
-    render_fit(&fit, &scan, &out, 4, true).unwrap();
+    render_fit(&fit, &scan, &out, 4, &lumifit::progress::Quiet).unwrap();
     let mut err = lumifit::lab::evaluate::RelativeRms::default();
     for (k, entry) in scan.images.iter().enumerate().step_by(7) {
         let rendered = lumifit::io::exr::read_exr_rgb(&out.join(&entry.name)).unwrap();
@@ -295,7 +295,7 @@ fn texels_without_samples_get_zero_weights_and_the_fit_goes_on() {
         lumifit::backend::cpu::device(),
         &FitOptions::default(),
         0.0,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let lt = &prepared.lumitexels;
@@ -335,9 +335,15 @@ fn a_scan_where_no_texel_has_enough_samples_is_a_clear_error() {
         min_fit_samples: 1000,
         ..FitOptions::default()
     };
-    let e = fit_scan(&scan, lumifit::backend::cpu::device(), &options, 0.0, true)
-        .err()
-        .expect("an error");
+    let e = fit_scan(
+        &scan,
+        lumifit::backend::cpu::device(),
+        &options,
+        0.0,
+        &lumifit::progress::Quiet,
+    )
+    .err()
+    .expect("an error");
     let m = e.to_string();
     assert!(
         m.contains("scan.json") && m.contains("at least 1000 samples"),

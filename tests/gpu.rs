@@ -271,13 +271,20 @@ fn a_fit_on_the_gpu_matches_the_fit_on_the_cpu() {
     // Both fits on the same lumitexels (the CPU's ray-cast visibility): this compares the
     // backends' kernels; tests/gpu_visibility.rs compares the visibility paths.
     let fit = FitOptions::default();
-    let (on_cpu, prepared) =
-        fit_scan(&scan, lumifit::backend::cpu::device(), &fit, 0.0, true).unwrap();
+    let (on_cpu, prepared) = fit_scan(
+        &scan,
+        lumifit::backend::cpu::device(),
+        &fit,
+        0.0,
+        &lumifit::progress::Quiet,
+    )
+    .unwrap();
     let on_gpu_kernels = lumifit::backend::Device {
         backend: gpu(),
         resampler: &lumifit::backend::cpu::resample_image::CpuResampler,
     };
-    let (on_gpu, _) = fit_scan(&scan, on_gpu_kernels, &fit, 0.0, true).unwrap();
+    let (on_gpu, _) =
+        fit_scan(&scan, on_gpu_kernels, &fit, 0.0, &lumifit::progress::Quiet).unwrap();
     assert_eq!(
         on_gpu.materials.len(),
         on_cpu.materials.len(),

@@ -242,7 +242,13 @@ fn batches_and_windows_do_not_change_the_lumitexels() {
 fn the_gpu_backend_reads_the_samples_resampling_left_on_the_device() {
     let dir = tempfile::tempdir().unwrap();
     let scan = torus_scan(dir.path());
-    let prepared = prepare(&scan, resampler(), &ResampleOptions::default(), true).unwrap();
+    let prepared = prepare(
+        &scan,
+        resampler(),
+        &ResampleOptions::default(),
+        &lumifit::progress::Quiet,
+    )
+    .unwrap();
     assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
     let lt = &prepared.lumitexels;
     let texels: Vec<u32> = (0..lt.texel_count() as u32).collect();
@@ -265,7 +271,13 @@ fn the_gpu_backend_reads_the_samples_resampling_left_on_the_device() {
         worst.0 % params.len()
     );
     // The CPU path on request.
-    let prepared = prepare(&scan, &CpuResampler, &ResampleOptions::default(), true).unwrap();
+    let prepared = prepare(
+        &scan,
+        &CpuResampler,
+        &ResampleOptions::default(),
+        &lumifit::progress::Quiet,
+    )
+    .unwrap();
     assert_eq!(prepared.visibility_path, VisibilityPath::Cpu);
 }
 
@@ -281,9 +293,14 @@ fn a_light_inside_the_bounds_is_an_error_naming_the_scan() {
         }
     });
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let err = prepare(&scan, resampler(), &ResampleOptions::default(), true)
-        .err()
-        .expect("an error");
+    let err = prepare(
+        &scan,
+        resampler(),
+        &ResampleOptions::default(),
+        &lumifit::progress::Quiet,
+    )
+    .err()
+    .expect("an error");
     let msg = err.to_string();
     assert!(
         msg.contains("scan.json") && msg.contains("bounding sphere"),
@@ -329,7 +346,7 @@ fn a_gpu_fit_on_gpu_visibility_uploads_no_samples_from_the_host() {
         },
         &fit,
         0.0,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     assert_eq!(prepared.visibility_path, VisibilityPath::Gpu);
@@ -346,7 +363,7 @@ fn a_gpu_fit_on_gpu_visibility_uploads_no_samples_from_the_host() {
         },
         &fit,
         0.0,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let uploaded = host.host_sample_bytes();
@@ -368,4 +385,70 @@ fn a_gpu_fit_on_gpu_visibility_uploads_no_samples_from_the_host() {
         100.0 * e.overall
     );
     assert!(e.assignment_accuracy >= 0.99);
+}
+
+/// The depth pass (`shaders/depth.wgsl`) against its CPU reference (`backend/cpu/depth.rs`,
+/// a ray cast through each pixel centre), on every camera of the torus scan. Tolerances:
+/// where both see the surface, view depths agree within 1e-4 relative (Depth32Float holds
+/// NDC depth to f32 precision; the camera maps carry no bias); coverage may differ where
+/// a pixel centre lies on a mesh edge, at most 1% of covered pixels. (The rasteriser's
+/// top-left rule is watertight; the ray test is not: on this torus one camera has a pixel
+/// row in the plane of a ring of vertices, where rays pass between the triangles —
+/// 109 of 15,492 pixels, seen first by this test.)
+#[test]
+fn the_depth_pass_matches_its_ray_cast_reference() {
+    use lumifit::backend::layout::DepthView;
+    let dir = tempfile::tempdir().unwrap();
+    let scan = torus_scan(dir.path());
+    let bvh = lumifit::model::visibility::MeshBvh::build(&scan.mesh);
+    let sphere = lumifit::backend::gpu::resample_image::bounding_sphere(&scan);
+    for camera in &scan.cameras {
+        let view = DepthView::camera(camera, sphere);
+        let gpu_map = resampler().depth_map(&scan.mesh, &view);
+        let cpu_map = lumifit::backend::cpu::depth::depth_map(&bvh, &view);
+        assert_eq!(gpu_map.len(), cpu_map.len());
+        let (mut covered, mut coverage_differs) = (0usize, 0usize);
+        let mut worst = (0usize, 0.0f32);
+        for (i, (&g, &c)) in gpu_map.iter().zip(&cpu_map).enumerate() {
+            match (g.is_finite(), c.is_finite()) {
+                (true, true) => {
+                    covered += 1;
+                    let d = (g - c).abs() / c;
+                    if d > worst.1 {
+                        worst = (i, d);
+                    }
+                }
+                (false, false) => {}
+                _ => coverage_differs += 1,
+            }
+        }
+        let w = camera.width as usize;
+        println!(
+            "{}: {covered} covered pixels, coverage differs at {coverage_differs}, worst depth difference {:.2e} at pixel ({}, {})",
+            camera.id,
+            worst.1,
+            worst.0 % w,
+            worst.0 / w
+        );
+        assert!(
+            covered > 1000,
+            "{}: only {covered} covered pixels",
+            camera.id
+        );
+        assert!(
+            worst.1 <= 1e-4,
+            "{}: depth differs by {:.3e} (relative) at pixel ({}, {}): GPU {} vs CPU {}",
+            camera.id,
+            worst.1,
+            worst.0 % w,
+            worst.0 / w,
+            gpu_map[worst.0],
+            cpu_map[worst.0]
+        );
+        assert!(
+            coverage_differs as f64 <= 0.01 * covered as f64,
+            "{}: coverage differs at {coverage_differs} of {covered} pixels",
+            camera.id
+        );
+    }
 }

@@ -7,7 +7,7 @@
 //! | 0    | `math`     | `src/math/`                | LM solver, linear algebra, simplex            |
 //! | 1    | `model`    | `src/model/`               | BRDF, lumitexels, camera, mesh, atlas, ...    |
 //! | 2    | `io`       | `src/io/`                  | errors, atomic writes, EXR/PNG/OBJ, scan.json |
-//! | 2    | `progress` | `src/progress.rs`          | the `Progress` trait only                     |
+//! | 2    | `progress` | `src/progress.rs`          | the `Progress` trait (no terminal)            |
 //! | 3    | `backend`  | `src/backend/`             | the traits (`mod.rs`), `cpu/` and `gpu/`      |
 //! | 4    | `stages`   | `src/stages/`              | resample, cluster, projection, normal fit, ...|
 //! | 5    | `fit`      | `src/fit/`                 | `fit_scan` and its outputs                    |
@@ -31,8 +31,8 @@
 //! 3. `product_does_not_import_lab`: only `lab/` and `cli/` import `lab`.
 //! 4. `backend_trait_knows_no_implementation`: `backend/mod.rs` names neither `cpu` nor
 //!    `gpu`; `backend/cpu` does not name `backend::gpu`; `stages/` and `fit/` name neither.
-//! 5. `only_cli_prints_and_knows_clap`: no `println!`/`eprintln!`/`print!`/`eprint!`/`dbg!`
-//!    and no clap outside `src/cli/` and `src/main.rs`.
+//! 5. `only_cli_prints_and_knows_clap`: no `println!`/`eprintln!`/`print!`/`eprint!`/`dbg!`,
+//!    no clap and no `indicatif` (the terminal) outside `src/cli/` and `src/main.rs`.
 //! 6. `every_kernel_has_three_files`: each `shaders/X.wgsl` has `src/backend/cpu/X.rs` and
 //!    `src/backend/gpu/X.rs`; `shaders/` has no subfolder but `shared/`.
 //! 7. `readme_links_stay_inside_the_repository`: README.md links only to files of the
@@ -1160,6 +1160,10 @@ fn check_only_cli_prints_and_knows_clap(a: &Analysis) -> Vec<String> {
                 format!("`{w}!` outside src/cli/ and src/main.rs")
             } else if w == "clap" || w == "ValueEnum" {
                 format!("clap (`{w}`) outside src/cli/")
+            } else if w == "indicatif" {
+                // Progress bars draw on the terminal: the library reports through
+                // `progress::Progress`, and only the command line draws.
+                format!("the terminal (`{w}`) outside src/cli/")
             } else if w == "derive"
                 && k >= 2
                 && text(k - 1) == "["
@@ -1911,6 +1915,19 @@ pub fn f(print: u32) -> String {
         problems.iter().any(|p| p.contains("#[arg(...)]")),
         "{problems:#?}"
     );
+
+    // The terminal is the command line's too: progress bars are drawn only there.
+    let a = tree(&[
+        ("lib.rs", ""),
+        (
+            "fit/mod.rs",
+            "pub fn f() { let _ = indicatif::ProgressBar::hidden(); }",
+        ),
+        ("cli/progress.rs", "use indicatif::ProgressBar;"),
+    ]);
+    let problems = check_only_cli_prints_and_knows_clap(&a);
+    assert_eq!(problems.len(), 1, "{problems:#?}");
+    assert!(problems[0].contains("`indicatif`") && problems[0].contains("src/fit/mod.rs:1"));
 }
 
 #[test]

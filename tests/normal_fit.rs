@@ -44,7 +44,7 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
         lumifit::backend::cpu::device(),
         &plain_options,
         0.0,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let fit_options = FitOptions::default();
@@ -53,7 +53,7 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
         lumifit::backend::cpu::device(),
         &fit_options,
         0.0,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let fit_dir = dir.path().join("fit");
@@ -63,7 +63,7 @@ fn fitted_normals_recover_the_engraved_detail_and_lower_the_texels_error() {
         &prepared_again,
         &mut fitted,
         &fit_options,
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
 
@@ -145,7 +145,14 @@ fn on_a_smooth_scan_the_fitted_normals_go_back_to_the_mesh_normals() {
             ..FitOptions::default()
         };
         o.normals.min_gain = min_gain;
-        fit_scan(&scan, lumifit::backend::cpu::device(), &o, 0.0, true).unwrap()
+        fit_scan(
+            &scan,
+            lumifit::backend::cpu::device(),
+            &o,
+            0.0,
+            &lumifit::progress::Quiet,
+        )
+        .unwrap()
     };
     let (plain, prepared) = fit(false, None);
     let (unchecked, _) = fit(true, None);

@@ -70,7 +70,7 @@ fn synth_writes_exactly_the_spec_format() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     for cell in 0..16 * 16 {
@@ -186,7 +186,7 @@ fn resampling_matches_the_ground_truth_on_the_bumpy_scene() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let truth = GroundTruth::load(&dir.path().join("ground_truth")).unwrap();
@@ -218,7 +218,7 @@ fn shadow_and_occlusion_decisions_agree_with_the_renderer_on_the_torus() {
         &scan,
         &lumifit::backend::cpu::resample_image::CpuResampler,
         &ResampleOptions::default(),
-        true,
+        &lumifit::progress::Quiet,
     )
     .unwrap();
     let truth = GroundTruth::load(&dir.path().join("ground_truth")).unwrap();

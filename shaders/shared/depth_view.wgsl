@@ -1,5 +1,5 @@
 // A pinhole view for depth maps, shared by depth.wgsl and resample_image.wgsl (prepended
-// to each). Mirrors DepthView in src/gpu/visibility.rs. Cameras use the SPEC's frame
+// to each). Mirrors DepthView in src/backend/layout.rs. Cameras use the SPEC's frame
 // (OpenCV: +x right, +y down, +z forward); a light's shadow map is the same kind of view,
 // looking from the light at the object's bounding sphere.
 

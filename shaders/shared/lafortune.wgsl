@@ -1,5 +1,5 @@
 // The isotropic Lafortune model, shared by every kernel (prepended to each stage's
-// source). Mirrors src/lafortune.rs: model_and_gradient and model.
+// source). Mirrors src/model/lafortune.rs: model_and_gradient and model.
 
 const MAX_PARAMS: u32 = 10u;
 // Lobes whose value e^(n ln b) is below e^LOBE_CUTOFF (about 1e-13, far under the f32
@@ -112,7 +112,7 @@ fn model(p: Params, g: SampleGeometry) -> f32 {
 }
 
 // Samples live in an rgba32float texture, two texels per sample and SAMPLES_PER_ROW
-// samples per row (GpuSample in src/gpu): texture fetches are vectorised on SIMD CPU
+// samples per row (GpuSample in src/backend/layout.rs): texture fetches are vectorised on SIMD CPU
 // drivers, where a storage-buffer load with a per-invocation index is a scalar loop.
 // Every stage declares the texture as `samples` (and its BRDFs as `params`).
 const SAMPLES_PER_ROW: u32 = 4096u;
@@ -138,7 +138,7 @@ fn fetch_sample(s: u32) -> Sample {
 }
 
 // `count` consecutive samples of one lumitexel from `start` in a chunk's texture
-// (GpuSegment in src/gpu): the work of one texel_errors or projection thread.
+// (GpuSegment in src/backend/layout.rs): the work of one texel_errors or projection thread.
 struct Segment {
     start: u32,
     count: u32,

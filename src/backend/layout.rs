@@ -1,17 +1,10 @@
-//! The GPU backend (wgpu): the bulk questions of [`crate::backend::Backend`] answered by
-//! WGSL compute kernels, one file per stage in `shaders/`, each mirroring the CPU reference
-//! function of the same name in `src/backend/cpu.rs`.
-//!
-//! Samples live in `rgba32float` textures, 32 bytes per sample (`cos_i`, `cos_o`, `cos_io`,
-//! the lumitexel's weight, RGB): on llvmpipe (lavapipe) a texture fetch is a vector gather,
-//! while a storage-buffer load with a per-invocation index is a scalar loop over the SIMD
-//! lanes with a bounds check each, several times slower. The lumitexels are uploaded once
-//! per data set and reused by `texel_errors` and `projection`; for LM each cluster's member
-//! list is uploaded once as a contiguous run and reused by every iteration of every start,
-//! so a tile is a contiguous run. Textures are split into chunks at lumitexel boundaries
-//! within the adapter's texture limits, dispatches use a second grid dimension beyond 65535
-//! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
+//! Types the kernels read and write, `#[repr(C)]` and `Pod` with the layout of their WGSL
+//! twins (checked against naga in `backend/gpu/shaders.rs`): shared by the GPU host code
+//! and the CPU references that produce the same data (`gather_samples`, `depth`).
 
+use glam::{Mat4, Vec2, Vec3};
+
+use crate::model::camera::{Camera, Light};
 use bytemuck::{Pod, Zeroable};
 
 use crate::model::lumitexels::Lumitexels;
@@ -98,4 +91,108 @@ pub(crate) fn gpu_sample(data: &Lumitexels, s: usize, weight: f32) -> GpuSample 
         b: data.r[s][2],
         pad: 0.0,
     }
+}
+
+/// A pinhole view of a depth map (`DepthView` in shaders/shared/depth_view.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct DepthView {
+    /// Rows of the rigid world-to-view transform.
+    pub row0: [f32; 4],
+    pub row1: [f32; 4],
+    pub row2: [f32; 4],
+    /// fx, fy, cx, cy.
+    pub intrinsics: [f32; 4],
+    /// width, height, near, far.
+    pub range: [f32; 4],
+}
+
+fn dot4(row: [f32; 4], p: Vec3) -> f32 {
+    Vec3::new(row[0], row[1], row[2]).dot(p) + row[3]
+}
+
+impl DepthView {
+    fn from_matrix(world_to_view: Mat4, intrinsics: [f32; 4], range: [f32; 4]) -> DepthView {
+        let row = |i| world_to_view.row(i).to_array();
+        DepthView {
+            row0: row(0),
+            row1: row(1),
+            row2: row(2),
+            intrinsics,
+            range,
+        }
+    }
+
+    /// A camera's view at its image's resolution, depth range around `sphere`
+    /// (centre, radius).
+    pub fn camera(camera: &Camera, sphere: (Vec3, f32)) -> DepthView {
+        let z = camera.to_camera(sphere.0).z;
+        let (near, far) = depth_range(z, sphere.1);
+        DepthView::from_matrix(
+            camera.world_to_camera,
+            [camera.fx, camera.fy, camera.cx, camera.cy],
+            [camera.width as f32, camera.height as f32, near, far],
+        )
+    }
+
+    /// The shadow view of a light: looking at the bounding sphere's centre, a square
+    /// frustum of `size` texels that just covers the sphere. None when the light is inside
+    /// (or on) the sphere.
+    pub fn light(light: &Light, sphere: (Vec3, f32), size: u32) -> Option<DepthView> {
+        let (centre, radius) = sphere;
+        let to_centre = centre - light.position;
+        let distance = to_centre.length();
+        let radius = 1.02 * radius;
+        if distance <= radius {
+            return None;
+        }
+        let z = to_centre / distance;
+        let helper = if z.y.abs() < 0.9 { Vec3::Y } else { Vec3::X };
+        let x = helper.cross(z).normalize();
+        let y = z.cross(x);
+        let rotation = glam::Mat3::from_cols(x, y, z).transpose();
+        let world_to_view = Mat4::from_mat3_translation(rotation, -(rotation * light.position));
+        let half = (radius / distance).asin();
+        let s = size as f32;
+        let f = 0.5 * s / half.tan();
+        let (near, far) = depth_range(distance, radius);
+        Some(DepthView::from_matrix(
+            world_to_view,
+            [f, f, 0.5 * s, 0.5 * s],
+            [s, s, near, far],
+        ))
+    }
+
+    pub fn to_view(&self, p: Vec3) -> Vec3 {
+        Vec3::new(dot4(self.row0, p), dot4(self.row1, p), dot4(self.row2, p))
+    }
+
+    pub fn project_view(&self, pc: Vec3) -> Vec2 {
+        let [fx, fy, cx, cy] = self.intrinsics;
+        Vec2::new(fx * pc.x / pc.z + cx, fy * pc.y / pc.z + cy)
+    }
+
+    /// Clip coordinates (x, y, z, w) as the vertex shader writes them.
+    pub fn clip_of_view(&self, pc: Vec3) -> [f32; 4] {
+        let [fx, fy, cx, cy] = self.intrinsics;
+        let [w, h, near, far] = self.range;
+        [
+            (fx * pc.x + cx * pc.z) * 2.0 / w - pc.z,
+            pc.z - (fy * pc.y + cy * pc.z) * 2.0 / h,
+            (pc.z - near) * far / (far - near),
+            pc.z,
+        ]
+    }
+
+    pub fn linear_depth(&self, depth: f32) -> f32 {
+        let [_, _, near, far] = self.range;
+        near * far / (far - depth * (far - near))
+    }
+}
+
+/// Near and far planes around a sphere whose centre is at view depth `z`, with a margin;
+/// a view inside the sphere gets a near plane at a thousandth of the radius.
+fn depth_range(z: f32, radius: f32) -> (f32, f32) {
+    let r = 1.02 * radius;
+    ((z - r).max(1e-3 * radius), (z + r).max(2e-3 * radius))
 }

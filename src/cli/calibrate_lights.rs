@@ -6,6 +6,8 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::cli::device::Global;
+use crate::cli::progress::Bars;
+use crate::progress::Progress;
 
 #[derive(Args)]
 pub struct CalibrateLightsCommand {
@@ -24,7 +26,7 @@ impl CalibrateLightsCommand {
             &self.calibration,
             self.scan.as_deref(),
             self.report.as_deref(),
-            global.quiet,
+            &Bars::new(global.quiet),
         )
     }
 }
@@ -33,10 +35,10 @@ fn calibrate_lights_command(
     calibration: &Path,
     scan: Option<&Path>,
     report: Option<&Path>,
-    quiet: bool,
+    progress: &dyn Progress,
 ) -> Result<()> {
     let (file, dir) = crate::stages::calibrate_lights::load_calibration(calibration)?;
-    let bar = crate::progress::bar(quiet, file.images.len() as u64, "finding highlights");
+    let bar = progress.bar(file.images.len() as u64, "finding highlights");
     let cal = crate::stages::calibrate_lights::calibrate_lights(
         &file,
         &dir,

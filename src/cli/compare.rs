@@ -7,6 +7,7 @@ use clap::Args;
 
 use crate::cli::args::{fit_options, LoadArgs, VisibilityArgs};
 use crate::cli::device::{choose, BackendChoice, Global, VisibilityChoice};
+use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 
 #[derive(Args)]
@@ -41,7 +42,7 @@ impl CompareCommand {
             gpu.device(),
             &options,
             self.repeat,
-            global.quiet,
+            &Bars::new(global.quiet),
         )
         .context("comparing the backends")?;
         println!(

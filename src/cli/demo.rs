@@ -8,13 +8,14 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::cli::device::{choose, BackendChoice, Global};
-use crate::cli::fit::fit_and_write;
-use crate::cli::synth::synthesise;
+use crate::cli::progress::Bars;
 use crate::fit::render::render_fit;
 use crate::io::scan::{Scan, ScanLoadOptions};
+use crate::lab::bench::commands::fit_and_write;
 use crate::lab::evaluate::{against_ground_truth, image_error, RelativeRms};
 use crate::lab::synth::check::{resampling_accuracy, GroundTruth};
-use crate::lab::synth::SynthOptions;
+use crate::lab::synth::{synthesise, SynthOptions};
+use crate::progress::Progress;
 
 #[derive(Args)]
 pub struct DemoCommand {
@@ -31,7 +32,8 @@ impl DemoCommand {
 }
 
 fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
-    let quiet = global.quiet;
+    let bars = Bars::new(global.quiet);
+    let progress: &dyn Progress = &bars;
     let total = Instant::now();
     let chosen = choose(choice, None, global)?;
     let backend = chosen.backend();
@@ -44,7 +46,7 @@ fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
         options.lights_per_view,
         scan_dir.display()
     );
-    let s = synthesise(&options, &scan_dir, quiet)?;
+    let s = synthesise(&options, &scan_dir, progress)?;
     // Held-out views: the same object from other viewpoints, not fitted.
     let held_out = SynthOptions {
         views: 6,
@@ -54,7 +56,7 @@ fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
         ..options.clone()
     };
     let held_dir = out.join("heldout");
-    synthesise(&held_out, &held_dir, quiet)?;
+    synthesise(&held_out, &held_dir, progress)?;
     println!(
         "   {} images in {:.1} s (+ {} held-out views)",
         s.images, s.total_seconds, held_out.views
@@ -62,7 +64,13 @@ fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
 
     println!("2. fitting on {}", backend.name());
     let fit_dir = out.join("fit");
-    let (scan, outcome, prepared) = fit_and_write(&scan_dir, chosen.device(), &fit_dir, quiet)?;
+    let (scan, outcome, prepared) = fit_and_write(
+        &scan_dir,
+        chosen.device(),
+        &fit_dir,
+        progress,
+        &mut std::io::stdout().lock(),
+    )?;
 
     println!("3. against the ground truth");
     let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
@@ -102,7 +110,7 @@ fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
     println!("4. re-rendering the held-out views");
     let held = Scan::load(&held_dir, ScanLoadOptions::default())?;
     let render_dir = out.join("heldout_render");
-    render_fit(&fit_dir, &held, &render_dir, 4, quiet)?;
+    render_fit(&fit_dir, &held, &render_dir, 4, progress)?;
     let mut err = RelativeRms::default();
     for (k, entry) in held.images.iter().enumerate() {
         let photo = held.load_photo(k)?;

@@ -54,14 +54,14 @@ pub enum SolvePlace {
 /// The fitting kernels' backend of a run.
 pub enum Kernels {
     Cpu(CpuBackend),
-    Gpu(GpuBackend),
+    Gpu(Box<GpuBackend>),
 }
 
 impl Kernels {
     pub fn backend(&self) -> &dyn Backend {
         match self {
             Kernels::Cpu(b) => b,
-            Kernels::Gpu(b) => b,
+            Kernels::Gpu(b) => b.as_ref(),
         }
     }
 
@@ -69,7 +69,7 @@ impl Kernels {
     pub fn gpu(&self) -> Option<&GpuBackend> {
         match self {
             Kernels::Cpu(_) => None,
-            Kernels::Gpu(b) => Some(b),
+            Kernels::Gpu(b) => Some(b.as_ref()),
         }
     }
 }
@@ -117,7 +117,7 @@ pub fn cpu() -> Chosen {
 /// one; `auto` takes a GPU adapter when one exists and otherwise the CPU, with a
 /// one-line warning.
 pub fn kernels(choice: BackendChoice, global: &Global) -> Result<Kernels> {
-    let gpu = |ctx: GpuContext| Kernels::Gpu(GpuBackend::with_options(ctx, global.gpu));
+    let gpu = |ctx: GpuContext| Kernels::Gpu(Box::new(GpuBackend::with_options(ctx, global.gpu)));
     match choice {
         BackendChoice::Cpu => Ok(Kernels::Cpu(CpuBackend)),
         BackendChoice::Gpu => Ok(gpu(GpuContext::new(global.adapter.as_deref())?)),

@@ -8,6 +8,7 @@ use clap::Args;
 
 use crate::cli::args::{LoadArgs, VisibilityArgs};
 use crate::cli::device::{choose, BackendChoice, Global};
+use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 
 #[derive(Args)]
@@ -37,7 +38,7 @@ impl InspectCommand {
             &self.visibility.options(),
             &out,
             self.image,
-            global.quiet,
+            &Bars::new(global.quiet),
         )
         .context("inspecting the scan")?;
         print!("{summary}");

@@ -11,6 +11,7 @@ pub mod device;
 pub mod fit;
 pub mod fit_samples;
 pub mod inspect;
+pub mod progress;
 pub mod register;
 pub mod render;
 pub mod synth;

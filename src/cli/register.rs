@@ -7,7 +7,9 @@ use clap::Args;
 
 use crate::cli::args::LoadArgs;
 use crate::cli::device::{silhouette_context, silhouette_renderer, BackendChoice, Global};
+use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
+use crate::progress::Progress;
 use crate::stages::register::Method;
 
 /// `--method`: which of the seed's three ways places the cameras.
@@ -87,7 +89,7 @@ impl RegisterCommand {
             silhouette_context(choice, global)?
         };
         let renderer = silhouette_renderer(ctx.as_deref(), &scan.mesh);
-        let bar = crate::progress::bar(global.quiet, scan.cameras.len() as u64, "registering");
+        let bar = Bars::new(global.quiet).bar(scan.cameras.len() as u64, "registering");
         let reports = crate::stages::register::register_scan(
             &scan,
             method,

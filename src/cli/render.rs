@@ -7,6 +7,7 @@ use clap::Args;
 
 use crate::cli::args::LoadArgs;
 use crate::cli::device::Global;
+use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 
 #[derive(Args)]
@@ -25,8 +26,14 @@ pub struct RenderCommand {
 impl RenderCommand {
     pub fn run(self, global: &Global) -> Result<()> {
         let scan = Scan::load(&self.scan, self.load.options()).context("loading the scan")?;
-        let n = crate::fit::render::render_fit(&self.fit, &scan, &self.out, self.spp, global.quiet)
-            .context("rendering the fit")?;
+        let n = crate::fit::render::render_fit(
+            &self.fit,
+            &scan,
+            &self.out,
+            self.spp,
+            &Bars::new(global.quiet),
+        )
+        .context("rendering the fit")?;
         println!("rendered {n} images into {}", self.out.display());
         Ok(())
     }

@@ -2,12 +2,13 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 
 use crate::cli::args::{CalibrationSynthArgs, SynthArgs};
 use crate::cli::device::Global;
-use crate::lab::synth::{SynthOptions, SynthSummary};
+use crate::cli::progress::Bars;
+use crate::lab::synth::{synthesise, SynthOptions};
 
 #[derive(Args)]
 pub struct SynthCommand {
@@ -22,7 +23,7 @@ pub struct SynthCommand {
 impl SynthCommand {
     pub fn run(self, global: &Global) -> Result<()> {
         let (out, options) = (self.out, self.options.options());
-        let summary = synthesise(&options, &out, global.quiet)?;
+        let summary = synthesise(&options, &out, &Bars::new(global.quiet))?;
         synth_calibration(&options, &self.calibration, &out)?;
         println!(
             "wrote {} ({} images, {} triangles, {} covered texels) in {:.1} s ({:.1} s rendering)",
@@ -35,17 +36,6 @@ impl SynthCommand {
         );
         Ok(())
     }
-}
-
-/// Write the scan of `options` into `out`, with a progress bar.
-pub fn synthesise(options: &SynthOptions, out: &Path, quiet: bool) -> Result<SynthSummary> {
-    let scene = crate::lab::synth::SynthScene::build(options)?;
-    let bar = crate::progress::bar(quiet, scene.scan.images.len() as u64, "rendering");
-    let summary =
-        crate::lab::synth::generate(options, out, |done, _| bar.set_position(done as u64))
-            .with_context(|| format!("writing the synthetic scan to {}", out.display()))?;
-    bar.finish_and_clear();
-    Ok(summary)
 }
 
 /// `synth --mirror-spheres` and `--perturb-poses`, after the scan is written.

@@ -124,9 +124,9 @@ pub fn inspect(
     options: &ResampleOptions,
     out_dir: &Path,
     image: usize,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<InspectSummary, crate::io::error::Error> {
-    let prepared = prepare(scan, resampler, options, quiet)?;
+    let prepared = prepare(scan, resampler, options, progress)?;
     let image = image.min(scan.images.len() - 1);
     let registration = out_dir.join("registration.png");
     registration_picture(scan, &prepared.bvh, image)?.write_png(&registration)?;

@@ -221,10 +221,10 @@ pub fn fit_scan(
     device: Device<'_>,
     options: &FitOptions,
     load_seconds: f64,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<(FitOutcome, Prepared), FitError> {
     let backend = device.backend;
-    let prepared = prepare(scan, device.resampler, &options.resample, quiet)?;
+    let prepared = prepare(scan, device.resampler, &options.resample, progress)?;
     let lt = &prepared.lumitexels;
     let with_samples = (0..lt.texel_count())
         .filter(|&t| lt.samples_of(t) > 0)
@@ -240,7 +240,7 @@ pub fn fit_scan(
         });
     }
     let t = Instant::now();
-    let spinner = crate::progress::spinner(quiet, "clustering");
+    let spinner = progress.spinner("clustering");
     let mut clustering = split_recluster_fit(
         backend,
         lt,
@@ -267,7 +267,7 @@ pub fn fit_scan(
     let mut normals: Vec<Vec3> = atlas.texels.iter().map(|t| t.normal).collect();
     let mut normal_report = None;
     if options.normal_fit {
-        let spinner = crate::progress::spinner(quiet, "normal fit");
+        let spinner = progress.spinner("normal fit");
         let refine = |data: &crate::model::lumitexels::Lumitexels,
                       params: &[ClusterParams],
                       projection: &Projection,
@@ -299,7 +299,7 @@ pub fn fit_scan(
             // The mesh normals blurred the highlights, so the first clustering may have
             // split one material by its detail: cluster again on the relit samples, then
             // one more normal round with the new basis.
-            spinner.set_message("clustering again with the fitted normals");
+            spinner.set_message("clustering again with the fitted normals".to_string());
             clustering = split_recluster_fit(
                 backend,
                 &refined.lumitexels,
@@ -444,18 +444,32 @@ pub(crate) struct ClusterWithStats<'a> {
     pub(crate) texels: usize,
 }
 
-/// Distinct colours for cluster maps.
-pub const PALETTE: [[u8; 3]; 10] = [
-    [230, 159, 0],
-    [86, 180, 233],
-    [0, 158, 115],
-    [240, 228, 66],
-    [0, 114, 178],
-    [213, 94, 0],
-    [204, 121, 167],
-    [150, 150, 150],
-    [120, 60, 30],
-    [255, 255, 255],
-];
-
 pub(crate) const NO_SURFACE: [u8; 3] = [40, 40, 40];
+
+impl FitOutcome {
+    /// The fit in a few lines, as `fit` and `demo` print it: clusters, the counts tried,
+    /// seconds per stage.
+    pub fn summary(&self) -> String {
+        let r = &self.report;
+        let mut text = String::new();
+        text += &format!(
+            "{} clusters from {} lumitexels ({} samples) on {}\n",
+            r.counts.clusters, r.counts.texels_fitted, r.counts.samples, r.backend
+        );
+        for t in &r.cluster_counts_tried {
+            text += &format!(
+                "  {} clusters: error {:.4e}, projected {:.4e}{}\n",
+                t.clusters,
+                t.total_error,
+                t.projected_error,
+                if t.kept { "" } else { " (split not kept)" }
+            );
+        }
+        let s = &r.seconds;
+        text += &format!(
+            "seconds: load {:.2}, atlas {:.2}, visibility+resampling {:.2}, clustering {:.2}, projection {:.2}, export {:.2}\n",
+            s.load, s.atlas, s.visibility_and_resampling, s.clustering, s.projection, s.export
+        );
+        text
+    }
+}

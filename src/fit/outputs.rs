@@ -1,5 +1,5 @@
-//! `lumifit fit`: scan → lumitexels → basis BRDFs (split–recluster–fit) → per-texel
-//! blend weights (projection), with every output of SPEC section 3 and the previews.
+//! Writing a fit (SPEC section 3): materials.json, weights.exr, normals.exr, report.json
+//! and the previews, each file written atomically.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -7,7 +7,7 @@ use std::time::Instant;
 use crate::fit::pipeline::Prepared;
 use crate::fit::render::{FitAppearance, PixelSampling, Renderer};
 use crate::fit::{
-    ClusterWithStats, FitError, FitOptions, FitOutcome, MaterialsWithStats, NO_SURFACE, PALETTE,
+    ClusterWithStats, FitError, FitOptions, FitOutcome, MaterialsWithStats, NO_SURFACE,
 };
 use crate::io::png::{tonemap_scaled, viridis, RgbImage};
 use crate::io::scan::Scan;
@@ -20,7 +20,7 @@ pub fn write_fit(
     prepared: &Prepared,
     outcome: &mut FitOutcome,
     options: &FitOptions,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<Vec<PathBuf>, FitError> {
     let t = Instant::now();
     let materials = MaterialsWithStats {
@@ -48,7 +48,7 @@ pub fn write_fit(
         normal_map,
     ];
     written.extend(write_previews(
-        out, scan, prepared, outcome, options, quiet,
+        out, scan, prepared, outcome, options, progress,
     )?);
     outcome.report.seconds.export = t.elapsed().as_secs_f64();
     crate::io::atomic::write_json(&out.join("report.json"), &outcome.report)?;
@@ -62,7 +62,7 @@ pub(crate) fn write_previews(
     prepared: &Prepared,
     outcome: &FitOutcome,
     options: &FitOptions,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<Vec<PathBuf>, FitError> {
     let dir = out.join("previews");
     let maps = &outcome.maps;
@@ -94,7 +94,8 @@ pub(crate) fn write_previews(
         let best = (0..k)
             .max_by(|&a, &b| wts[a].total_cmp(&wts[b]))
             .unwrap_or(0);
-        clusters.pixels[cell] = PALETTE[best % PALETTE.len()];
+        let palette = crate::io::png::cluster_palette();
+        clusters.pixels[cell] = palette[best % palette.len()];
         let rho: [f32; 3] = [0, 1, 2].map(|c| {
             (0..k)
                 .map(|m| wts[m] * outcome.materials[m].rho_d[c] as f32)
@@ -133,7 +134,7 @@ pub(crate) fn write_previews(
         bvh: &prepared.bvh,
         appearance: &appearance,
     };
-    let bar = crate::progress::bar(quiet, count as u64, "previews");
+    let bar = progress.bar(count as u64, "previews");
     for i in 0..count {
         let k = i * scan.images.len() / count.max(1);
         let entry = &scan.images[k];

@@ -29,7 +29,7 @@ pub fn prepare(
     scan: &Scan,
     resampler: &dyn Resampler,
     options: &ResampleOptions,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<Prepared, ScanError> {
     let t = Instant::now();
     let atlas = Atlas::build(
@@ -48,7 +48,7 @@ pub fn prepare(
     let t = Instant::now();
     let bvh = MeshBvh::build(&scan.mesh);
     let bvh_seconds = t.elapsed().as_secs_f64();
-    let out = resample(scan, &atlas, &bvh, resampler, options, quiet)?;
+    let out = resample(scan, &atlas, &bvh, resampler, options, progress)?;
     Ok(Prepared {
         atlas,
         bvh,

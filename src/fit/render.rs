@@ -241,7 +241,7 @@ pub fn render_fit(
     scan: &Scan,
     out: &Path,
     spp: usize,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<usize, FitError> {
     let path = fit_dir.join("materials.json");
     let text = std::fs::read_to_string(&path).map_err(|source| ScanError::Io {
@@ -285,7 +285,7 @@ pub fn render_fit(
         bvh: &bvh,
         appearance: &appearance,
     };
-    let bar = crate::progress::bar(quiet, scan.images.len() as u64, "rendering");
+    let bar = progress.bar(scan.images.len() as u64, "rendering");
     for entry in &scan.images {
         let camera = &scan.cameras[entry.camera];
         let light = &scan.lights[entry.light];

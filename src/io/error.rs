@@ -1,4 +1,5 @@
-//! Scan loading and validation (SPEC section 1): `scan.json`, the mesh, the photographs.
+//! The errors of reading a scan and of writing outputs: each names the file and the
+//! problem.
 
 use std::path::{Path, PathBuf};
 

@@ -1,5 +1,5 @@
-//! Writing outputs: every file goes to a temporary file beside its target and is renamed
-//! into place, so a crash never leaves a half-written result.
+//! OpenEXR reading and writing: RGB photographs and renders, and named float channels
+//! (weights, normals), written atomically.
 
 use std::path::Path;
 

@@ -1,4 +1,6 @@
-//! The scan's triangle mesh: positions, shading normals and the UV atlas coordinates.
+//! Reading and writing the scan's Wavefront OBJ (SPEC section 1): triangulated polygons,
+//! per-vertex texture coordinates, shading normals or smooth area-weighted ones, and the
+//! checks that name the file and the problem (degenerate triangles, UVs out of range).
 
 use std::path::Path;
 

@@ -1,5 +1,5 @@
-//! Writing outputs: every file goes to a temporary file beside its target and is renamed
-//! into place, so a crash never leaves a half-written result.
+//! 8-bit pictures: RGB images written as PNG (previews, inspection pictures), tone
+//! mapping and the viridis colour map, and the PNG masks of a scan.
 
 use std::path::Path;
 
@@ -127,44 +127,56 @@ pub fn exposure(rgb: &[[f32; 3]]) -> f32 {
 
 /// A perceptually ordered colour map (a coarse viridis), t in [0, 1].
 pub fn viridis(t: f32) -> [u8; 3] {
-    const STOPS: [[f32; 3]; 6] = [
-        [68.0, 1.0, 84.0],
-        [65.0, 68.0, 135.0],
-        [42.0, 120.0, 142.0],
-        [34.0, 168.0, 132.0],
-        [122.0, 209.0, 81.0],
-        [253.0, 231.0, 37.0],
-    ];
-    let t = t.clamp(0.0, 1.0) * (STOPS.len() - 1) as f32;
-    let i = (t as usize).min(STOPS.len() - 2);
+    let stops = viridis_stops();
+    let t = t.clamp(0.0, 1.0) * (stops.len() - 1) as f32;
+    let i = (t as usize).min(stops.len() - 2);
     let f = t - i as f32;
-    [0, 1, 2].map(|c| (STOPS[i][c] * (1.0 - f) + STOPS[i + 1][c] * f) as u8)
+    [0, 1, 2].map(|c| (stops[i][c] * (1.0 - f) + stops[i + 1][c] * f) as u8)
 }
 
-#[cfg(test)]
-mod tests {
-    use crate::io::exr::read_exr_channels;
-    use crate::io::exr::write_exr_channels;
+/// The viridis stops the product ships (`assets/colors/viridis.txt`).
+fn viridis_stops() -> &'static [[f32; 3]] {
+    static STOPS: std::sync::OnceLock<Vec<[f32; 3]>> = std::sync::OnceLock::new();
+    STOPS.get_or_init(|| {
+        let stops = rgb_table(include_str!("../../assets/colors/viridis.txt"));
+        assert!(
+            stops.len() >= 2,
+            "assets/colors/viridis.txt: fewer than two stops"
+        );
+        stops.iter().map(|c| c.map(f32::from)).collect()
+    })
+}
 
-    #[test]
-    fn exr_round_trip_keeps_channels_and_row_order() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("w.exr");
-        let (w, h) = (3, 2);
-        let w0: Vec<f32> = (0..6).map(|i| i as f32).collect();
-        let w1: Vec<f32> = (0..6).map(|i| -(i as f32) * 0.5).collect();
-        write_exr_channels(&path, w, h, &[("w0", &w0), ("w1", &w1)]).unwrap();
-        let (rw, rh, ch) = read_exr_channels(&path, &["w1", "w0"]).unwrap();
-        assert_eq!((rw, rh), (w, h));
-        assert_eq!(ch[0], w1);
-        assert_eq!(ch[1], w0);
-        // No temp files left behind.
-        let names: Vec<_> = std::fs::read_dir(dir.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
-        assert_eq!(names.len(), 1, "{names:?}");
-    }
+/// Distinct colours for cluster maps (`assets/colors/clusters.txt`).
+pub fn cluster_palette() -> &'static [[u8; 3]] {
+    static PALETTE: std::sync::OnceLock<Vec<[u8; 3]>> = std::sync::OnceLock::new();
+    PALETTE.get_or_init(|| {
+        let colours = rgb_table(include_str!("../../assets/colors/clusters.txt"));
+        assert!(!colours.is_empty(), "assets/colors/clusters.txt: no colour");
+        colours
+    })
+}
+
+/// A colour table shipped in `assets/colors/`: one `R G B` (0-255) per line, `#` comments.
+/// The files are compiled in, and a test reads every one, so a malformed table fails the
+/// tests, not a user's run.
+fn rgb_table(text: &str) -> Vec<[u8; 3]> {
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| {
+            let v: Vec<u8> = l
+                .split_whitespace()
+                .map(|x| x.parse().expect("assets/colors: a value 0-255"))
+                .collect();
+            assert_eq!(
+                v.len(),
+                3,
+                "assets/colors: three values per line, got {l:?}"
+            );
+            [v[0], v[1], v[2]]
+        })
+        .collect()
 }
 
 /// Read an 8-bit PNG mask: (width, height, usable per pixel). Nonzero colour = usable.
@@ -206,4 +218,40 @@ pub fn read_mask_levels(path: &Path) -> Result<(usize, usize, Vec<u8>), ScanErro
         .map(|px| px[..colour].iter().copied().max().unwrap_or(0))
         .collect();
     Ok((info.width as usize, info.height as usize, levels))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn the_shipped_colour_tables_read() {
+        assert_eq!(viridis_stops().len(), 6);
+        assert_eq!(cluster_palette().len(), 10);
+        assert_eq!(viridis(0.0), [68, 1, 84]);
+        assert_eq!(viridis(1.0), [253, 231, 37]);
+        assert_eq!(viridis(0.5), [38, 144, 137]);
+    }
+
+    use crate::io::exr::read_exr_channels;
+    use crate::io::exr::write_exr_channels;
+
+    #[test]
+    fn exr_round_trip_keeps_channels_and_row_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("w.exr");
+        let (w, h) = (3, 2);
+        let w0: Vec<f32> = (0..6).map(|i| i as f32).collect();
+        let w1: Vec<f32> = (0..6).map(|i| -(i as f32) * 0.5).collect();
+        write_exr_channels(&path, w, h, &[("w0", &w0), ("w1", &w1)]).unwrap();
+        let (rw, rh, ch) = read_exr_channels(&path, &["w1", "w0"]).unwrap();
+        assert_eq!((rw, rh), (w, h));
+        assert_eq!(ch[0], w1);
+        assert_eq!(ch[1], w0);
+        // No temp files left behind.
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+    }
 }

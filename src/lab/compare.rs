@@ -98,10 +98,10 @@ pub fn compare(
     other: Device<'_>,
     options: &FitOptions,
     repeats: usize,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<Vec<StageComparison>, FitError> {
-    let (fit_ref, prepared) = fit_scan(scan, reference, options, 0.0, quiet)?;
-    let (fit_other, _) = fit_scan(scan, other, options, 0.0, quiet)?;
+    let (fit_ref, prepared) = fit_scan(scan, reference, options, 0.0, progress)?;
+    let (fit_other, _) = fit_scan(scan, other, options, 0.0, progress)?;
     let (reference, other) = (reference.backend, other.backend);
     let data = &prepared.lumitexels;
     let mut rows = Vec::new();

@@ -1,16 +1,9 @@
-//! Levenberg–Marquardt for many small independent problems at once, written like Ceres'
-//! `tiny_solver`: named options with documented defaults, a [`Summary`] per problem,
-//! stop reasons named after their exact conditions, and a guard that rejects steps whose
-//! parameters or cost are not finite.
+//! Small dense linear algebra the stages share: Lawson–Hanson NNLS (the projection's
+//! solver), the symmetric eigen decomposition and the nearest rotation (registration).
 //!
-//! Each problem is one channel of one cluster (1 + 3K parameters). The caller evaluates
-//! all problems' normal equations in one bulk call per iteration (a backend pass over
-//! the samples); the step control here runs on the CPU.
-//!
-//! Conventions: `cost = sum_s w_s e_s²` (no ½), `g = Jᵀ W e`, `H = Jᵀ W J`; the damped
-//! step solves `(H + D / radius) δ = -g` with `D` the diagonal of `H` clamped to
-//! `[min_diagonal, max_diagonal]` (Ceres' trust-region form of LM). Parameters are kept
-//! in their box ([`ChannelParams::bounds`]) by projecting every step, as Gpufit does.
+//! [`nnls`] solves `min |A w - b|², w ≥ 0` from its normal equations exactly with the
+//! active-set method: it terminates after finitely many steps at the point satisfying the
+//! KKT conditions, each step an exact Cholesky solve on the passive set.
 
 use glam::DMat3;
 

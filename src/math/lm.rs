@@ -10,14 +10,14 @@
 //! Conventions: `cost = sum_s w_s e_s²` (no ½), `g = Jᵀ W e`, `H = Jᵀ W J`; the damped
 //! step solves `(H + D / radius) δ = -g` with `D` the diagonal of `H` clamped to
 //! `[min_diagonal, max_diagonal]` (Ceres' trust-region form of LM). Parameters are kept
-//! in their box ([`ChannelParams::bounds`]) by projecting every step, as Gpufit does.
+//! in their box (`LmParameters::bounds`) by projecting every step, as Gpufit does.
 
 /// Most parameters of one problem: the normal equations are fixed-size arrays of this
 /// side, so a step costs no allocation (a three-lobe Lafortune channel has 10).
 pub const MAX_PARAMS: usize = 10;
 
 /// A parameter vector the solver can step: at most [`MAX_PARAMS`] values, each in a box.
-/// Lafortune channels ([`ChannelParams`]) are one; camera poses (`register`) another.
+/// Lafortune channels (`ChannelParams`, in the model) are one; camera poses (`register`) another.
 pub trait LmParameters: Copy {
     fn count(&self) -> usize;
     fn values(&self) -> &[f64; MAX_PARAMS];
@@ -400,6 +400,53 @@ pub fn cholesky_solve(
     x[..n].iter().all(|v| v.is_finite()).then_some(x)
 }
 
+/// Gauss–Newton sums of one channel of one cluster, with the per-lumitexel mean
+/// weighting of the seed: every sample of texel `t` has weight `1 / n_t`, so
+/// `cost = sum_t mean_s e_s²`, `jtj = sum w J_sᵀ J_s`, `jtr = sum w J_sᵀ e_s`
+/// with `e_s = f_r cos_i - r`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NormalEquations {
+    pub cost: f64,
+    /// Symmetric, the first `count × count` block is used.
+    pub jtj: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    pub jtr: [f64; MAX_PARAMS],
+    /// Samples that entered the sums.
+    pub samples: u64,
+}
+
+impl Default for NormalEquations {
+    fn default() -> Self {
+        NormalEquations {
+            cost: 0.0,
+            jtj: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            jtr: [0.0; MAX_PARAMS],
+            samples: 0,
+        }
+    }
+}
+
+impl NormalEquations {
+    /// Fill the lower triangle of `jtj` from the upper one (kernels sum only i ≤ j).
+    pub fn symmetrise(&mut self) {
+        for i in 0..MAX_PARAMS {
+            for j in 0..i {
+                self.jtj[i][j] = self.jtj[j][i];
+            }
+        }
+    }
+
+    pub fn add(&mut self, other: &NormalEquations) {
+        self.cost += other.cost;
+        self.samples += other.samples;
+        for i in 0..MAX_PARAMS {
+            self.jtr[i] += other.jtr[i];
+            for j in 0..MAX_PARAMS {
+                self.jtj[i][j] += other.jtj[i][j];
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -625,52 +672,5 @@ mod tests {
         a[1][1] = 4.0;
         let x = cholesky_solve(&a, &[1.0, 2.0], 2).unwrap();
         assert_eq!(&x[..2], &[1.0, 0.5]);
-    }
-}
-
-/// Gauss–Newton sums of one channel of one cluster, with the per-lumitexel mean
-/// weighting of the seed: every sample of texel `t` has weight `1 / n_t`, so
-/// `cost = sum_t mean_s e_s²`, `jtj = sum w J_sᵀ J_s`, `jtr = sum w J_sᵀ e_s`
-/// with `e_s = f_r cos_i - r`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct NormalEquations {
-    pub cost: f64,
-    /// Symmetric, the first `count × count` block is used.
-    pub jtj: [[f64; MAX_PARAMS]; MAX_PARAMS],
-    pub jtr: [f64; MAX_PARAMS],
-    /// Samples that entered the sums.
-    pub samples: u64,
-}
-
-impl Default for NormalEquations {
-    fn default() -> Self {
-        NormalEquations {
-            cost: 0.0,
-            jtj: [[0.0; MAX_PARAMS]; MAX_PARAMS],
-            jtr: [0.0; MAX_PARAMS],
-            samples: 0,
-        }
-    }
-}
-
-impl NormalEquations {
-    /// Fill the lower triangle of `jtj` from the upper one (kernels sum only i ≤ j).
-    pub fn symmetrise(&mut self) {
-        for i in 0..MAX_PARAMS {
-            for j in 0..i {
-                self.jtj[i][j] = self.jtj[j][i];
-            }
-        }
-    }
-
-    pub fn add(&mut self, other: &NormalEquations) {
-        self.cost += other.cost;
-        self.samples += other.samples;
-        for i in 0..MAX_PARAMS {
-            self.jtr[i] += other.jtr[i];
-            for j in 0..MAX_PARAMS {
-                self.jtj[i][j] += other.jtj[i][j];
-            }
-        }
     }
 }

@@ -1,14 +1,5 @@
-//! `lumifit register`: where the cameras were relative to the object, the seed's three
-//! ways. (a) `gantry`: the poses are given (a calibrated gantry); they are validated and
-//! their silhouette mismatch reported. (b) `points`: from 2D–3D correspondences, a
-//! linear pose (DLT on normalised coordinates) refined by LM ([`crate::math::lm`]) on the
-//! reprojection error, optionally with the focal length free. (c) `silhouette`: the
-//! mesh's silhouette is rendered ([`silhouette`] on the CPU, `gpu::silhouette` on the
-//! GPU) at 4x the resolution and box-filtered into coverage ([`Coverage`]), its L1
-//! distance to the photograph's object coverage (the anti-aliased XOR area) is minimised
-//! over the six pose parameters by downhill simplex, coarse to fine.
-//!
-//! Poses are `world_to_camera` = `[R | t]` in f64; SPEC camera conventions.
+//! Nelder–Mead downhill simplex, for objectives without a usable gradient (the
+//! silhouette mismatch of registration).
 
 /// Downhill simplex (Nelder–Mead, standard coefficients) from `start` with initial steps
 /// `step` per coordinate; stops after `max_evaluations` or when the simplex's values

@@ -1,4 +1,6 @@
-//! Scan loading and validation (SPEC section 1): `scan.json`, the mesh, the photographs.
+//! Cameras and lights as the pipeline uses them (SPEC section 1: OpenCV's camera frame,
+//! pixel centres at +0.5), and the poses and intrinsics registration and light
+//! calibration solve for, with the rotation maths they share.
 
 use glam::{DMat3, DQuat, DVec2, DVec3, Mat3, Mat4, Vec2, Vec3};
 
@@ -32,7 +34,7 @@ impl Camera {
     }
 
     /// Continuous pixel coordinates of a camera-frame point with Z > 0 (SPEC: the top-left
-    /// pixel covers [0,1]x[0,1]).
+    /// pixel covers `[0,1]x[0,1]`).
     #[inline]
     pub fn project_camera(&self, pc: Vec3) -> Vec2 {
         Vec2::new(

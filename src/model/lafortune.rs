@@ -281,6 +281,27 @@ pub fn model(params: &ChannelParams, g: &SampleGeometry) -> f64 {
     f * g.cos_i
 }
 
+/// A cluster's BRDF as the fit sees it: three channels of parameters.
+pub type ClusterParams = [ChannelParams; 3];
+
+impl LmParameters for ChannelParams {
+    fn count(&self) -> usize {
+        ChannelParams::count(self)
+    }
+    fn values(&self) -> &[f64; MAX_PARAMS] {
+        &self.p
+    }
+    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS] {
+        &mut self.p
+    }
+    fn bounds(&self, i: usize) -> (f64, f64) {
+        ChannelParams::bounds(i)
+    }
+    fn is_admissible(&self) -> bool {
+        ChannelParams::is_admissible(self)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -396,26 +417,5 @@ mod tests {
         let g = SampleGeometry::from_local([0.0, 0.0, 1.0], [0.6, 0.0, 0.8]);
         let f = m.eval(&g);
         assert!((f[0] - 0.5 / PI).abs() < 1e-15 && (f[2] - 1.0 / PI).abs() < 1e-15);
-    }
-}
-
-/// A cluster's BRDF as the fit sees it: three channels of parameters.
-pub type ClusterParams = [ChannelParams; 3];
-
-impl LmParameters for ChannelParams {
-    fn count(&self) -> usize {
-        ChannelParams::count(self)
-    }
-    fn values(&self) -> &[f64; MAX_PARAMS] {
-        &self.p
-    }
-    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS] {
-        &mut self.p
-    }
-    fn bounds(&self, i: usize) -> (f64, f64) {
-        ChannelParams::bounds(i)
-    }
-    fn is_admissible(&self) -> bool {
-        ChannelParams::is_admissible(self)
     }
 }

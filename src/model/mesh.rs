@@ -1,4 +1,5 @@
-//! The scan's triangle mesh: positions, shading normals and the UV atlas coordinates.
+//! The scan's triangle mesh: positions, shading normals and the UV atlas coordinates
+//! (read from OBJ by [`crate::io::mesh`]).
 
 use std::collections::HashMap;
 

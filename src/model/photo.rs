@@ -1,4 +1,5 @@
-//! Scan loading and validation (SPEC section 1): `scan.json`, the mesh, the photographs.
+//! A photograph in memory: linear RGB radiance, each pixel's status (usable, masked,
+//! not finite), and the bilinear reads resampling makes of it.
 
 use glam::Vec2;
 

@@ -2,7 +2,7 @@
 //!
 //! Per texel this is the linear least-squares problem `min |A w - b|², w ≥ 0` over the
 //! stacked samples of all channels (one column of `A` per basis BRDF, `f_c cos_i`). The
-//! backend forms its normal equations (`AᵀA`, `Aᵀb`, `bᵀb`); [`nnls`] solves them
+//! backend forms its normal equations (`AᵀA`, `Aᵀb`, `bᵀb`); [`crate::math::linalg::nnls`] solves them
 //! exactly with Lawson and Hanson's active-set method: it terminates after finitely
 //! many steps at the point satisfying the KKT conditions, each step an exact Cholesky
 //! solve on the passive set.

@@ -18,20 +18,20 @@ pub struct ResampleOptions {
     pub visibility: VisibilityOptions,
 }
 
-/// Resample `scan` on `resampler` with a progress bar (hidden when `quiet`).
+/// Resample `scan` on `resampler`, its progress shown by `progress`.
 pub fn resample(
     scan: &Scan,
     atlas: &Atlas,
     bvh: &MeshBvh,
     resampler: &dyn Resampler,
     options: &ResampleOptions,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<Resampled, ScanError> {
     let label = match resampler.path() {
         crate::model::visibility::VisibilityPath::Gpu => "resampling (GPU)",
         crate::model::visibility::VisibilityPath::Cpu => "resampling",
     };
-    let bar = crate::progress::bar(quiet, resampler.steps(scan.images.len()), label);
+    let bar = progress.bar(resampler.steps(scan.images.len()), label);
     let out = resampler.resample(scan, atlas, bvh, &options.visibility, &mut || bar.inc(1))?;
     bar.finish_and_clear();
     Ok(out)

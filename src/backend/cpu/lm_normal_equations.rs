@@ -1,5 +1,5 @@
-//! The CPU reference backend: f64 arithmetic over f32 samples, all cores (rayon),
-//! deterministic (fixed chunks, summed in order).
+//! CPU reference of `shaders/lm_normal_equations.wgsl`: the Gauss–Newton sums of every
+//! cluster and channel of an LM job.
 
 use rayon::prelude::*;
 

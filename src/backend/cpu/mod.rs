@@ -1,5 +1,6 @@
 //! The CPU reference backend: f64 arithmetic over f32 samples, all cores (rayon),
-//! deterministic (fixed chunks, summed in order).
+//! deterministic (fixed chunks, summed in order). One file per kernel, named as its
+//! `shaders/X.wgsl` and `backend/gpu/X.rs` twins.
 
 use crate::backend::cpu::lm_normal_equations::lm_normal_equations;
 use crate::backend::cpu::projection::projection;
@@ -10,6 +11,7 @@ use crate::math::lm::NormalEquations;
 use crate::model::lafortune::{model_and_gradient, ClusterParams, SampleGeometry, MAX_PARAMS};
 use crate::model::lumitexels::Lumitexels;
 
+pub mod depth;
 pub mod gather_samples;
 pub mod lm_normal_equations;
 pub mod normal_fit;

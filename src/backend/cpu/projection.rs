@@ -1,5 +1,16 @@
-//! The CPU reference backend: f64 arithmetic over f32 samples, all cores (rayon),
-//! deterministic (fixed chunks, summed in order).
+//! CPU reference of `shaders/projection.wgsl`: per texel, the normal equations of its
+//! projection onto the basis (`projection`), and their regularised NNLS solve
+//! (`projection_weights`, the reference of `projection_nnls`).
+//!
+//! A texel's few samples often miss its highlight, and then many blends fit them equally
+//! well (a diffuse–metal blend seen only off the metal's highlight says little about how
+//! much metal it holds). Two weak priors pick among them: materials blend as area
+//! fractions, so the weights should sum to about one, and a tie goes to the texel's
+//! nearest cluster (the one-hot weight `e_c`):
+//! `min |A w - b|²/m + λ_1 (1ᵀw - 1)² + λ_c |w - e_c|²` with `m` the number of equations,
+//! `λ_1 = SUM_TO_ONE · bᵀb/m` and `λ_c = RIDGE · bᵀb/m`. That is still a linear NNLS
+//! (its normal equations gain `λ_1 11ᵀ + λ_c I` and `λ_1 1 + λ_c e_c`), solved exactly by
+//! [`crate::math::linalg::nnls`].
 
 use rayon::prelude::*;
 
@@ -64,7 +75,7 @@ pub const RIDGE: f64 = 1e-3;
 pub const SUM_TO_ONE: f64 = 1e-2;
 
 /// Solve every texel's regularised NNLS from its normal equations (`nearest[i]`: the
-/// basis BRDF a tie goes to): the CPU reference of [`Backend::projection_weights`].
+/// basis BRDF a tie goes to): the CPU reference of [`crate::backend::Backend::projection_weights`].
 pub fn projection_weights(
     data: &Lumitexels,
     texels: &[u32],

@@ -1,12 +1,6 @@
-//! Resampling: photographs → lumitexels.
-//!
-//! For every (texel, image) pair that [`visibility::classify`] accepts, the radiance is
-//! read bilinearly at the projected point and turned into a BRDF sample per channel,
-//! `r = L_o d² / I = f_r(w_i, w_o) cos_i` (SPEC section 1).
-//!
-//! Lumitexels are stored flat: `offsets[t]..offsets[t + 1]` are the samples of texel `t`
-//! (the atlas texel of the same index) in structure-of-arrays columns, ordered by image.
-//! That is the layout the GPU consumes.
+//! CPU reference of resampling (`shaders/resample_image.wgsl`): per photograph, every
+//! texel's visibility by ray casting ([`crate::model::visibility::classify`]) and its
+//! bilinear radiance read, assembled into the CSR lumitexels.
 
 use rayon::prelude::*;
 

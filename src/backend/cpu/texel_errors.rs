@@ -1,5 +1,5 @@
-//! The CPU reference backend: f64 arithmetic over f32 samples, all cores (rayon),
-//! deterministic (fixed chunks, summed in order).
+//! CPU reference of `shaders/texel_errors.wgsl`: every texel's error against every
+//! candidate BRDF.
 
 use rayon::prelude::*;
 

@@ -1,133 +1,170 @@
-//! Visibility and resampling on the GPU: depth maps instead of ray casts.
-//!
-//! The CPU reference is [`crate::backend::cpu::resample_image::resample`] with [`crate::model::visibility::classify`]
-//! (obvhs ray casting); this stage applies the same rules in the same order
-//! (`shaders/resample_image.wgsl`, mirroring `resample_image`, `classify`,
-//! `footprint_check`, `bilinear_taps`, `tap_status` and `bilinear`), but asks "is the
-//! segment clear" of depth maps rendered by `shaders/depth.wgsl`:
-//!
-//! - per photograph, the mesh's depth from its camera at the image's resolution;
-//! - per photograph, a shadow map from its light: a frustum fitted to the object's bounding
-//!   sphere (a light inside that sphere is an error: use `--visibility cpu`), of
-//!   [`shadow_map_size`] texels a side;
-//! - both with slope-scaled depth bias ([`GpuVisibilityOptions`]), so that a surface does
-//!   not shadow itself where a depth texel's centre lies nearer than the point tested.
-//!
-//! Photographs are streamed in batches of [`GpuVisibilityOptions::images_per_batch`]: GPU
-//! memory holds one batch's photographs and maps, never all of them. A count pass decides
-//! every (texel, image) pair and counts each texel's samples; the counts' prefix sum gives
-//! the CSR offsets; a write pass (the same entry point and decisions, streamed again)
-//! writes every accepted sample at its place, in the 32-byte `Sample` records the GPU
-//! backend's kernels read, and the records are copied into the backend's sample textures
-//! on the GPU ([`GpuBackend::adopt_samples`]), so the backend does not upload them again.
-//! The samples are also read back once into [`Lumitexels`]: the CPU stages of the fit
-//! (clustering's LM jobs, starting values, previews) read them there.
+//! The depth pass of GPU visibility (`shaders/depth.wgsl`): the mesh's depth from a
+//! camera at its image's resolution, or from a light (a shadow map), rendered into a depth
+//! texture that `resample_image` reads. Its CPU reference is
+//! [`crate::backend::cpu::depth::depth_map`] (ray casting through each pixel centre).
 
-use bytemuck::{Pod, Zeroable};
-use glam::{Mat4, Vec2, Vec3};
+use glam::Vec3;
 
-use crate::model::camera::{Camera, Light};
+use crate::backend::gpu::resample_image::{GpuResampler, DEPTH_FORMAT};
+use crate::backend::layout::DepthView;
+use crate::model::mesh::Mesh;
 
-/// A pinhole view of a depth map (`DepthView` in shaders/shared/depth_view.wgsl).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct DepthView {
-    /// Rows of the rigid world-to-view transform.
-    pub row0: [f32; 4],
-    pub row1: [f32; 4],
-    pub row2: [f32; 4],
-    /// fx, fy, cx, cy.
-    pub intrinsics: [f32; 4],
-    /// width, height, near, far.
-    pub range: [f32; 4],
-}
-
-pub(crate) fn dot4(row: [f32; 4], p: Vec3) -> f32 {
-    Vec3::new(row[0], row[1], row[2]).dot(p) + row[3]
-}
-
-impl DepthView {
-    fn from_matrix(world_to_view: Mat4, intrinsics: [f32; 4], range: [f32; 4]) -> DepthView {
-        let row = |i| world_to_view.row(i).to_array();
-        DepthView {
-            row0: row(0),
-            row1: row(1),
-            row2: row(2),
-            intrinsics,
-            range,
-        }
+impl GpuResampler {
+    /// Render the mesh's depth from `view` into layer `layer` of `target`.
+    pub(crate) fn render_depth(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        mesh: &(wgpu::Buffer, wgpu::Buffer, u32),
+        view: &DepthView,
+        pipeline: &wgpu::RenderPipeline,
+        target: &wgpu::Texture,
+        layer: u32,
+    ) {
+        let uniform = self.buffer(
+            "depth view",
+            bytemuck::bytes_of(view),
+            wgpu::BufferUsages::UNIFORM,
+        );
+        let group = self
+            .ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("depth"),
+                layout: &self.depth_layout,
+                entries: &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                }],
+            });
+        let attachment = target.create_view(&wgpu::TextureViewDescriptor {
+            dimension: Some(wgpu::TextureViewDimension::D2),
+            base_array_layer: layer,
+            array_layer_count: Some(1),
+            ..Default::default()
+        });
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("depth"),
+            color_attachments: &[],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &attachment,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Store,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        // The view's own size: a smaller image than the batch's largest uses a corner.
+        pass.set_viewport(0.0, 0.0, view.range[0], view.range[1], 0.0, 1.0);
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, &group, &[]);
+        pass.set_vertex_buffer(0, mesh.0.slice(..));
+        pass.set_index_buffer(mesh.1.slice(..), wgpu::IndexFormat::Uint32);
+        pass.draw_indexed(0..mesh.2, 0, 0..1);
     }
 
-    /// A camera's view at its image's resolution, depth range around `sphere`
-    /// (centre, radius).
-    pub fn camera(camera: &Camera, sphere: (Vec3, f32)) -> DepthView {
-        let z = camera.to_camera(sphere.0).z;
-        let (near, far) = depth_range(z, sphere.1);
-        DepthView::from_matrix(
-            camera.world_to_camera,
-            [camera.fx, camera.fy, camera.cx, camera.cy],
-            [camera.width as f32, camera.height as f32, near, far],
-        )
+    /// The camera depth map of `view` (no depth bias, as resampling renders it), read back
+    /// as view-space depths row by row; `f32::INFINITY` where no surface is seen.
+    pub fn depth_map(&self, mesh: &Mesh, view: &DepthView) -> Vec<f32> {
+        use wgpu::util::DeviceExt;
+        let device = &self.ctx.device;
+        let positions: Vec<[f32; 3]> = mesh.positions.iter().map(|p: &Vec3| p.to_array()).collect();
+        let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
+        let buffer = |label: &str, bytes: &[u8], usage| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytes,
+                usage,
+            })
+        };
+        let buffers = (
+            buffer(
+                "positions",
+                bytemuck::cast_slice(&positions),
+                wgpu::BufferUsages::VERTEX,
+            ),
+            buffer(
+                "indices",
+                bytemuck::cast_slice(&indices),
+                wgpu::BufferUsages::INDEX,
+            ),
+            indices.len() as u32,
+        );
+        let (w, h) = (view.range[0] as u32, view.range[1] as u32);
+        let target = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("depth map"),
+            size: wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: DEPTH_FORMAT,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+            view_formats: &[],
+        });
+        let row_bytes = (4 * w).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+        let staging = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("depth map"),
+            size: (row_bytes * h) as u64,
+            usage: wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        self.render_depth(
+            &mut encoder,
+            &buffers,
+            view,
+            &self.camera_pipeline,
+            &target,
+            0,
+        );
+        encoder.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture: &target,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::DepthOnly,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &staging,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row_bytes),
+                    rows_per_image: Some(h),
+                },
+            },
+            wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+        );
+        let bytes = crate::backend::gpu::dispatch::read_back_bytes(
+            &self.ctx,
+            encoder,
+            &staging,
+            (row_bytes * h) as u64,
+        );
+        let stored: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes);
+        let per_row = (row_bytes / 4) as usize;
+        (0..h as usize)
+            .flat_map(|y| (0..w as usize).map(move |x| (x, y)))
+            .map(|(x, y)| {
+                let d = stored[y * per_row + x];
+                // Cleared to 1 (the far plane): nothing drawn there.
+                if d >= 1.0 {
+                    f32::INFINITY
+                } else {
+                    view.linear_depth(d)
+                }
+            })
+            .collect()
     }
-
-    /// The shadow view of a light: looking at the bounding sphere's centre, a square
-    /// frustum of `size` texels that just covers the sphere. None when the light is inside
-    /// (or on) the sphere.
-    pub fn light(light: &Light, sphere: (Vec3, f32), size: u32) -> Option<DepthView> {
-        let (centre, radius) = sphere;
-        let to_centre = centre - light.position;
-        let distance = to_centre.length();
-        let radius = 1.02 * radius;
-        if distance <= radius {
-            return None;
-        }
-        let z = to_centre / distance;
-        let helper = if z.y.abs() < 0.9 { Vec3::Y } else { Vec3::X };
-        let x = helper.cross(z).normalize();
-        let y = z.cross(x);
-        let rotation = glam::Mat3::from_cols(x, y, z).transpose();
-        let world_to_view = Mat4::from_mat3_translation(rotation, -(rotation * light.position));
-        let half = (radius / distance).asin();
-        let s = size as f32;
-        let f = 0.5 * s / half.tan();
-        let (near, far) = depth_range(distance, radius);
-        Some(DepthView::from_matrix(
-            world_to_view,
-            [f, f, 0.5 * s, 0.5 * s],
-            [s, s, near, far],
-        ))
-    }
-
-    pub fn to_view(&self, p: Vec3) -> Vec3 {
-        Vec3::new(dot4(self.row0, p), dot4(self.row1, p), dot4(self.row2, p))
-    }
-
-    pub fn project_view(&self, pc: Vec3) -> Vec2 {
-        let [fx, fy, cx, cy] = self.intrinsics;
-        Vec2::new(fx * pc.x / pc.z + cx, fy * pc.y / pc.z + cy)
-    }
-
-    /// Clip coordinates (x, y, z, w) as the vertex shader writes them.
-    pub fn clip_of_view(&self, pc: Vec3) -> [f32; 4] {
-        let [fx, fy, cx, cy] = self.intrinsics;
-        let [w, h, near, far] = self.range;
-        [
-            (fx * pc.x + cx * pc.z) * 2.0 / w - pc.z,
-            pc.z - (fy * pc.y + cy * pc.z) * 2.0 / h,
-            (pc.z - near) * far / (far - near),
-            pc.z,
-        ]
-    }
-
-    pub fn linear_depth(&self, depth: f32) -> f32 {
-        let [_, _, near, far] = self.range;
-        near * far / (far - depth * (far - near))
-    }
-}
-
-/// Near and far planes around a sphere whose centre is at view depth `z`, with a margin;
-/// a view inside the sphere gets a near plane at a thousandth of the radius.
-pub(crate) fn depth_range(z: f32, radius: f32) -> (f32, f32) {
-    let r = 1.02 * radius;
-    ((z - r).max(1e-3 * radius), (z + r).max(2e-3 * radius))
 }

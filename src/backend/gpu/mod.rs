@@ -1,6 +1,6 @@
 //! The GPU backend (wgpu): the bulk questions of [`crate::backend::Backend`] answered by
 //! WGSL compute kernels, one file per stage in `shaders/`, each mirroring the CPU reference
-//! function of the same name in `src/backend/cpu.rs`.
+//! function of the same name in `src/backend/cpu/`.
 //!
 //! Samples live in `rgba32float` textures, 32 bytes per sample (`cos_i`, `cos_o`, `cos_io`,
 //! the lumitexel's weight, RGB): on llvmpipe (lavapipe) a texture fetch is a vector gather,

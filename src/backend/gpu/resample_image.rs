@@ -19,7 +19,8 @@
 //! the CSR offsets; a write pass (the same entry point and decisions, streamed again)
 //! writes every accepted sample at its place, in the 32-byte `Sample` records the GPU
 //! backend's kernels read, and the records are copied into the backend's sample textures
-//! on the GPU ([`GpuBackend::adopt_samples`]), so the backend does not upload them again.
+//! on the GPU and attached to the data set as its device copy, so a GPU backend on the same
+//! context does not upload them again.
 //! The samples are also read back once into [`Lumitexels`]: the CPU stages of the fit
 //! (clustering's LM jobs, starting values, previews) read them there.
 
@@ -28,9 +29,9 @@ use glam::Vec3;
 use rayon::prelude::*;
 use wgpu::util::DeviceExt;
 
-use crate::backend::gpu::depth::DepthView;
 use crate::backend::gpu::device::GpuContext;
 use crate::backend::gpu::resident::{Chunk, DeviceSamples, SampleTexture};
+use crate::backend::layout::DepthView;
 use crate::backend::layout::{GpuSample, SAMPLES_PER_ROW};
 use crate::backend::ResampleStats;
 use crate::io::error::ScanError;
@@ -361,7 +362,12 @@ impl GpuResampler {
         }
     }
 
-    fn buffer(&self, label: &str, bytes: &[u8], usage: wgpu::BufferUsages) -> wgpu::Buffer {
+    pub(crate) fn buffer(
+        &self,
+        label: &str,
+        bytes: &[u8],
+        usage: wgpu::BufferUsages,
+    ) -> wgpu::Buffer {
         let padded = [0u8; 16];
         let contents = if bytes.is_empty() { &padded[..] } else { bytes };
         self.ctx
@@ -419,62 +425,6 @@ impl GpuResampler {
         self.ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
-    }
-
-    /// Render the mesh's depth from `view` into layer `layer` of `target`.
-    fn render_depth(
-        &self,
-        encoder: &mut wgpu::CommandEncoder,
-        mesh: &(wgpu::Buffer, wgpu::Buffer, u32),
-        view: &DepthView,
-        pipeline: &wgpu::RenderPipeline,
-        target: &wgpu::Texture,
-        layer: u32,
-    ) {
-        let uniform = self.buffer(
-            "depth view",
-            bytemuck::bytes_of(view),
-            wgpu::BufferUsages::UNIFORM,
-        );
-        let group = self
-            .ctx
-            .device
-            .create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("depth"),
-                layout: &self.depth_layout,
-                entries: &[wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: uniform.as_entire_binding(),
-                }],
-            });
-        let attachment = target.create_view(&wgpu::TextureViewDescriptor {
-            dimension: Some(wgpu::TextureViewDimension::D2),
-            base_array_layer: layer,
-            array_layer_count: Some(1),
-            ..Default::default()
-        });
-        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some("depth"),
-            color_attachments: &[],
-            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                view: &attachment,
-                depth_ops: Some(wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(1.0),
-                    store: wgpu::StoreOp::Store,
-                }),
-                stencil_ops: None,
-            }),
-            timestamp_writes: None,
-            occlusion_query_set: None,
-            multiview_mask: None,
-        });
-        // The view's own size: a smaller image than the batch's largest uses a corner.
-        pass.set_viewport(0.0, 0.0, view.range[0], view.range[1], 0.0, 1.0);
-        pass.set_pipeline(pipeline);
-        pass.set_bind_group(0, &group, &[]);
-        pass.set_vertex_buffer(0, mesh.0.slice(..));
-        pass.set_index_buffer(mesh.1.slice(..), wgpu::IndexFormat::Uint32);
-        pass.draw_indexed(0..mesh.2, 0, 0..1);
     }
 
     /// Visibility and resampling of every photograph of `scan` for every texel of
@@ -1061,7 +1011,7 @@ mod tests {
     use crate::model::camera::Light;
     use glam::{Mat4, Vec2, Vec3};
 
-    use crate::backend::gpu::depth::DepthView;
+    use crate::backend::layout::DepthView;
 
     fn camera() -> Camera {
         let world_to_camera =

@@ -126,7 +126,7 @@ mod tests {
             let sizes = [
                 (
                     "DepthView",
-                    std::mem::size_of::<crate::backend::gpu::depth::DepthView>(),
+                    std::mem::size_of::<crate::backend::layout::DepthView>(),
                 ),
                 ("Image", std::mem::size_of::<v::GpuImage>()),
                 ("Texel", std::mem::size_of::<v::GpuTexel>()),

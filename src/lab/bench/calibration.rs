@@ -67,7 +67,7 @@ pub fn run(
     bench: &CalibrateBench,
     device: crate::backend::Device<'_>,
     gpu: Option<&crate::backend::gpu::device::GpuContext>,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
     out: &mut dyn std::io::Write,
 ) -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
@@ -310,7 +310,7 @@ pub fn run(
             let t = Instant::now();
             let scan = Scan::load(&scan_dir.join(file), ScanLoadOptions::default())?;
             let options = crate::fit::FitOptions::default();
-            let (outcome, prepared) = crate::fit::fit_scan(&scan, device, &options, 0.0, quiet)?;
+            let (outcome, prepared) = crate::fit::fit_scan(&scan, device, &options, 0.0, progress)?;
             let e = crate::lab::evaluate::against_ground_truth(&outcome, &prepared, &ground);
             writeln!(
                 out,

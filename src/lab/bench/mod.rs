@@ -2,6 +2,7 @@
 //! synthetic lumitexels. Timings are measured here and printed; tests never time.
 
 pub mod calibration;
+pub mod commands;
 pub mod normals;
 
 use std::time::Instant;

@@ -103,9 +103,9 @@ fn heldout_error(
     fit_dir: &Path,
     held: &Scan,
     out: &Path,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> anyhow::Result<RerenderError> {
-    render_fit(fit_dir, held, out, 4, quiet)?;
+    render_fit(fit_dir, held, out, 4, progress)?;
     let mut err = RelativeRms::default();
     // Per object pixel: photograph luminance, squared error, squared photograph value.
     let mut pixels: Vec<(f32, f64, f64)> = Vec::new();
@@ -143,6 +143,7 @@ fn heldout_error(
 /// Run the benchmark on `scan_dir` (with `ground_truth/`) and the held-out `held_dir`,
 /// fitting on `device` and timing the kernel on every backend of `backends`. Prints its
 /// figures.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     scan_dir: &Path,
     held_dir: &Path,
@@ -150,7 +151,7 @@ pub fn run(
     device: crate::backend::Device<'_>,
     backends: &[&dyn Backend],
     repeat: usize,
-    quiet: bool,
+    progress: &dyn crate::progress::Progress,
     out: &mut dyn std::io::Write,
 ) -> anyhow::Result<()> {
     let scan = Scan::load(scan_dir, ScanLoadOptions::default())?;
@@ -163,19 +164,19 @@ pub fn run(
             ..FitOptions::default()
         };
         let t = Instant::now();
-        let (mut outcome, prepared) = fit_scan(&scan, device, &options, 0.0, quiet)?;
+        let (mut outcome, prepared) = fit_scan(&scan, device, &options, 0.0, progress)?;
         let dir = work.join(if normal_fit_on {
             "fit"
         } else {
             "fit_no_normals"
         });
-        write_fit(&dir, &scan, &prepared, &mut outcome, &options, quiet)?;
+        write_fit(&dir, &scan, &prepared, &mut outcome, &options, progress)?;
         let render_dir = work.join(if normal_fit_on {
             "heldout_render"
         } else {
             "heldout_render_no_normals"
         });
-        let rerender = heldout_error(&dir, &held, &render_dir, quiet)?;
+        let rerender = heldout_error(&dir, &held, &render_dir, progress)?;
         writeln!(
             out,
             "fit {:<22} on {}: {} clusters, {:.1} s (normal fit {:.1} s)",
@@ -243,7 +244,7 @@ pub fn run(
         &scan_dir.join("ground_truth"),
         &held,
         &work.join("heldout_render_truth"),
-        quiet,
+        progress,
     )?;
     writeln!(
         out,

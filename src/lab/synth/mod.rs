@@ -360,3 +360,18 @@ fn write_ground_truth(
     )?;
     Ok(())
 }
+
+/// Write the scan of `options` into `out`, its progress shown by `progress`.
+pub fn synthesise(
+    options: &SynthOptions,
+    out: &Path,
+    progress: &dyn crate::progress::Progress,
+) -> anyhow::Result<SynthSummary> {
+    use anyhow::Context;
+    let scene = SynthScene::build(options)?;
+    let bar = progress.bar(scene.scan.images.len() as u64, "rendering");
+    let summary = generate(options, out, |done, _| bar.set_position(done as u64))
+        .with_context(|| format!("writing the synthetic scan to {}", out.display()))?;
+    bar.finish_and_clear();
+    Ok(summary)
+}

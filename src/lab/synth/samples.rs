@@ -1,14 +1,5 @@
-//! `lumifit fit-samples`: one BRDF fitted to measured samples of a homogeneous material
-//! (SPEC section 4), e.g. from a gonioreflectometer.
-//!
-//! The samples become a single lumitexel and go through the same backend and LM code
-//! as a cluster of a scan; the cost is then the mean over samples of the channel-summed
-//! squared error, as the peers report it.
-//!
-//! Rows with a non-finite value or a direction at or below the horizon are skipped and
-//! counted (a measurement glitch should not cost the whole file); a header other than
-//! the SPEC's columns, or a row with the wrong number of fields, is an error naming the
-//! file and line.
+//! Generated samples of known Lafortune materials: the `fit-samples` and kernel
+//! benchmarks' data, and the peers' (Ceres, SciPy) two-lobe material.
 
 use rand::{Rng, SeedableRng};
 

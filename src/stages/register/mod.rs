@@ -4,7 +4,7 @@
 //! linear pose (DLT on normalised coordinates) refined by LM ([`crate::math::lm`]) on the
 //! reprojection error, optionally with the focal length free. (c) `silhouette`: the
 //! mesh's silhouette is rendered ([`silhouette`] on the CPU, `gpu::silhouette` on the
-//! GPU) at 4x the resolution and box-filtered into coverage ([`Coverage`]), its L1
+//! GPU) at 4x the resolution and box-filtered into coverage ([`crate::model::mask::Coverage`]), its L1
 //! distance to the photograph's object coverage (the anti-aliased XOR area) is minimised
 //! over the six pose parameters by downhill simplex, coarse to fine.
 //!

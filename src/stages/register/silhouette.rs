@@ -1,14 +1,7 @@
-//! `lumifit register`: where the cameras were relative to the object, the seed's three
-//! ways. (a) `gantry`: the poses are given (a calibrated gantry); they are validated and
-//! their silhouette mismatch reported. (b) `points`: from 2D–3D correspondences, a
-//! linear pose (DLT on normalised coordinates) refined by LM ([`crate::math::lm`]) on the
-//! reprojection error, optionally with the focal length free. (c) `silhouette`: the
-//! mesh's silhouette is rendered ([`silhouette`] on the CPU, `gpu::silhouette` on the
-//! GPU) at 4x the resolution and box-filtered into coverage ([`Coverage`]), its L1
-//! distance to the photograph's object coverage (the anti-aliased XOR area) is minimised
-//! over the six pose parameters by downhill simplex, coarse to fine.
-//!
-//! Poses are `world_to_camera` = `[R | t]` in f64; SPEC camera conventions.
+//! Silhouette registration: the mesh's silhouette rendered at a pose
+//! ([`crate::backend::SilhouetteRenderer`]) against the object mask, the anti-aliased
+//! mismatch minimised by downhill simplex, coarse to fine; and the object masks read or
+//! thresholded from the photographs.
 
 use std::path::{Path, PathBuf};
 
