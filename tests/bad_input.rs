@@ -4,13 +4,11 @@
 mod common;
 
 use common::{edit_json, tiny_options, write_scan};
-use lumifit::fit::pipeline::prepare;
 use lumifit::io::error::ScanError;
 use lumifit::io::exr::write_exr_rgb;
 use lumifit::io::scan::{Scan, ScanLoadOptions};
 use lumifit::model::mesh::MeshLoadOptions;
 use lumifit::model::visibility::Rejection;
-use lumifit::stages::resample::ResampleOptions;
 
 fn scan_dir() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
@@ -247,13 +245,7 @@ fn uvs_outside_the_unit_square_are_rejected() {
 fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
     let dir = scan_dir();
     let scan = load(dir.path()).unwrap();
-    let clean = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let clean = common::prepare_cpu(&scan);
     // Poison every pixel of image 0 that has radiance: a third NaN, a third -1, a third +inf.
     let mut photo = scan.load_photo(0).unwrap();
     let mut poisoned = 0;
@@ -268,13 +260,7 @@ fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
     let reread = scan.load_photo(0).unwrap();
     assert_eq!(reread.bad_pixels, poisoned);
 
-    let p = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let p = common::prepare_cpu(&scan);
     assert_eq!(p.stats.bad_pixels[0], poisoned);
     assert_eq!(
         p.stats.samples_per_image[0], 0,
@@ -300,13 +286,7 @@ fn nan_inf_and_negative_pixels_are_excluded_and_counted() {
 fn masks_exclude_pixels_and_must_match_the_camera() {
     let dir = scan_dir();
     let scan = load(dir.path()).unwrap();
-    let clean = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let clean = common::prepare_cpu(&scan);
     let (w, h) = (48u32, 36u32);
     // Left half unusable.
     let mut mask = vec![255u8; (w * h) as usize];
@@ -321,13 +301,7 @@ fn masks_exclude_pixels_and_must_match_the_camera() {
         v["images"][0]["mask"] = "masks/m0.png".into()
     });
     let scan = load(dir.path()).unwrap();
-    let p = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let p = common::prepare_cpu(&scan);
     assert_eq!(p.stats.masked_pixels[0], (w / 2 * h) as usize);
     assert!(p.stats.rejected.get(Rejection::Masked) > 0);
     assert!(p.stats.samples_per_image[0] < clean.stats.samples_per_image[0]);
@@ -371,13 +345,7 @@ fn texels_without_samples_are_kept_empty_and_counted() {
         v["images"] = serde_json::json!([first]);
     });
     let scan = load(dir.path()).unwrap();
-    let p = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let p = common::prepare_cpu(&scan);
     let summary = p.lumitexels.count_summary();
     assert!(summary.zero > p.atlas.texels.len() / 4, "{summary:?}");
     assert_eq!(summary.min, 0);

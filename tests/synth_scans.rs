@@ -4,14 +4,12 @@
 mod common;
 
 use common::{tiny_options, write_scan};
-use lumifit::fit::pipeline::prepare;
 use lumifit::io::exr::exr_channel_names;
 use lumifit::io::exr::read_exr_rgb;
 use lumifit::io::scan::{Scan, ScanLoadOptions};
 use lumifit::lab::synth::check::{resampling_accuracy, visibility_agreement, GroundTruth};
 use lumifit::lab::synth::{SceneKind, SynthOptions};
 use lumifit::model::visibility::VisibilityOptions;
-use lumifit::stages::resample::ResampleOptions;
 
 #[test]
 fn synth_writes_exactly_the_spec_format() {
@@ -66,13 +64,7 @@ fn synth_writes_exactly_the_spec_format() {
     let truth = GroundTruth::load(&gt).unwrap();
     assert_eq!((truth.width, truth.height), (16, 16));
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let p = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let p = common::prepare_cpu(&scan);
     for cell in 0..16 * 16 {
         let w: f32 = truth.weights_at(cell).iter().sum();
         let n = (0..3)
@@ -182,13 +174,7 @@ fn resampling_matches_the_ground_truth_on_the_bumpy_scene() {
     let dir = tempfile::tempdir().unwrap();
     write_scan(&test_scene(SceneKind::Bumpy), dir.path());
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let p = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let p = common::prepare_cpu(&scan);
     let truth = GroundTruth::load(&dir.path().join("ground_truth")).unwrap();
     let acc = resampling_accuracy(&scan, &p.atlas, &p.lumitexels, &truth, &p.bvh);
     println!(
@@ -214,13 +200,7 @@ fn shadow_and_occlusion_decisions_agree_with_the_renderer_on_the_torus() {
     let dir = tempfile::tempdir().unwrap();
     write_scan(&test_scene(SceneKind::Torus), dir.path());
     let scan = Scan::load(dir.path(), ScanLoadOptions::default()).unwrap();
-    let p = prepare(
-        &scan,
-        &lumifit::backend::cpu::resample_image::CpuResampler,
-        &ResampleOptions::default(),
-        &lumifit::progress::Quiet,
-    )
-    .unwrap();
+    let p = common::prepare_cpu(&scan);
     let truth = GroundTruth::load(&dir.path().join("ground_truth")).unwrap();
     let a = visibility_agreement(
         &scan,

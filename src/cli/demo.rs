@@ -48,13 +48,7 @@ fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
     );
     let s = synthesise(&options, &scan_dir, progress)?;
     // Held-out views: the same object from other viewpoints, not fitted.
-    let held_out = SynthOptions {
-        views: 6,
-        lights_per_view: 1,
-        camera_turn: 0.61,
-        seed: 99,
-        ..options.clone()
-    };
+    let held_out = options.held_out();
     let held_dir = out.join("heldout");
     synthesise(&held_out, &held_dir, progress)?;
     println!(

@@ -34,3 +34,15 @@ pub fn edit_json(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
     edit(&mut v);
     std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
 }
+
+/// Atlas, BVH and lumitexels of `scan` on the CPU reference (ray-cast visibility), with
+/// the default resampling options and no progress shown.
+pub fn prepare_cpu(scan: &lumifit::io::scan::Scan) -> lumifit::fit::pipeline::Prepared {
+    lumifit::fit::pipeline::prepare(
+        scan,
+        &lumifit::backend::cpu::resample_image::CpuResampler,
+        &lumifit::stages::resample::ResampleOptions::default(),
+        &lumifit::progress::Quiet,
+    )
+    .expect("the scan resamples")
+}

@@ -334,13 +334,7 @@ pub fn normals(
     let temp = tempfile::tempdir().context("creating a temporary folder")?;
     let work = keep.unwrap_or(temp.path());
     let s = synthesise(options, &work.join("scan"), progress)?;
-    let held_out = SynthOptions {
-        views: 6,
-        lights_per_view: 1,
-        camera_turn: 0.61,
-        seed: 99,
-        ..options.clone()
-    };
+    let held_out = options.held_out();
     synthesise(&held_out, &work.join("heldout"), progress)?;
     writeln!(
         out,

@@ -71,6 +71,20 @@ impl Default for SynthOptions {
     }
 }
 
+impl SynthOptions {
+    /// Held-out views of the same object: six other viewpoints, one light each, for
+    /// judging a fit by views it never saw (`demo`, `bench normals`).
+    pub fn held_out(&self) -> SynthOptions {
+        SynthOptions {
+            views: 6,
+            lights_per_view: 1,
+            camera_turn: 0.61,
+            seed: 99,
+            ..self.clone()
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
     #[error("invalid synth options: {0}")]
