@@ -59,17 +59,7 @@ struct Image {
     intensity: vec4<f32>,
 }
 
-// Sample in shaders/lafortune.wgsl (GpuSample).
-struct Sample {
-    cos_i: f32,
-    cos_o: f32,
-    cos_io: f32,
-    weight: f32,
-    r: f32,
-    g: f32,
-    b: f32,
-    pad: f32,
-}
+// Sample: shaders/shared/sample.wgsl (prepended).
 
 // The columns of a sample the kernels do not read (GpuSampleExtra).
 struct SampleExtra {

@@ -9,7 +9,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::model::lumitexels::Lumitexels;
 
-/// One sample as the kernels read it (`Sample` in shaders/lafortune.wgsl): two
+/// One sample as the kernels read it (`Sample` in shaders/shared/sample.wgsl): two
 /// `rgba32float` texels.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
@@ -25,7 +25,7 @@ pub struct GpuSample {
     pub pad: f32,
 }
 
-/// Samples per texture row (`SAMPLES_PER_ROW` in shaders/lafortune.wgsl): 8192 texels,
+/// Samples per texture row (`SAMPLES_PER_ROW` in shaders/shared/sample.wgsl): 8192 texels,
 /// the smallest `max_texture_dimension_2d` wgpu allows.
 pub const SAMPLES_PER_ROW: usize = 4096;
 

@@ -47,12 +47,16 @@ pub const DEPTH: &str = include_str!("../../../shaders/depth.wgsl");
 
 pub const RESAMPLE_IMAGE: &str = include_str!("../../../shaders/resample_image.wgsl");
 
-/// The visibility stages as compiled: (name, full source), `depth_view.wgsl` prepended.
+/// The visibility stages as compiled: (name, full source), `depth_view.wgsl` and (for the
+/// samples `resample_image` writes) `sample.wgsl` prepended.
 pub fn stages() -> Vec<(&'static str, String)> {
-    [("depth", DEPTH), ("resample_image", RESAMPLE_IMAGE)]
-        .into_iter()
-        .map(|(name, src)| (name, format!("{DEPTH_VIEW}\n{src}")))
-        .collect()
+    vec![
+        ("depth", format!("{DEPTH_VIEW}\n{DEPTH}")),
+        (
+            "resample_image",
+            format!("{DEPTH_VIEW}\n{}\n{RESAMPLE_IMAGE}", super::shaders::SAMPLE),
+        ),
+    ]
 }
 
 /// The code a decision gets in the count pass: a [`Rejection`] as its discriminant, or

@@ -1,5 +1,7 @@
-//! The WGSL sources: each stage's file with the shared model prepended (WGSL has no
-//! includes), and their validation by naga.
+//! The WGSL sources: each stage's file with the shared sample and model prepended (WGSL
+//! has no includes), and their validation by naga.
+
+pub const SAMPLE: &str = include_str!("../../../shaders/shared/sample.wgsl");
 
 pub const LAFORTUNE: &str = include_str!("../../../shaders/shared/lafortune.wgsl");
 
@@ -29,7 +31,7 @@ pub fn stages() -> Vec<(&'static str, String)> {
         ("relit", RELIT),
     ]
     .into_iter()
-    .map(|(name, src)| (name, format!("{LAFORTUNE}\n{src}")))
+    .map(|(name, src)| (name, format!("{SAMPLE}\n{LAFORTUNE}\n{src}")))
     .chain(std::iter::once(("silhouette", SILHOUETTE.to_string())))
     .collect()
 }
