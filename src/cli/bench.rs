@@ -10,9 +10,7 @@ use clap::Subcommand;
 use crate::backend::gpu::device::GpuContext;
 use crate::backend::Backend;
 use crate::cli::args::{parse_pair, SynthArgs};
-use crate::cli::device::{
-    choose, kernels, silhouette_context, BackendChoice, Global, Kernels, VisibilityChoice,
-};
+use crate::cli::device::{choose, kernels, BackendChoice, Global, Kernels, VisibilityChoice};
 use crate::cli::progress::Bars;
 use crate::lab::bench::commands;
 
@@ -197,7 +195,9 @@ impl BenchCommand {
                 backend: choice,
             } => {
                 let chosen = choose(choice, None, global)?;
-                let ctx = silhouette_context(choice, global)?;
+                // Silhouettes on the kernels' GPU context, if any: one adapter opened, one
+                // warning when there is none.
+                let ctx = chosen.kernels.gpu().map(|g| g.ctx.clone());
                 let bench = crate::lab::bench::calibration::CalibrateBench {
                     synth: options.options(),
                     light_noise,

@@ -6,14 +6,11 @@ use std::sync::Arc;
 use anyhow::Result;
 
 use crate::backend::cpu::resample_image::CpuResampler;
-use crate::backend::cpu::silhouette::CpuSilhouette;
 use crate::backend::cpu::CpuBackend;
 use crate::backend::gpu::device::{GpuContext, GpuOptions};
 use crate::backend::gpu::resample_image::{GpuResampler, GpuVisibilityOptions};
-use crate::backend::gpu::silhouette::GpuSilhouette;
 use crate::backend::gpu::GpuBackend;
-use crate::backend::{Backend, Device, Resampler, SilhouetteRenderer};
-use crate::model::mesh::Mesh;
+use crate::backend::{Backend, Device, Resampler};
 
 /// The options every command shares (`lumifit --help`).
 #[derive(Clone, Debug)]
@@ -177,16 +174,5 @@ pub fn silhouette_context(
                 Ok(None)
             }
         },
-    }
-}
-
-/// A silhouette renderer: the GPU render pass, or the CPU reference.
-pub fn silhouette_renderer<'a>(
-    ctx: Option<&'a GpuContext>,
-    mesh: &'a Mesh,
-) -> Box<dyn SilhouetteRenderer + 'a> {
-    match ctx {
-        Some(ctx) => Box::new(GpuSilhouette::new(ctx, mesh)),
-        None => Box::new(CpuSilhouette(mesh)),
     }
 }

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 
+use crate::backend::gpu::silhouette::silhouette_renderer;
 use crate::cli::args::LoadArgs;
-use crate::cli::device::{silhouette_context, silhouette_renderer, BackendChoice, Global};
+use crate::cli::device::{silhouette_context, BackendChoice, Global};
 use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 use crate::progress::Progress;

@@ -66,6 +66,18 @@ pub struct GpuSilhouette<'a> {
 
 const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R8Unorm;
 
+/// The silhouette renderer of a run: the GPU render pass on `ctx` when there is one,
+/// else the CPU reference.
+pub fn silhouette_renderer<'a>(
+    ctx: Option<&'a GpuContext>,
+    mesh: &'a Mesh,
+) -> Box<dyn SilhouetteRenderer + 'a> {
+    match ctx {
+        Some(ctx) => Box::new(GpuSilhouette::new(ctx, mesh)),
+        None => Box::new(crate::backend::cpu::silhouette::CpuSilhouette(mesh)),
+    }
+}
+
 impl<'a> GpuSilhouette<'a> {
     pub fn new(ctx: &'a GpuContext, mesh: &Mesh) -> Self {
         let device = &ctx.device;

@@ -9,7 +9,6 @@ use std::time::Instant;
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
 
-use crate::backend::SilhouetteRenderer;
 use crate::io::scan::{Scan, ScanLoadOptions};
 use crate::lab::synth::calibration::{perturb_scan, true_poses, write_mirror_spheres, MirrorRig};
 use crate::lab::synth::{SynthOptions, SynthScene};
@@ -254,12 +253,7 @@ pub fn run(
         .collect();
     let before = pose_errors(&perturbed_file, &perturbed, &truth, &vertices);
     let scan = Scan::load(&scan_dir, ScanLoadOptions::default())?;
-    let renderer: Box<dyn SilhouetteRenderer> = match gpu {
-        Some(ctx) => Box::new(crate::backend::gpu::silhouette::GpuSilhouette::new(
-            ctx, &scan.mesh,
-        )),
-        None => Box::new(crate::backend::cpu::silhouette::CpuSilhouette(&scan.mesh)),
-    };
+    let renderer = crate::backend::gpu::silhouette::silhouette_renderer(gpu, &scan.mesh);
     let t = Instant::now();
     let reports = register_scan(
         &scan,
