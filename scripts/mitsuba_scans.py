@@ -20,6 +20,7 @@ Scenes:
               a rough gold conductor (GGX alpha 0.12, Fresnel from Au's complex IOR) on the sphere
 
 Usage: python3 scripts/mitsuba_scans.py --out DIR [--scene lafortune|ggx|all] [--spp 32]
+       [--noise-seed K] [--kinds scan,novel]
 Needs: pip install mitsuba numpy OpenEXR (Mitsuba 3.9.1), and on Debian 12 `apt-get install libllvm19`.
 """
 import argparse
@@ -270,7 +271,7 @@ def rig(n_views, lights_per_view, seed, z_min):
     return cams, lights, images
 
 
-def render_scan(folder, scene, cams, lights, images, spp, groups, part_meshes):
+def render_scan(folder, scene, cams, lights, images, spp, groups, part_meshes, seed=0):
     os.makedirs(os.path.join(folder, "images"), exist_ok=True)
     bsdfs = bsdf_dicts(scene)
     shapes = {}
@@ -290,7 +291,7 @@ def render_scan(folder, scene, cams, lights, images, spp, groups, part_meshes):
                                 "intensity": {"type": "rgb", "value": light["intensity"]}}}
         scene_dict.update(shapes)
         sc = mi.load_dict(scene_dict)
-        img_data = mi.render(sc, spp=spp)
+        img_data = mi.render(sc, spp=spp, seed=seed + 7919 * images.index(img))
         mi.util.write_bitmap(os.path.join(folder, img["file"]), img_data)
         print(f"  {folder}/{img['file']}", flush=True)
     for m in groups:
@@ -323,9 +324,10 @@ def write_group_obj(path, parts, faces):
             f.write(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}\n")
 
 
-def write_ground_truth(folder, parts, material_of_point, atlas):
-    """Per texel: a one-hot weight of the material under the texel centre (found by
-    rasterising the atlas), and the interpolated mesh normal."""
+def write_ground_truth(folder, parts, material_of_face, atlas):
+    """Per texel: a one-hot weight of the material of the face under the texel centre
+    (found by rasterising the atlas; the render gives each face one material, so this is
+    what the photographs show), and the interpolated mesh normal."""
     import struct  # noqa: F401
     w_tex, h_tex = atlas
     k = len(LAFORTUNE)
@@ -354,7 +356,7 @@ def write_ground_truth(folder, parts, material_of_point, atlas):
                     n /= np.linalg.norm(n)
                     row = h_tex - 1 - jv  # v up, row 0 at the top
                     weights[:, row, i] = 0
-                    weights[material_of_point(p, pos), row, i] = 1
+                    weights[material_of_face(p, verts, face), row, i] = 1
                     normals[:, row, i] = n
     gt = os.path.join(folder, "ground_truth")
     os.makedirs(gt, exist_ok=True)
@@ -381,6 +383,9 @@ def main():
     ap.add_argument("--lights-per-view", type=int, default=2)
     ap.add_argument("--novel-views", type=int, default=6)
     ap.add_argument("--atlas", type=int, default=256)
+    ap.add_argument("--noise-seed", type=int, default=0,
+                    help="Mitsuba's sampler seed: another value gives the same scan with other Monte Carlo noise")
+    ap.add_argument("--kinds", default="scan,novel", help="which folders to render (scan, novel)")
     a = ap.parse_args()
 
     parts = [torus(), sphere()]
@@ -396,6 +401,8 @@ def main():
     scenes = ["lafortune", "ggx"] if a.scene == "all" else [a.scene]
     for scene in scenes:
         for kind, views, lpv, seed in [("scan", a.views, a.lights_per_view, 1), ("novel", a.novel_views, 1, 91)]:
+            if kind not in a.kinds.split(","):
+                continue
             folder = os.path.join(a.out, scene, kind)
             os.makedirs(folder, exist_ok=True)
             write_obj(os.path.join(folder, "mesh.obj"), parts)
@@ -404,9 +411,9 @@ def main():
                 json.dump({"format": "lumifit-scan/1", "mesh": "mesh.obj", "texture_size": [a.atlas, a.atlas],
                            "cameras": cams, "lights": lights, "images": images}, f, indent=1)
             print(f"{scene}/{kind}: {len(images)} images", flush=True)
-            render_scan(folder, scene, cams, lights, images, a.spp, groups, parts)
+            render_scan(folder, scene, cams, lights, images, a.spp, groups, parts, a.noise_seed)
             if scene == "lafortune" and kind == "scan":
-                write_ground_truth(folder, parts, material_of_point, (a.atlas, a.atlas))
+                write_ground_truth(folder, parts, material_of_face, (a.atlas, a.atlas))
 
 
 if __name__ == "__main__":

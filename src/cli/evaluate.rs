@@ -31,6 +31,9 @@ pub struct EvaluateCommand {
     /// Also write the figures as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// With --truth: write the per-texel BRDF error as a one-channel EXR (`E`) here.
+    #[arg(long)]
+    error_map: Option<PathBuf>,
     #[command(flatten)]
     load: LoadArgs,
 }
@@ -41,9 +44,17 @@ impl EvaluateCommand {
             self.truth.is_some() || self.novel.is_some(),
             "nothing to evaluate: give --truth and/or --novel"
         );
+        anyhow::ensure!(
+            self.error_map.is_none() || self.truth.is_some(),
+            "--error-map needs --truth"
+        );
         let mut figures = serde_json::Map::new();
         if let Some(truth) = &self.truth {
-            let e = brdf_error(&self.fit, truth).context("per-texel BRDF error")?;
+            let (e, size, cells) = brdf_error(&self.fit, truth).context("per-texel BRDF error")?;
+            if let Some(path) = &self.error_map {
+                let plane = crate::lab::fidelity::error_plane(&e, size, &cells);
+                crate::io::exr::write_exr_channels(path, size.0, size.1, &[("E", &plane)])?;
+            }
             println!(
                 "per-texel BRDF error {:.3}% over {} texels; per region {}",
                 100.0 * e.overall,

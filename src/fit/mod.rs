@@ -26,7 +26,6 @@ use crate::io::error::ScanError;
 use crate::io::exr::write_exr_channels;
 use crate::io::scan::Scan;
 use crate::math::lm::Summary;
-use crate::model::atlas::NO_TEXEL;
 use crate::model::lafortune::{ClusterParams, Lafortune};
 use crate::stages::cluster::{split_recluster_fit, ClusterOptions, Clustering, CountTried};
 use crate::stages::projection::{fill_sparse, project, Projection};
@@ -519,8 +518,10 @@ pub fn fit_prepared(
     })
 }
 
-/// Project every lumitexel onto `basis`; texels too sparse to project take the mean
-/// weights of their neighbours in the 5x5 atlas window ([`fill_sparse`]).
+/// Project every lumitexel onto `basis`; texels too sparse to project take the blend of
+/// one of their surface neighbours in the 5x5 atlas window, or the neighbours' mean,
+/// whichever their own samples fit best ([`fill_sparse`],
+/// [`crate::model::atlas::Atlas::surface_window`]).
 pub fn project_and_fill(
     backend: &dyn Backend,
     atlas: &crate::model::atlas::Atlas,
@@ -529,20 +530,8 @@ pub fn project_and_fill(
     min_projection_samples: usize,
 ) -> Projection {
     let mut projection = project(backend, lt, basis, min_projection_samples);
-    let (aw, ah) = (atlas.width as i64, atlas.height as i64);
     fill_sparse(&mut projection, backend, lt, basis, |t| {
-        let texel = &atlas.texels[t as usize];
-        let (c, r) = (texel.column as i64, texel.row as i64);
-        let mut out = Vec::with_capacity(24);
-        for y in (r - 2).max(0)..=(r + 2).min(ah - 1) {
-            for x in (c - 2).max(0)..=(c + 2).min(aw - 1) {
-                let u = atlas.index[(y * aw + x) as usize];
-                if u != NO_TEXEL && u != t {
-                    out.push(u);
-                }
-            }
-        }
-        out
+        atlas.surface_window(t, 2)
     });
     projection
 }

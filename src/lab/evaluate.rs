@@ -126,6 +126,9 @@ pub struct Evaluation {
     pub assignment_accuracy: f64,
     pub texels: usize,
     pub pure_texels: usize,
+    /// Per evaluated cell (in the order of `cells`): its own relative RMS error.
+    #[serde(skip)]
+    pub per_cell: Vec<f64>,
 }
 
 /// Compare per-cell weights of a fit (`fit_weights`, `k_fit` per cell) with the truth
@@ -182,6 +185,7 @@ pub fn evaluate(
         assignment_accuracy: right as f64 / pure.max(1) as f64,
         texels: cells.len(),
         pure_texels: pure,
+        per_cell: per_cell.iter().map(|(_, r, _, _)| r.value()).collect(),
     }
 }
 

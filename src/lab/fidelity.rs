@@ -24,7 +24,12 @@ pub struct NovelViews {
 
 /// Per-texel BRDF error of a fit folder against a ground-truth folder in the fit format,
 /// over the texels where both have weight (the fit's texels with a surface and samples).
-pub fn brdf_error(fit_dir: &Path, truth_dir: &Path) -> Result<Evaluation, FitError> {
+/// Also returns the atlas size and the evaluated cells (row-major atlas indices), in the
+/// order of `Evaluation::per_cell`.
+pub fn brdf_error(
+    fit_dir: &Path,
+    truth_dir: &Path,
+) -> Result<(Evaluation, (usize, usize), Vec<usize>), FitError> {
     let (fit_materials, fit_maps) = load_fit(fit_dir)?;
     let (truth_materials, truth_maps) = load_fit(truth_dir)?;
     let cells: Vec<usize> = (0..fit_maps.width * fit_maps.height)
@@ -42,13 +47,23 @@ pub fn brdf_error(fit_dir: &Path, truth_dir: &Path) -> Result<Evaluation, FitErr
                 .collect()
         })
         .collect();
-    Ok(evaluate(
+    let e = evaluate(
         &fit_materials,
         &fit_maps.weights,
         &truth_materials,
         &truth_planes,
         &cells,
-    ))
+    );
+    Ok((e, (fit_maps.width, fit_maps.height), cells))
+}
+
+/// The per-texel errors of [`brdf_error`] as an atlas-sized plane (0 where not evaluated).
+pub fn error_plane(e: &Evaluation, size: (usize, usize), cells: &[usize]) -> Vec<f32> {
+    let mut plane = vec![0.0f32; size.0 * size.1];
+    for (&c, &v) in cells.iter().zip(&e.per_cell) {
+        plane[c] = v as f32;
+    }
+    plane
 }
 
 /// Render the fit for every image of `novel` into `render_dir` and compare.

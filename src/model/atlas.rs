@@ -73,6 +73,49 @@ fn uv_to_texel_space(uv: Vec2, width: u32, height: u32) -> Vec2 {
 }
 
 impl Atlas {
+    /// The texels of the `(2 radius + 1)²` atlas window around texel `t` that are also its
+    /// neighbours on the surface: a chart's texels sit beside other charts' texels in the
+    /// atlas (a torus's last column beside a sphere's first), and a window that crosses the
+    /// gap would carry one object's material onto another. A window texel counts when its
+    /// distance in space is at most `1.5 ×` its atlas offset times the texel's own spacing
+    /// (the shortest step to a 4-neighbour) and its normal is within 60° of `t`'s.
+    pub fn surface_window(&self, t: u32, radius: u32) -> Vec<u32> {
+        let (aw, ah) = (self.width as i64, self.height as i64);
+        let texel = &self.texels[t as usize];
+        let (c, r) = (texel.column as i64, texel.row as i64);
+        let at = |x: i64, y: i64| -> Option<u32> {
+            if x < 0 || y < 0 || x >= aw || y >= ah {
+                return None;
+            }
+            let u = self.index[(y * aw + x) as usize];
+            (u != NO_TEXEL).then_some(u)
+        };
+        let spacing = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+            .iter()
+            .filter_map(|&(dx, dy)| at(c + dx, r + dy))
+            .map(|u| self.texels[u as usize].position.distance(texel.position))
+            .filter(|d| *d > 0.0)
+            .fold(f32::INFINITY, f32::min);
+        let radius = radius as i64;
+        let mut out = Vec::with_capacity(((2 * radius + 1) * (2 * radius + 1)) as usize);
+        for y in r - radius..=r + radius {
+            for x in c - radius..=c + radius {
+                let Some(u) = at(x, y) else { continue };
+                if u == t {
+                    continue;
+                }
+                let other = &self.texels[u as usize];
+                let offset = (((x - c).pow(2) + (y - r).pow(2)) as f32).sqrt();
+                let near = spacing.is_finite()
+                    && other.position.distance(texel.position) <= 1.5 * offset * spacing;
+                if near && other.normal.dot(texel.normal) >= 0.5 {
+                    out.push(u);
+                }
+            }
+        }
+        out
+    }
+
     pub fn build(mesh: &Mesh, width: u32, height: u32, options: AtlasOptions) -> Atlas {
         let cells = (width * height) as usize;
         // Per cell: distance (0 inside), triangle and barycentrics of the best candidate.
@@ -285,5 +328,41 @@ mod tests {
             .filter(|t| t.column == 0 || t.column == 15)
             .count();
         assert_eq!(far, 0);
+    }
+
+    #[test]
+    fn the_surface_window_stays_on_its_chart() {
+        // Two charts side by side in UV (u < 0.5 and u > 0.5) whose surfaces lie a metre
+        // apart: the atlas window of a texel at the seam reaches across, the surface
+        // window must not.
+        let positions = vec![
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(0.5, 0.0, 0.0),
+            Vec3::new(0.5, 1.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.5, 0.0, 1.0),
+            Vec3::new(1.0, 0.0, 1.0),
+            Vec3::new(1.0, 1.0, 1.0),
+            Vec3::new(0.5, 1.0, 1.0),
+        ];
+        let uvs = positions.iter().map(|p| Vec2::new(p.x, p.y)).collect();
+        let mesh = Mesh {
+            normals: vec![Vec3::Z; 8],
+            positions,
+            uvs,
+            triangles: vec![[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]],
+            skipped_degenerate: 0,
+            normals_from_file: true,
+        };
+        let atlas = Atlas::build(&mesh, 16, 16, AtlasOptions { border_reach: 0.0 });
+        let at = |c: u32, r: u32| atlas.index[(r * 16 + c) as usize];
+        let seam = at(7, 8);
+        let window = atlas.surface_window(seam, 2);
+        assert_eq!(window.len(), 5 * 3 - 1, "the 3 columns of its own chart");
+        for u in &window {
+            assert!(atlas.texels[*u as usize].column <= 7);
+        }
+        // Inside a chart the whole window counts.
+        assert_eq!(atlas.surface_window(at(3, 8), 2).len(), 24);
     }
 }

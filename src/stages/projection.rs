@@ -105,12 +105,15 @@ pub fn project(
     }
 }
 
-/// Texels too sparse to project take the mean weights of their neighbours
-/// (`neighbours(t)`, e.g. the atlas window around t) that are well sampled, or were filled
-/// in an earlier pass: the fill grows inwards from the well-sampled texels, so a sparse
-/// region (the inside of a torus) takes the blend around it. Texels no pass reaches keep
-/// their nearest cluster. Errors are recomputed for the new weights. Returns how many
-/// texels were filled.
+/// Texels too sparse to project (1 to `min_samples - 1` samples) take the blend of a
+/// neighbour (`neighbours(t)`: its surface neighbours in the atlas window) that is well
+/// sampled, or was filled in an earlier pass: the fill grows inwards from the well-sampled
+/// texels, so a sparse region (the inside of a torus) takes the blend around it. Among the
+/// neighbours' blends and their mean, a texel takes the one its own few samples fit best:
+/// at a border between two materials a texel's one or two samples still tell orange from
+/// green, where the mean would hand it half of each, or the majority's. Texels no pass
+/// reaches keep their nearest cluster. Errors are those of the chosen weights. Returns how
+/// many texels were filled.
 pub fn fill_sparse(
     projection: &mut Projection,
     backend: &dyn Backend,
@@ -126,48 +129,16 @@ pub fn fill_sparse(
     for &t in &projection.sparse {
         known[t as usize] = false;
     }
-    let mut pending: Vec<u32> = projection.sparse.clone();
-    let mut filled: Vec<(u32, Vec<f32>)> = Vec::new();
-    for _ in 0..MAX_PASSES {
-        let mut this_pass = Vec::new();
-        let mut rest = Vec::new();
-        for &t in &pending {
-            let mut mean = vec![0.0f32; k];
-            let mut count = 0;
-            for u in neighbours(t) {
-                if known[u as usize] {
-                    for (m, w) in mean.iter_mut().zip(projection.of(u as usize)) {
-                        *m += w;
-                    }
-                    count += 1;
-                }
-            }
-            if count > 0 {
-                this_pass.push((
-                    t,
-                    mean.into_iter()
-                        .map(|m| m / count as f32)
-                        .collect::<Vec<f32>>(),
-                ));
-            } else {
-                rest.push(t);
-            }
-        }
-        if this_pass.is_empty() {
-            break;
-        }
-        // Commit after the pass, so the result does not depend on the visiting order.
-        for (t, w) in &this_pass {
-            let t = *t as usize;
-            projection.weights[t * k..(t + 1) * k].copy_from_slice(w);
-            known[t] = true;
-        }
-        filled.extend(this_pass);
-        pending = rest;
-    }
-    let texels: Vec<u32> = filled.iter().map(|f| f.0).collect();
-    let systems = backend.projection(data, &texels, basis);
-    for (i, (t, w)) in filled.iter().enumerate() {
+    // The normal equations of every sparse texel's own samples: the squared residual of any
+    // candidate blend without another pass over the samples.
+    let systems = backend.projection(data, &projection.sparse, basis);
+    let slot: std::collections::HashMap<u32, usize> = projection
+        .sparse
+        .iter()
+        .enumerate()
+        .map(|(i, &t)| (t, i))
+        .collect();
+    let squared_residual = |i: usize, w: &[f32]| -> f64 {
         let (gram, atb, btb) = systems.texel(i);
         let mut sq = btb;
         for a in 0..k {
@@ -176,10 +147,56 @@ pub fn fill_sparse(
                 sq += w[a] as f64 * gram[a * k + b] * w[b] as f64;
             }
         }
-        let t = *t as usize;
-        projection.error[t] = sq.max(0.0) / data.samples_of(t) as f64;
+        sq.max(0.0)
+    };
+    let mut pending: Vec<u32> = projection.sparse.clone();
+    let mut filled = 0;
+    for _ in 0..MAX_PASSES {
+        let mut this_pass: Vec<(u32, Vec<f32>, f64)> = Vec::new();
+        let mut rest = Vec::new();
+        for &t in &pending {
+            let sources: Vec<u32> = neighbours(t)
+                .into_iter()
+                .filter(|&u| known[u as usize])
+                .collect();
+            if sources.is_empty() {
+                rest.push(t);
+                continue;
+            }
+            let mut mean = vec![0.0f32; k];
+            for &u in &sources {
+                for (m, w) in mean.iter_mut().zip(projection.of(u as usize)) {
+                    *m += w / sources.len() as f32;
+                }
+            }
+            let i = slot[&t];
+            // The mean first: it is kept unless a neighbour's blend is clearly better.
+            let mut best_sq = squared_residual(i, &mean);
+            let mut best = mean;
+            for &u in &sources {
+                let w = projection.of(u as usize);
+                let sq = squared_residual(i, w);
+                if sq < 0.99 * best_sq {
+                    best_sq = sq;
+                    best = w.to_vec();
+                }
+            }
+            this_pass.push((t, best, best_sq));
+        }
+        if this_pass.is_empty() {
+            break;
+        }
+        // Commit after the pass, so the result does not depend on the visiting order.
+        for (t, w, sq) in &this_pass {
+            let t = *t as usize;
+            projection.weights[t * k..(t + 1) * k].copy_from_slice(w);
+            projection.error[t] = sq / data.samples_of(t) as f64;
+            known[t] = true;
+        }
+        filled += this_pass.len();
+        pending = rest;
     }
-    filled.len()
+    filled
 }
 
 #[cfg(test)]
@@ -255,5 +272,60 @@ mod tests {
             (w[0] + w[1] - 2.0).abs() < 1e-9 && (w[2] - 1.0).abs() < 1e-9,
             "{w:?}"
         );
+    }
+
+    #[test]
+    fn a_sparse_texel_takes_the_neighbour_blend_its_samples_support() {
+        use crate::backend::cpu::CpuBackend;
+        use crate::model::lafortune::{ClusterParams, Lafortune};
+        use crate::model::lumitexels::Lumitexels;
+        let orange = [0.6f32, 0.3, 0.08];
+        let green = [0.08f32, 0.35, 0.1];
+        // Diffuse samples seen from above, lit at 45°: r = rho_d / π · cos_i.
+        let cos_i = 0.70710677f32;
+        let sample = |rho: [f32; 3]| rho.map(|v| v / std::f32::consts::PI * cos_i);
+        // Texel 0: orange, 6 samples; texels 1 and 2: green, 6 each; texel 3: one orange
+        // sample, its neighbours 0, 1, 2 (two green, one orange).
+        let colours = [
+            [orange; 6].to_vec(),
+            [green; 6].to_vec(),
+            [green; 6].to_vec(),
+            vec![orange],
+        ];
+        let mut lt = Lumitexels {
+            offsets: vec![0],
+            ..Default::default()
+        };
+        for texel in &colours {
+            for rho in texel {
+                lt.image.push(0);
+                lt.w_i.push([0.70710677, 0.0, 0.70710677]);
+                lt.w_o.push([0.0, 0.0, 1.0]);
+                lt.cos_i.push(cos_i);
+                lt.cos_o.push(1.0);
+                lt.cos_io.push(cos_i);
+                lt.r.push(sample(*rho));
+            }
+            lt.offsets.push(lt.image.len() as u32);
+        }
+        let as_params = |rho: [f32; 3]| -> ClusterParams {
+            let l = Lafortune::lambertian(rho.map(|v| v as f64));
+            [l.channel(0), l.channel(1), l.channel(2)]
+        };
+        let basis = [as_params(orange), as_params(green)];
+        let mut projection = super::project(&CpuBackend, &lt, &basis, 3);
+        assert_eq!(projection.sparse, vec![3]);
+        let filled = super::fill_sparse(&mut projection, &CpuBackend, &lt, &basis, |t| {
+            if t == 3 {
+                vec![0, 1, 2]
+            } else {
+                vec![]
+            }
+        });
+        assert_eq!(filled, 1);
+        // The mean of the neighbours would be 1/3 orange, 2/3 green.
+        let w = projection.of(3);
+        assert!((w[0] - 1.0).abs() < 0.02 && w[1].abs() < 0.02, "{w:?}");
+        assert!(projection.error[3] < 1e-6, "{}", projection.error[3]);
     }
 }
