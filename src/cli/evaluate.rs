@@ -80,10 +80,11 @@ impl EvaluateCommand {
                 println!("   {name}: {:.2}% (energy x{energy:.3})", 100.0 * e);
             }
             println!(
-                "novel-view re-rendering error {:.3}% over {} images; brightest rendered pixel {:.2}x the brightest photographed",
+                "novel-view re-rendering error {:.3}% over {} images; brightest rendered pixel {:.2}x the brightest photographed; false-highlight energy {:.3}%",
                 100.0 * v.rel_rmse,
                 v.images,
-                v.peak_ratio
+                v.peak_ratio,
+                100.0 * v.false_highlight_energy
             );
             figures.insert("novel".into(), serde_json::to_value(&v)?);
         }

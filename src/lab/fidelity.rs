@@ -20,6 +20,11 @@ pub struct NovelViews {
     pub per_image: Vec<(String, f64, f64)>,
     /// The brightest rendered pixel value over the brightest photographed one.
     pub peak_ratio: f64,
+    /// False highlights: the rendered energy above twice the photograph (per pixel and
+    /// channel, `max(0, render - 2 photo)`, pixels darker in the photograph than 1% of its
+    /// brightest ignored as noise), over the photographed energy. Highlights where a
+    /// projection gave texels weight on a sharp basis their samples did not support.
+    pub false_highlight_energy: f64,
 }
 
 /// Per-texel BRDF error of a fit folder against a ground-truth folder in the fit format,
@@ -78,6 +83,7 @@ pub fn novel_views(
     let mut total = RelativeRms::default();
     let mut per_image = Vec::new();
     let (mut peak_render, mut peak_photo) = (0.0f32, 0.0f32);
+    let (mut false_energy, mut photo_energy) = (0.0f64, 0.0f64);
     for (k, entry) in novel.images.iter().enumerate() {
         let photo = novel.load_photo(k)?;
         let rendered = crate::io::exr::read_exr_rgb(&render_dir.join(&entry.name))?;
@@ -88,8 +94,12 @@ pub fn novel_views(
         for p in rendered.rgb.iter().flatten() {
             peak_render = peak_render.max(*p);
         }
-        for p in photo.rgb.iter().flatten() {
-            peak_photo = peak_photo.max(*p);
+        let brightest = photo.rgb.iter().flatten().fold(0.0f32, |m, &v| m.max(v));
+        peak_photo = peak_photo.max(brightest);
+        for (r, p) in rendered.rgb.iter().flatten().zip(photo.rgb.iter().flatten()) {
+            let floor = (2.0 * p).max(0.01 * brightest);
+            false_energy += (r - floor).max(0.0) as f64;
+            photo_energy += *p as f64;
         }
         total.merge(&e);
     }
@@ -98,5 +108,6 @@ pub fn novel_views(
         rel_rmse: total.value(),
         per_image,
         peak_ratio: peak_render as f64 / (peak_photo as f64).max(f64::MIN_POSITIVE),
+        false_highlight_energy: false_energy / photo_energy.max(f64::MIN_POSITIVE),
     })
 }
