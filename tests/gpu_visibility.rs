@@ -60,6 +60,7 @@ fn torus_options(atlas: u32) -> SynthOptions {
         noise: 0.0,
         seed: 3,
         camera_turn: 0.13,
+        ..SynthOptions::default()
     }
 }
 

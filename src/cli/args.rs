@@ -27,6 +27,11 @@ pub struct FitArgs {
     /// Keep the mesh normals: skip the per-texel normal fit.
     #[arg(long)]
     pub no_normal_fit: bool,
+    /// Relief passes after the first fit: integrate the fitted normals to heights
+    /// (`height.exr`), resample against the displaced surface, fit again; 0 fits on the
+    /// mesh only (0-4).
+    #[arg(long, default_value_t = FitOptions::default().relief.passes)]
+    pub relief_passes: usize,
     /// Share of the photographs (whole cameras) held out to choose the model by how well
     /// it re-renders them, and to report that error; 0 turns validation off.
     #[arg(long, default_value_t = 0.1)]
@@ -35,12 +40,15 @@ pub struct FitArgs {
 
 impl FitArgs {
     pub fn options(&self, visibility: &VisibilityArgs) -> Result<FitOptions> {
-        fit_options(
+        let mut options = fit_options(
             self.clusters,
             self.lobes.unwrap_or(1),
             !self.no_normal_fit,
             visibility,
-        )
+        )?;
+        options.relief.passes = self.relief_passes;
+        options.validate().map_err(anyhow::Error::msg)?;
+        Ok(options)
     }
 
     /// Validation options: `--validate`, with the lobe counts to try (`--lobes` fixes it).
@@ -142,6 +150,9 @@ pub enum SceneArg {
     /// outline that pins the camera pose from every side (silhouette registration of a
     /// near-sphere or a torus about its axis is ill-posed); same atlas and materials.
     Lumpy,
+    /// The bumpy sphere with real relief (bumps and grooves rendered as a displaced fine
+    /// mesh: parallax, self-shadowing, masking); scan.json gives the smooth base mesh.
+    Displaced,
 }
 
 impl From<SceneArg> for SceneKind {
@@ -151,6 +162,7 @@ impl From<SceneArg> for SceneKind {
             SceneArg::Torus => SceneKind::Torus,
             SceneArg::Engraved => SceneKind::Engraved,
             SceneArg::Lumpy => SceneKind::Lumpy,
+            SceneArg::Displaced => SceneKind::Displaced,
         }
     }
 }
@@ -191,6 +203,13 @@ pub struct SynthArgs {
     /// the same object (held-out views).
     #[arg(long, default_value_t = SynthOptions::default().camera_turn)]
     pub camera_turn: f32,
+    /// `--scene displaced`: rms height of the relief's bumps, scene units (grooves are
+    /// 2.7 times as deep).
+    #[arg(long, default_value_t = SynthOptions::default().relief_amplitude)]
+    pub relief_amplitude: f32,
+    /// `--scene displaced`: wavelength of the bumps, scene units (grooves 8 apart).
+    #[arg(long, default_value_t = SynthOptions::default().relief_wavelength)]
+    pub relief_wavelength: f32,
 }
 
 impl SynthArgs {
@@ -207,6 +226,8 @@ impl SynthArgs {
             noise: self.noise,
             seed: self.seed,
             camera_turn: self.camera_turn,
+            relief_amplitude: self.relief_amplitude,
+            relief_wavelength: self.relief_wavelength,
         }
     }
 }

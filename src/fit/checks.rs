@@ -62,6 +62,19 @@ impl FitOptions {
                 self.previews
             ));
         }
+        if self.relief.passes > 4 {
+            return Err(format!(
+                "--relief-passes is {}; at most 4",
+                self.relief.passes
+            ));
+        }
+        let h = &self.relief.heights;
+        if !(h.screening.is_finite() && h.screening > 0.0)
+            || !(h.tolerance.is_finite() && h.tolerance > 0.0)
+            || h.max_iterations == 0
+        {
+            return Err("relief height options: screening and tolerance must be finite and > 0, max_iterations at least 1".into());
+        }
         Ok(())
     }
 }

@@ -639,7 +639,7 @@ pub fn write_textures(
     } else {
         (
             vec![0.0; w * h],
-            "flat 0: the fit has no height.exr (this version of lumifit fits no displacement)"
+            "flat 0: the fit has no height.exr (fitted without normal fitting or with --relief-passes 0)"
                 .to_string(),
         )
     };

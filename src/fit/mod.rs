@@ -48,6 +48,28 @@ pub struct FitOptions {
     /// Fit a normal per texel after the projection (`--no-normal-fit` skips it). Default on.
     pub normal_fit: bool,
     pub normals: crate::backend::normal_problems::NormalFitOptions,
+    pub relief: ReliefOptions,
+}
+
+/// The relief passes of a fit (with normal fitting on): integrate the fitted normals to a
+/// height per texel ([`crate::stages::height`]), displace the mesh by it, resample the
+/// photographs against the displaced surface (positions move along the mesh normal:
+/// parallax; shadows, occlusion and the edge guard see the relief) and fit again.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct ReliefOptions {
+    /// Passes after the first fit; 0 fits on the mesh only and writes no `height.exr`.
+    /// Default 1.
+    pub passes: usize,
+    pub heights: crate::stages::height::HeightOptions,
+}
+
+impl Default for ReliefOptions {
+    fn default() -> Self {
+        ReliefOptions {
+            passes: 1,
+            heights: crate::stages::height::HeightOptions::default(),
+        }
+    }
 }
 
 impl Default for FitOptions {
@@ -60,6 +82,7 @@ impl Default for FitOptions {
             previews: 3,
             normal_fit: true,
             normals: crate::backend::normal_problems::NormalFitOptions::default(),
+            relief: ReliefOptions::default(),
         }
     }
 }
@@ -76,6 +99,9 @@ pub struct FitMaps {
     pub normals: Vec<[f32; 3]>,
     /// The seed's error of the projected BRDF (mean over samples); zero without samples.
     pub error: Vec<f32>,
+    /// Displacement along the mesh normal, scene units (the relief passes); zero without
+    /// surface. None: not fitted (no `height.exr`).
+    pub displacement: Option<Vec<f32>>,
 }
 
 impl FitMaps {
@@ -93,7 +119,16 @@ impl FitMaps {
             self.width,
             self.height,
             &[("X", &x), ("Y", &y), ("Z", &z)],
-        )
+        )?;
+        if let Some(h) = &self.displacement {
+            write_exr_channels(
+                &dir.join("height.exr"),
+                self.width,
+                self.height,
+                &[("H", h)],
+            )?;
+        }
+        Ok(())
     }
 
     /// Write the weights as an EXR with channels w0, w1, ... at `path`.
@@ -180,6 +215,7 @@ impl FitMaps {
             weights,
             normals: (0..cells).map(|i| [n[0][i], n[1][i], n[2][i]]).collect(),
             error: vec![0.0; cells],
+            displacement: None,
         })
     }
 }
@@ -208,6 +244,9 @@ pub struct FitReport {
     /// validation is off (`--validate 0`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub validation: Option<validate::ValidationReport>,
+    /// The relief passes (heights integrated from the fitted normals, then a refit on
+    /// the displaced surface), one entry each; empty without them.
+    pub relief: Vec<crate::stages::height::HeightReport>,
     pub options: FitOptions,
     /// What the fit could not stand fully behind, each with what to do (e.g. thin data).
     pub warnings: Vec<checks::FitWarning>,
@@ -294,7 +333,7 @@ pub fn fit_scan(
     progress: &dyn crate::progress::Progress,
 ) -> Result<(FitOutcome, Prepared), FitError> {
     let prepared = prepare(scan, device.resampler, &options.resample, progress)?;
-    let outcome = fit_prepared(
+    let mut outcome = fit_prepared(
         scan,
         &prepared,
         device.backend,
@@ -302,6 +341,60 @@ pub fn fit_scan(
         load_seconds,
         progress,
     )?;
+    if !options.normal_fit || options.relief.passes == 0 {
+        return Ok((outcome, prepared));
+    }
+    let base = prepared;
+    let mut prepared_now = None;
+    let mut heights_report = Vec::new();
+    let mut heights = Vec::new();
+    for _ in 0..options.relief.passes {
+        let t = Instant::now();
+        let normals: Vec<Vec3> = base
+            .atlas
+            .texels
+            .iter()
+            .map(|texel| Vec3::from_array(outcome.maps.normals[base.atlas.cell(texel)]))
+            .collect();
+        let (h, mut report) = crate::stages::height::integrate_heights(
+            &base.atlas,
+            &normals,
+            &options.relief.heights,
+        );
+        let relief = crate::fit::pipeline::prepare_relief(
+            scan,
+            &base,
+            &h,
+            device.resampler,
+            &options.resample,
+            progress,
+        )?;
+        let mut next = fit_prepared(
+            scan,
+            &relief,
+            device.backend,
+            options,
+            load_seconds,
+            progress,
+        )?;
+        report.seconds = t.elapsed().as_secs_f64();
+        heights_report.push(report);
+        // Seconds of the whole fit: the first pass's preparation and fit are in it.
+        next.report.seconds.visibility_and_resampling +=
+            outcome.report.seconds.visibility_and_resampling;
+        next.report.seconds.normal_fit += outcome.report.seconds.normal_fit;
+        next.report.seconds.clustering += outcome.report.seconds.clustering;
+        outcome = next;
+        heights = h;
+        prepared_now = Some(relief);
+    }
+    let prepared = prepared_now.unwrap_or(base);
+    let mut cells = vec![0.0f32; outcome.maps.width * outcome.maps.height];
+    for (texel, h) in prepared.atlas.texels.iter().zip(&heights) {
+        cells[prepared.atlas.cell(texel)] = *h;
+    }
+    outcome.maps.displacement = Some(cells);
+    outcome.report.relief = heights_report;
     Ok((outcome, prepared))
 }
 
@@ -447,6 +540,7 @@ pub fn fit_prepared(
         weights: vec![0.0; w * h * k],
         normals: vec![[0.0; 3]; w * h],
         error: vec![0.0; w * h],
+        displacement: None,
     };
     for (t, texel) in atlas.texels.iter().enumerate() {
         let cell = atlas.cell(texel);
@@ -499,6 +593,7 @@ pub fn fit_prepared(
             .collect(),
         normal_fit: normal_report,
         validation: None,
+        relief: Vec::new(),
         options: *options,
         warnings: checks::thin_data(
             atlas.texels.len(),

@@ -60,3 +60,46 @@ pub fn prepare(
         shadow_map_size: out.shadow_map_size,
     })
 }
+
+/// The relief pass's preparation: the mesh of `base` displaced by per-texel `heights`
+/// ([`crate::stages::height::displaced_mesh`]), every texel moved onto it along its mesh
+/// normal (its frame stays the mesh's, so fitted normals keep their meaning), and the
+/// photographs resampled against that surface.
+pub fn prepare_relief(
+    scan: &Scan,
+    base: &Prepared,
+    heights: &[f32],
+    resampler: &dyn Resampler,
+    options: &ResampleOptions,
+    progress: &dyn crate::progress::Progress,
+) -> Result<Prepared, ScanError> {
+    use crate::stages::height::{displaced_mesh, surface_along_normal};
+    let t = Instant::now();
+    let mesh = displaced_mesh(&scan.mesh, &base.atlas, heights);
+    let bvh = MeshBvh::build(&mesh);
+    let reach = 4.0 * heights.iter().fold(0.0f32, |m, h| m.max(h.abs())) + 1e-3 * bvh.diagonal;
+    let mut atlas = base.atlas.clone();
+    for (texel, h) in atlas.texels.iter_mut().zip(heights) {
+        // On the displaced mesh exactly (its bilinear heights differ from the texel's own
+        // by a little), so visibility does not see the texel's own surface as a blocker.
+        let t = surface_along_normal(&mesh, &bvh, texel.position, texel.normal, reach)
+            .map_or(*h, |(t, _)| t);
+        texel.position += texel.normal * t;
+    }
+    let bvh_seconds = t.elapsed().as_secs_f64();
+    let displaced = Scan {
+        mesh,
+        ..scan.clone()
+    };
+    let out = resample(&displaced, &atlas, &bvh, resampler, options, progress)?;
+    Ok(Prepared {
+        atlas,
+        bvh,
+        lumitexels: out.lumitexels,
+        stats: out.stats,
+        atlas_seconds: 0.0,
+        bvh_seconds,
+        visibility_path: resampler.path(),
+        shadow_map_size: out.shadow_map_size,
+    })
+}

@@ -5,6 +5,7 @@
 pub mod calibrate_lights;
 pub mod cluster;
 pub mod hdr;
+pub mod height;
 pub mod metal_rough;
 pub mod normal_fit;
 pub mod projection;

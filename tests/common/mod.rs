@@ -18,6 +18,7 @@ pub fn tiny_options() -> SynthOptions {
         noise: 0.0,
         seed: 7,
         camera_turn: 0.13,
+        ..SynthOptions::default()
     }
 }
 

@@ -158,33 +158,33 @@ pub fn run(
     let held = Scan::load(held_dir, ScanLoadOptions::default())?;
     let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
     let mut outcomes = Vec::new();
-    for normal_fit_on in [false, true] {
+    // Without normal fitting; with it on the mesh only; with it and the relief passes
+    // (the default). The middle one is left out where the defaults have no relief pass.
+    let defaults = FitOptions::default();
+    let mut configurations = vec![("without normal fitting", false, 0)];
+    if defaults.relief.passes > 0 {
+        configurations.push(("normals, mesh only", true, 0));
+    }
+    configurations.push(("with normal fitting", true, defaults.relief.passes));
+    for (label, normal_fit_on, passes) in configurations {
         let options = FitOptions {
             normal_fit: normal_fit_on,
+            relief: crate::fit::ReliefOptions {
+                passes,
+                ..defaults.relief
+            },
             ..FitOptions::default()
         };
         let t = Instant::now();
         let (mut outcome, prepared) = fit_scan(&scan, device, &options, 0.0, progress)?;
-        let dir = work.join(if normal_fit_on {
-            "fit"
-        } else {
-            "fit_no_normals"
-        });
+        let tag = label.replace([' ', ','], "_");
+        let dir = work.join(format!("fit_{tag}"));
         write_fit(&dir, &scan, &prepared, &mut outcome, &options, progress)?;
-        let render_dir = work.join(if normal_fit_on {
-            "heldout_render"
-        } else {
-            "heldout_render_no_normals"
-        });
-        let rerender = heldout_error(&dir, &held, &render_dir, progress)?;
+        let rerender = heldout_error(&dir, &held, &work.join(format!("heldout_{tag}")), progress)?;
         writeln!(
             out,
             "fit {:<22} on {}: {} clusters, {:.1} s (normal fit {:.1} s)",
-            if normal_fit_on {
-                "with normal fitting"
-            } else {
-                "without normal fitting"
-            },
+            label,
             device.backend.name(),
             outcome.materials.len(),
             t.elapsed().as_secs_f64(),
@@ -210,18 +210,66 @@ pub fn run(
                 r.texels_too_few_samples, options.normals.min_samples, r.texels_back_to_mesh_normal
             )?;
         }
+        for (i, h) in outcome.report.relief.iter().enumerate() {
+            writeln!(
+                out,
+                "  relief pass {}: heights rms {:.5}, max {:.5} ({} equations, {} CG iterations), {} samples, {:.1} s",
+                i + 1,
+                h.rms,
+                h.max_abs,
+                h.equations,
+                h.iterations,
+                prepared.lumitexels.sample_count(),
+                h.seconds
+            )?;
+        }
         outcomes.push((outcome, prepared, rerender));
+    }
+    if outcomes.len() == 3 {
+        // Today's fit on the mesh, for the relief passes to be judged against.
+        let (mesh_only, _, render) = &outcomes[1];
+        let normals = normal_errors(&outcomes[0].1, &mesh_only.maps.normals, &truth, 8);
+        let e = against_ground_truth(mesh_only, &outcomes[0].1, &truth);
+        writeln!(
+            out,
+            "normal fitting on the mesh only (no relief pass): normals mean {:.3} deg (median {:.3}, p90 {:.3}); BRDF error {:.3}%; held-out {:.3}%",
+            normals.mean,
+            normals.median,
+            normals.p90,
+            100.0 * e.overall,
+            100.0 * render.overall
+        )?;
+        outcomes.remove(1);
     }
     let (plain, plain_prep, plain_render) = &outcomes[0];
     let (fitted, fitted_prep, fitted_render) = &outcomes[1];
     let mesh_normals: Vec<[f32; 3]> = plain.maps.normals.clone();
     let before = normal_errors(plain_prep, &mesh_normals, &truth, 8);
-    let after = normal_errors(fitted_prep, &fitted.maps.normals, &truth, 8);
+    // Over the same texels (the relief pass resamples, which moves sample counts).
+    let after = normal_errors(plain_prep, &fitted.maps.normals, &truth, 8);
     writeln!(
         out,
         "normals vs ground truth over {} texels with >= 8 samples: mesh normals mean {:.3} deg (median {:.3}, p90 {:.3}); fitted mean {:.3} deg (median {:.3}, p90 {:.3})",
         before.count, before.mean, before.median, before.p90, after.mean, after.median, after.p90
     )?;
+    if let (Some(truth_h), Some(fit_h)) = (&truth.heights, &fitted.maps.displacement) {
+        let (mut err, mut size, mut count) = (0.0f64, 0.0f64, 0usize);
+        for (t, texel) in plain_prep.atlas.texels.iter().enumerate() {
+            if plain_prep.lumitexels.samples_of(t) >= 8 {
+                let cell = plain_prep.atlas.cell(texel);
+                err += ((fit_h[cell] - truth_h[cell]) as f64).powi(2);
+                size += (truth_h[cell] as f64).powi(2);
+                count += 1;
+            }
+        }
+        writeln!(
+            out,
+            "heights vs ground truth over {count} texels with >= 8 samples: rms error {:.5} of rms height {:.5} ({:.1}%)",
+            (err / count.max(1) as f64).sqrt(),
+            (size / count.max(1) as f64).sqrt(),
+            100.0 * (err / size.max(f64::MIN_POSITIVE)).sqrt()
+        )?;
+    }
     let e_plain = against_ground_truth(plain, plain_prep, &truth);
     let e_fitted = against_ground_truth(fitted, fitted_prep, &truth);
     writeln!(

@@ -26,6 +26,9 @@ pub struct GroundTruth {
     /// X, Y, Z planes of the unit normals.
     pub normals: [Vec<f32>; 3],
     pub layout: MaterialLayout,
+    /// W*H heights of the photographed surface along the mesh normal (`height.exr`, the
+    /// `displaced` scene); None where the scene has no relief.
+    pub heights: Option<Vec<f32>>,
 }
 
 impl GroundTruth {
@@ -64,6 +67,10 @@ impl GroundTruth {
             weights,
             normals: [x, y, z],
             layout,
+            heights: match dir.join("height.exr") {
+                p if p.exists() => Some(read_exr_channels(&p, &["H"])?.2.remove(0)),
+                _ => None,
+            },
         })
     }
 

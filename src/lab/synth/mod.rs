@@ -53,6 +53,20 @@ pub struct SynthOptions {
     /// Rotation of the camera spiral in turns: another value gives other viewpoints of
     /// the same object (held-out views).
     pub camera_turn: f32,
+    /// The `displaced` scene's relief: rms height of its bumps (scene units) and their
+    /// wavelength ([`scenes::Relief`]); other scenes ignore them.
+    #[serde(default = "default_relief_amplitude")]
+    pub relief_amplitude: f32,
+    #[serde(default = "default_relief_wavelength")]
+    pub relief_wavelength: f32,
+}
+
+fn default_relief_amplitude() -> f32 {
+    0.0015
+}
+
+fn default_relief_wavelength() -> f32 {
+    0.07
 }
 
 impl Default for SynthOptions {
@@ -69,11 +83,21 @@ impl Default for SynthOptions {
             noise: 0.0,
             seed: 1,
             camera_turn: 0.13,
+            relief_amplitude: default_relief_amplitude(),
+            relief_wavelength: default_relief_wavelength(),
         }
     }
 }
 
 impl SynthOptions {
+    /// The `displaced` scene's relief.
+    pub fn relief(&self) -> scenes::Relief {
+        scenes::Relief {
+            amplitude: self.relief_amplitude,
+            wavelength: self.relief_wavelength,
+        }
+    }
+
     /// Held-out views of the same object: six other viewpoints, one light each, for
     /// judging a fit by views it never saw (`demo`, `bench normals`).
     pub fn held_out(&self) -> SynthOptions {
@@ -177,8 +201,19 @@ impl SynthScene {
                 limits::MAX_IMAGES
             ));
         }
+        if options.scene == SceneKind::Displaced {
+            let r = options.relief();
+            if !(r.amplitude.is_finite() && (0.0..=0.05).contains(&r.amplitude)) {
+                return bad("relief-amplitude must be in [0, 0.05] scene units");
+            }
+            if !(r.wavelength.is_finite() && (0.02..=2.0).contains(&r.wavelength)) {
+                return bad("relief-wavelength must be in [0.02, 2] scene units");
+            }
+        }
         let mesh = match options.scene {
-            SceneKind::Bumpy | SceneKind::Engraved => scenes::bumpy_sphere(160, 80),
+            SceneKind::Bumpy | SceneKind::Engraved | SceneKind::Displaced => {
+                scenes::bumpy_sphere(160, 80)
+            }
             SceneKind::Torus => scenes::torus(192, 72),
             SceneKind::Lumpy => scenes::lumpy_sphere(160, 80),
         };
@@ -296,12 +331,17 @@ pub fn generate_with_lens(
 ) -> Result<SynthSummary, SynthError> {
     let start = std::time::Instant::now();
     let scene = SynthScene::build(options)?.with_distortion(lens);
-    let bvh = MeshBvh::build(&scene.mesh);
     scene.mesh.write_obj(&dir.join("mesh.obj"))?;
+    // The `displaced` scene is photographed on its fine displaced mesh; scan.json keeps
+    // the smooth base (what a scanner's mesh of a relief gives).
+    let photographed = (options.scene == SceneKind::Displaced)
+        .then(|| scenes::displaced_sphere(&options.relief()));
+    let surface = photographed.as_ref().unwrap_or(&scene.mesh);
+    let bvh = MeshBvh::build(surface);
     // Cameras and lights through the same validation a loaded scan gets.
     let (cameras, lights) = validated(&scene.scan);
     let renderer = Renderer {
-        mesh: &scene.mesh,
+        mesh: surface,
         bvh: &bvh,
         appearance: &scene.layout,
     };
@@ -333,7 +373,8 @@ pub fn generate_with_lens(
         options.atlas,
         AtlasOptions::default(),
     );
-    write_ground_truth(&dir.join("ground_truth"), &scene, &atlas, options)?;
+    let relief = photographed.as_ref().map(|m| (m, &bvh));
+    write_ground_truth(&dir.join("ground_truth"), &scene, &atlas, relief, options)?;
     // scan.json last: a folder with a scan.json is a complete scan.
     crate::io::atomic::write_json(&dir.join("scan.json"), &scene.scan)?;
     Ok(SynthSummary {
@@ -386,21 +427,45 @@ fn write_ground_truth(
     dir: &Path,
     scene: &SynthScene,
     atlas: &Atlas,
+    relief: Option<(&Mesh, &MeshBvh)>,
     options: &SynthOptions,
 ) -> Result<(), SynthError> {
     let (w, h) = (atlas.width as usize, atlas.height as usize);
     let k = scene.layout.materials.len();
     let mut weights = vec![vec![0.0f32; w * h]; k];
     let mut normals = vec![vec![0.0f32; w * h]; 3];
+    let mut heights = vec![0.0f32; w * h];
+    // Farther than any relief this generator allows (50 times the largest amplitude).
+    let reach = 0.5;
     for texel in &atlas.texels {
         let cell = atlas.cell(texel);
         for (c, wc) in scene.layout.weights(texel.position).into_iter().enumerate() {
             weights[c][cell] = wc;
         }
-        let n = scene.layout.shading_normal(texel.position, texel.normal);
+        let n = match relief {
+            Some((mesh, bvh)) => {
+                match crate::stages::height::surface_along_normal(
+                    mesh,
+                    bvh,
+                    texel.position,
+                    texel.normal,
+                    reach,
+                ) {
+                    Some((t, n)) => {
+                        heights[cell] = t;
+                        n
+                    }
+                    None => texel.normal,
+                }
+            }
+            None => scene.layout.shading_normal(texel.position, texel.normal),
+        };
         for a in 0..3 {
             normals[a][cell] = n[a];
         }
+    }
+    if relief.is_some() {
+        crate::io::exr::write_exr_channels(&dir.join("height.exr"), w, h, &[("H", &heights)])?;
     }
     let names: Vec<String> = (0..k).map(|c| format!("w{c}")).collect();
     let channels: Vec<(&str, &[f32])> = names

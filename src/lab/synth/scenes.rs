@@ -20,6 +20,11 @@ pub enum SceneKind {
     /// outline that pins the camera pose from every side (silhouette registration of a
     /// near-sphere or a torus about its axis is ill-posed); same atlas and materials.
     Lumpy,
+    /// The bumpy sphere with real relief: the photographs are rendered from a fine mesh
+    /// displaced along the surface normal by a height field ([`Relief`]: bumps and
+    /// grooves), so they carry parallax, self-shadowing and masking; scan.json gives the
+    /// smooth base mesh. `ground_truth/` has the displaced surface's normals and heights.
+    Displaced,
 }
 
 impl SceneKind {
@@ -29,6 +34,7 @@ impl SceneKind {
             SceneKind::Torus => "torus",
             SceneKind::Engraved => "engraved",
             SceneKind::Lumpy => "lumpy",
+            SceneKind::Displaced => "displaced",
         }
     }
 }
@@ -78,7 +84,7 @@ pub fn lumpy_sphere(n_lon: usize, n_lat: usize) -> Mesh {
 }
 
 /// A latitude–longitude sphere whose radius in direction `d` is `radius(d)`.
-fn radial_sphere(n_lon: usize, n_lat: usize, radius: fn(Vec3) -> f32) -> Mesh {
+fn radial_sphere(n_lon: usize, n_lat: usize, radius: impl Fn(Vec3) -> f32) -> Mesh {
     let dir = |lat: usize, lon: usize| {
         let theta = std::f32::consts::PI * lat as f32 / n_lat as f32;
         let phi = 2.0 * std::f32::consts::PI * (lon % n_lon) as f32 / n_lon as f32;
@@ -322,16 +328,71 @@ impl SurfaceDetail {
     }
 }
 
+/// Real relief over the bumpy sphere (the `displaced` scene): a height field `h(p)` in
+/// scene units, bumps of rms `amplitude` and wavelength `wavelength` plus grooves along y
+/// (depth 2.7 times the bump rms, 8 wavelengths apart: the proportions of a cast or
+/// embossed surface). The photographed surface is the base displaced by `h` along its
+/// radius ([`displaced_sphere`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Relief {
+    pub amplitude: f32,
+    pub wavelength: f32,
+}
+
+impl Relief {
+    /// The bump field is a product of three sines, whose rms is `peak / (2 sqrt 2)`.
+    fn peak(&self) -> f64 {
+        self.amplitude as f64 * 2.0 * std::f64::consts::SQRT_2
+    }
+
+    pub fn groove_depth(&self) -> f64 {
+        2.7 * self.amplitude as f64
+    }
+
+    pub fn groove_spacing(&self) -> f64 {
+        8.0 * self.wavelength as f64
+    }
+
+    /// The height at a base-surface point `p`.
+    pub fn height(&self, p: Vec3) -> f64 {
+        let p = p.as_dvec3();
+        let f = 2.0 * std::f64::consts::PI / self.wavelength as f64;
+        let bumps =
+            self.peak() * (f * p.x + 0.4).sin() * (f * p.y + 1.3).sin() * (f * p.z + 2.1).sin();
+        let phase = std::f64::consts::PI * p.y / self.groove_spacing();
+        bumps - self.groove_depth() * phase.cos().powi(8)
+    }
+
+    /// Grid of the fine mesh: about 12 vertices per wavelength around the equator.
+    pub fn grid(&self) -> (usize, usize) {
+        let n_lon = ((2.0 * std::f32::consts::PI * 12.0 / self.wavelength).ceil() as usize)
+            .clamp(320, 2400);
+        (n_lon, n_lon / 2)
+    }
+}
+
+/// The bumpy sphere displaced by `relief` along its radius, on an `n_lon` x `n_lat` grid
+/// (fine enough to resolve the relief: the mesh the `displaced` scene is rendered from).
+pub fn displaced_sphere(relief: &Relief) -> Mesh {
+    let (n_lon, n_lat) = relief.grid();
+    radial_sphere(n_lon, n_lat, |d| {
+        let r = bumpy_radius(d);
+        r + relief.height(d * r) as f32
+    })
+}
+
 impl MaterialLayout {
     pub fn for_scene(kind: SceneKind) -> MaterialLayout {
         let materials = basis_materials();
         let k = materials.len();
         let seeds = match kind {
-            SceneKind::Bumpy | SceneKind::Engraved | SceneKind::Lumpy => fibonacci_sphere(12, 0.37)
-                .into_iter()
-                .enumerate()
-                .map(|(i, d)| (d.to_array(), i % k))
-                .collect(),
+            SceneKind::Bumpy | SceneKind::Engraved | SceneKind::Lumpy | SceneKind::Displaced => {
+                fibonacci_sphere(12, 0.37)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, d)| (d.to_array(), i % k))
+                    .collect()
+            }
             SceneKind::Torus => (0..9)
                 .map(|i| {
                     let phi = 2.0 * std::f32::consts::PI * (i as f32 + 0.3) / 9.0;
