@@ -86,15 +86,18 @@ pub fn prepare_relief(
             .map_or(*h, |(t, _)| t);
         texel.position += texel.normal * t;
     }
-    let bvh_seconds = t.elapsed().as_secs_f64();
     let displaced = Scan {
         mesh,
         ..scan.clone()
     };
+    // What comes after the fit (previews, renders) draws the scan's own mesh, so the
+    // preparation hands on that mesh's BVH; the displaced one served the resampling.
+    let base_bvh = MeshBvh::build(&scan.mesh);
+    let bvh_seconds = t.elapsed().as_secs_f64();
     let out = resample(&displaced, &atlas, &bvh, resampler, options, progress)?;
     Ok(Prepared {
         atlas,
-        bvh,
+        bvh: base_bvh,
         lumitexels: out.lumitexels,
         stats: out.stats,
         atlas_seconds: 0.0,
