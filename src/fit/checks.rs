@@ -69,10 +69,8 @@ impl FitOptions {
             ));
         }
         let h = &self.relief.heights;
-        if !(h.screening.is_finite() && h.screening > 0.0)
-            || !(h.tolerance.is_finite() && h.tolerance > 0.0)
-            || h.max_iterations == 0
-        {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(h.screening) || !positive(h.tolerance) || h.max_iterations == 0 {
             return Err("relief height options: screening and tolerance must be finite and > 0, max_iterations at least 1".into());
         }
         Ok(())
