@@ -500,6 +500,47 @@ mod tests {
     }
 
     #[test]
+    fn relief_has_the_asked_rms_and_a_mesh_that_resolves_it() {
+        let relief = Relief {
+            amplitude: 0.002,
+            wavelength: 0.07,
+        };
+        // The bumps alone (grooves off: far from any groove the cos^8 term vanishes, so
+        // sample the bump term directly through a relief with the groove subtracted).
+        let pts = fibonacci_sphere(20000, 0.2);
+        let bumps: Vec<f64> = pts
+            .iter()
+            .map(|&d| {
+                let groove = -relief.groove_depth()
+                    * (std::f64::consts::PI * d.y as f64 / relief.groove_spacing())
+                        .cos()
+                        .powi(8);
+                relief.height(d) - groove
+            })
+            .collect();
+        let rms = (bumps.iter().map(|h| h * h).sum::<f64>() / bumps.len() as f64).sqrt();
+        assert!((rms / 0.002 - 1.0).abs() < 0.1, "bump rms {rms}");
+        let (n_lon, n_lat) = relief.grid();
+        // At least 10 vertices per wavelength around the equator and along a meridian.
+        assert!(2.0 * std::f32::consts::PI / n_lon as f32 <= 0.007);
+        assert!(std::f32::consts::PI / n_lat as f32 <= 0.007);
+        let mesh = displaced_sphere(&Relief {
+            amplitude: 0.002,
+            wavelength: 0.5,
+        });
+        let base = |d: Vec3| bumpy_radius(d);
+        let worst = mesh
+            .positions
+            .iter()
+            .map(|p| (p.length() - base(p.normalize())).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst > 0.004 && worst < 0.02,
+            "largest displacement {worst}"
+        );
+    }
+
+    #[test]
     fn weights_blend_in_bands_and_are_pure_elsewhere() {
         let layout = MaterialLayout::for_scene(SceneKind::Bumpy);
         let mut pure = 0;
