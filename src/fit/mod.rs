@@ -55,21 +55,14 @@ pub struct FitOptions {
 /// height per texel ([`crate::stages::height`]), displace the mesh by it, resample the
 /// photographs against the displaced surface (positions move along the mesh normal:
 /// parallax; shadows, occlusion and the edge guard see the relief) and fit again.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct ReliefOptions {
     /// Passes after the first fit; 0 fits on the mesh only and writes no `height.exr`.
-    /// Default 1.
+    /// Default 0: on the `displaced` scene one pass lowered the BRDF and held-out errors
+    /// but raised the normal error (4.21° → 4.94°) and its heights are far from the truth
+    /// (docs/measurements.md, issue 16), so it is not on by default yet.
     pub passes: usize,
     pub heights: crate::stages::height::HeightOptions,
-}
-
-impl Default for ReliefOptions {
-    fn default() -> Self {
-        ReliefOptions {
-            passes: 1,
-            heights: crate::stages::height::HeightOptions::default(),
-        }
-    }
 }
 
 impl Default for FitOptions {

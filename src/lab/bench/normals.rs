@@ -159,13 +159,13 @@ pub fn run(
     let truth = GroundTruth::load(&scan_dir.join("ground_truth"))?;
     let mut outcomes = Vec::new();
     // Without normal fitting; with it on the mesh only; with it and the relief passes
-    // (the default). The middle one is left out where the defaults have no relief pass.
+    // (the default count, at least one).
     let defaults = FitOptions::default();
-    let mut configurations = vec![("without normal fitting", false, 0)];
-    if defaults.relief.passes > 0 {
-        configurations.push(("normals, mesh only", true, 0));
-    }
-    configurations.push(("with normal fitting", true, defaults.relief.passes));
+    let configurations = [
+        ("without normal fitting", false, 0),
+        ("normals, mesh only", true, 0),
+        ("with normal fitting", true, defaults.relief.passes.max(1)),
+    ];
     for (label, normal_fit_on, passes) in configurations {
         let options = FitOptions {
             normal_fit: normal_fit_on,
