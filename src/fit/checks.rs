@@ -62,6 +62,17 @@ impl FitOptions {
                 self.previews
             ));
         }
+        if self.relief.passes > 4 {
+            return Err(format!(
+                "--relief-passes is {}; at most 4",
+                self.relief.passes
+            ));
+        }
+        let h = &self.relief.heights;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(h.screening) || !positive(h.tolerance) || h.max_iterations == 0 {
+            return Err("relief height options: screening and tolerance must be finite and > 0, max_iterations at least 1".into());
+        }
         Ok(())
     }
 }
