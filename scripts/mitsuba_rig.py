@@ -340,10 +340,16 @@ def silhouettes(a):
                           "intensity": {"type": "rgb", "value": light["intensity"]}}
         return s
 
+    geometry = mi.load_dict({"type": "scene", "object": {"type": "obj", "filename": mesh}})
     for cid, cam in scan["cameras"].items():
         true_cam = dict(cam, world_to_camera=truth[cid]["world_to_camera"])
-        img = np.array(mi.render(mi.load_dict(scene(true_cam, None, a.spp))), dtype=np.float32)
-        alpha = np.clip(img[..., 3], 0.0, 1.0)
+        # Coverage: the fraction of a grid of rays over each pixel that Mitsuba's ray
+        # intersection says meet the object. (The film's alpha of a rendered mesh came out
+        # about half a pixel wider all round than Mitsuba's own rays through the pixel
+        # centres, and than an independent rasteriser: 1% of the area on `bumpy`; for an
+        # analytic sphere it was exact. The rays are the renderer's geometry without its
+        # film.)
+        alpha = coverage(mi, geometry, true_cam, a.grid)
         if a.masks:
             mi.Bitmap(np.repeat((alpha * 255.0 + 0.5).astype(np.uint8)[..., None], 3, axis=2)).write(
                 os.path.join(a.scan, "silhouettes", f"{cid}.png"))
@@ -353,6 +359,28 @@ def silhouettes(a):
             photo = np.array(mi.render(mi.load_dict(scene(true_cam, scan["lights"][entry["light"]], a.photo_spp))), dtype=np.float32)
             mi.Bitmap(np.ascontiguousarray(photo[..., :3])).write(os.path.join(a.scan, entry["file"]))
         print(f"rendered {cid}", flush=True)
+
+
+def coverage(mi, scene, cam, grid):
+    """Per pixel, the fraction of `grid`² stratified rays that hit `scene`."""
+    m = np.asarray(cam["world_to_camera"])
+    r, centre = m[:3, :3], -m[:3, :3].T @ m[:3, 3]
+    w, h = cam["width"], cam["height"]
+    out = np.zeros((h, w))
+    ys, xs = np.mgrid[:h, :w]
+    for j in range(grid):
+        for i in range(grid):
+            dx = (xs + (i + 0.5) / grid - cam["cx"]) / cam["fx"]
+            dy = (ys + (j + 0.5) / grid - cam["cy"]) / cam["fy"]
+            d = np.stack([dx, dy, np.ones_like(dx)], -1).reshape(-1, 3) @ r
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            n = len(d)
+            ray = mi.Ray3f(
+                o=mi.Point3f(*[np.full(n, centre[k], dtype=np.float32) for k in range(3)]),
+                d=mi.Vector3f(*[d[:, k].astype(np.float32) for k in range(3)]),
+            )
+            out += np.array(scene.ray_intersect(ray).is_valid(), dtype=float).reshape(h, w)
+    return (out / grid**2).astype(np.float32)
 
 
 def pose_error(a):
@@ -407,6 +435,7 @@ def main():
     m.add_argument("--spp", type=int, default=256)
     m.add_argument("--photo-spp", type=int, default=16)
     m.add_argument("--masks", action="store_true", help="also write silhouettes/ID.png")
+    m.add_argument("--grid", type=int, default=8, help="rays per pixel side of the masks' coverage")
     q = sub.add_parser("pose-error")
     q.add_argument("--scan", required=True)
     q.add_argument("--report", help="take the poses of a `register --report` file instead")

@@ -22,6 +22,10 @@ pub struct CalibrateLightsCommand {
     /// only).
     #[arg(long, default_value_t = 2)]
     model_passes: usize,
+    /// Model-fitted highlights whose specular point is more grazing than this (cosine of
+    /// the view at the sphere) are left out (default 0.3, as for blob centroids).
+    #[arg(long)]
+    min_cos_view_model: Option<f64>,
 }
 
 impl CalibrateLightsCommand {
@@ -32,6 +36,9 @@ impl CalibrateLightsCommand {
             self.report.as_deref(),
             &crate::stages::calibrate_lights::HighlightOptions {
                 model_passes: self.model_passes,
+                min_cos_view_model: self
+                    .min_cos_view_model
+                    .unwrap_or(crate::stages::calibrate_lights::HighlightOptions::default().min_cos_view_model),
                 ..Default::default()
             },
             &Bars::new(global.quiet),

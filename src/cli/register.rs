@@ -140,8 +140,21 @@ impl RegisterCommand {
         }
         for r in &reports {
             if let (Some(c), Some(fit)) = (r.mask_coverage, &r.silhouette) {
+                let known = r.known_fraction.map_or(String::new(), |f| {
+                    format!(
+                        " (over the {:.0}% of it that is lit in some photograph or far from the unlit part)",
+                        100.0 * f
+                    )
+                });
+                let photometry = match (fit.photometric_residual, fit.photometric_points) {
+                    (Some(e), Some(n)) => format!(
+                        "; with the shading of {n} vertices (residual {:.2}% of the photographs' energy)",
+                        100.0 * e
+                    ),
+                    _ => String::new(),
+                };
                 println!(
-                    "{:<10} mask covers {:.0}% of the mesh silhouette; least pinned motion: {} (±{:.2} px)",
+                    "{:<10} mask covers {:.0}% of the mesh silhouette{known}; least pinned motion: {} (±{:.2} px){photometry}",
                     r.camera,
                     100.0 * c,
                     fit.weakest_motion,

@@ -9,10 +9,10 @@
 //!   by distance for every reflection point) at distance `D` from the centre, in a
 //!   direction `u` that the fit moves. A rough mirror's microfacets spread about the
 //!   normal, so the profile is a function of the angle `θ` between the surface normal and
-//!   the half vector of the directions to camera and light: flat out to the disc's edge
-//!   (`α/2` in that space) and falling off beyond it as the GGX distribution,
-//!   `(1 + ((θ − α/2)/σ)²)⁻²` (`σ`: the roughness and the lens' blur, in radians of the
-//!   normal; a perfect mirror is the limit of small `σ`);
+//!   the half vector of the directions to camera and light: the disc (`α/2` in that
+//!   space) convolved with the GGX distribution of width `σ` ([`disc_profile`], in
+//!   closed form; `σ`: the roughness and the lens' blur, in radians of the normal; a
+//!   perfect mirror is the limit of small `σ`);
 //! - the value is `background + amplitude · profile`, clipped at the exposure's
 //!   saturation level where the photograph is clipped.
 //!
@@ -102,6 +102,8 @@ pub(crate) struct Crop {
     pub usable: Vec<bool>,
     /// The blob's pixels (indices into the crop).
     pub blob: Vec<usize>,
+    /// The photograph's saturation level, where it shows one.
+    pub saturation: Option<f32>,
 }
 
 impl Crop {
@@ -112,6 +114,7 @@ impl Crop {
         luminance: &[f32],
         usable: impl Fn(usize) -> bool,
         width: usize,
+        saturation: Option<f32>,
     ) -> Crop {
         let height = luminance.len() / width;
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
@@ -136,6 +139,7 @@ impl Crop {
             luminance: all.iter().map(|&i| luminance[i]).collect(),
             usable: all.iter().map(|&i| usable(i)).collect(),
             blob: blob.iter().map(|&i| index(i)).collect(),
+            saturation,
         }
     }
 }
@@ -166,6 +170,23 @@ pub fn specular_point(eye: DVec3, light: DVec3, c: DVec3, r: f64) -> DVec3 {
         }
     }
     c + n * r
+}
+
+/// The light's disc (angular radius `a` in the half vector's space) seen through
+/// microfacets distributed as GGX of width `sigma` about the normal, at angle `theta`
+/// from the disc's centre: the convolution of the disc with the small-angle GGX kernel
+/// `σ² / (π (σ² + θ²)²)`. That kernel is the view factor of a small patch at height `σ`
+/// below the plane, so the convolution is the patch's view factor of the disc, which
+/// has a closed form: `½ (1 − (σ² + θ² − a²) / √((σ² + θ² + a²)² − 4 θ² a²))`. It is 1 at
+/// the centre of a disc much wider than `σ`, ½ at its edge, and falls off as the
+/// distribution beyond. (A flat disc with a GGX tail added at its edge, the earlier
+/// model, is sharper at the edge than the convolution; with clipped highlights only the
+/// edge is seen, and the difference moved the fitted specular point.)
+pub(crate) fn disc_profile(theta: f64, a: f64, sigma: f64) -> f64 {
+    let (z2, r2, a2) = (sigma * sigma, theta * theta, a * a);
+    let s = z2 + r2 + a2;
+    let root = (s * s - 4.0 * r2 * a2).max(1e-300).sqrt();
+    0.5 * (1.0 - (z2 + r2 - a2) / root)
 }
 
 impl HighlightGeometry<'_> {
@@ -230,8 +251,7 @@ impl HighlightGeometry<'_> {
                     let n = (f.points[j] - self.centre) / self.radius;
                     let theta = n.cross(h).length().atan2(n.dot(h));
                     let alpha_p = 0.5 * alpha * self.light_distance / dist;
-                    let x = (theta - alpha_p).max(0.0) / sigma;
-                    sum += 1.0 / (1.0 + x * x).powi(2);
+                    sum += disc_profile(theta, alpha_p, sigma);
                 }
                 let profile = sum / (SUBSAMPLES * SUBSAMPLES) as f64;
                 let value = p[5] + p[4] * profile;
@@ -260,7 +280,11 @@ impl HighlightGeometry<'_> {
             .iter()
             .filter(|&&i| crop.luminance[i] as f64 >= peak * (1.0 - 1e-5))
             .count();
-        let clip = (at_peak >= 2).then_some(peak);
+        // Else the photograph's level (the model clips at it whether or not this
+        // highlight reaches it).
+        let clip = (at_peak >= 2)
+            .then_some(peak)
+            .or(crop.saturation.map(f64::from));
         let mut sorted: Vec<f64> = footprint.observed.clone();
         sorted.sort_by(f64::total_cmp);
         let background = sorted[sorted.len() / 4];
@@ -376,6 +400,35 @@ impl HighlightGeometry<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn disc_profile_is_the_disc_convolved_with_the_ggx_kernel() {
+        // Numerical convolution on a polar grid around the evaluation point.
+        let (a, sigma) = (0.02, 0.007);
+        for theta in [0.0, 0.01, 0.019, 0.021, 0.03, 0.06] {
+            let (n_r, n_phi) = (4000, 720);
+            let mut sum = 0.0;
+            for i in 0..n_r {
+                // rho in [0, 0.5): substitution rho = t / (1 - t) would be neater; a fine
+                // grid to 0.5 rad is enough here (the kernel's tail beyond is < 1e-3).
+                let rho = (i as f64 + 0.5) * 0.5 / n_r as f64;
+                let k = sigma * sigma / (std::f64::consts::PI * (sigma * sigma + rho * rho).powi(2));
+                for j in 0..n_phi {
+                    let phi = (j as f64 + 0.5) * std::f64::consts::TAU / n_phi as f64;
+                    let (x, y) = (theta + rho * phi.cos(), rho * phi.sin());
+                    if x * x + y * y < a * a {
+                        sum += k * rho * (0.5 / n_r as f64) * (std::f64::consts::TAU / n_phi as f64);
+                    }
+                }
+            }
+            let closed = disc_profile(theta, a, sigma);
+            assert!((closed - sum).abs() < 2e-3, "theta {theta}: closed {closed}, numerical {sum}");
+        }
+        // A sharp mirror: the disc itself.
+        assert!((disc_profile(0.0, 0.02, 1e-6) - 1.0).abs() < 1e-6);
+        assert!((disc_profile(0.02, 0.02, 1e-6) - 0.5).abs() < 1e-3);
+        assert!(disc_profile(0.03, 0.02, 1e-6) < 1e-6);
+    }
 
     #[test]
     fn specular_point_reflects_the_eye_into_the_light() {

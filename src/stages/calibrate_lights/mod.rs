@@ -95,6 +95,10 @@ pub struct HighlightOptions {
     /// the view direction) are skipped: the highlight is compressed at the limb.
     /// Default 0.3.
     pub min_cos_view: f64,
+    /// The same for model-fitted highlights, whose footprint integral models the
+    /// compression at the limb. Default 0.3, as for centroids: on the Mitsuba rigs, 0.2
+    /// added rays whose errors outweighed what they added (docs/measurements.md).
+    pub min_cos_view_model: f64,
     /// A ray farther from the first solution than this many times the median distance
     /// is an outlier (a blob that was not this light's highlight); the light is solved
     /// again without its outliers. Default 3.
@@ -116,6 +120,7 @@ impl Default for HighlightOptions {
             blob_level: 0.1,
             min_contrast: 5.0,
             min_cos_view: 0.3,
+            min_cos_view_model: 0.3,
             outlier_factor: 3.0,
             model_passes: 2,
             advise_above: 0.005,
@@ -428,6 +433,21 @@ pub fn calibrate_lights(
             .iter()
             .map(|s| *s == crate::model::photo::PixelStatus::Ok)
             .collect();
+        // The exposure's saturation: the photograph's largest usable value where at least
+        // two pixels share it. A highlight can clip in only one of its pixels (so its own
+        // blob cannot show it) while the photograph shows the level elsewhere.
+        let peak = luminance
+            .iter()
+            .zip(&usable)
+            .filter(|(_, u)| **u)
+            .map(|(v, _)| *v)
+            .fold(0.0f32, f32::max);
+        let at_peak = luminance
+            .iter()
+            .zip(&usable)
+            .filter(|(v, u)| **u && **v >= peak * (1.0 - 1e-5))
+            .count();
+        let saturation = (at_peak >= 2 && peak > 0.0).then_some(peak);
         let owner = sphere_owners(&k, &pose, &file.spheres, w, h);
         for s in 0..file.spheres.len() {
             let region: Vec<bool> = owner.iter().map(|&o| o == s).collect();
@@ -438,7 +458,13 @@ pub fn calibrate_lights(
                     sphere: s,
                     camera: img.camera.clone(),
                     centroid,
-                    crop: Crop::around(&blob, &luminance, |i| region[i] && usable[i], w),
+                    crop: Crop::around(
+                        &blob,
+                        &luminance,
+                        |i| region[i] && usable[i],
+                        w,
+                        saturation,
+                    ),
                 }),
                 Err(Skip::NotVisible) => skipped.sphere_not_visible += 1,
                 Err(Skip::NoHighlight) => skipped.no_highlight += 1,
@@ -553,7 +579,12 @@ fn reflected_rays(
                 None => (hit, reflected, det.centroid, n),
             };
             let cos_view = n.dot((eye - origin).normalize());
-            if cos_view < options.min_cos_view {
+            let least = if fit.is_some() {
+                options.min_cos_view_model
+            } else {
+                options.min_cos_view
+            };
+            if cos_view < least {
                 return None;
             }
             let distance = c.distance(eye);

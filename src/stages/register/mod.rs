@@ -22,6 +22,7 @@ use crate::stages::register::silhouette::{
     object_mask, register_silhouette, MaskSource, SilhouetteFit, SilhouetteOptions,
 };
 
+pub mod photometric;
 pub mod points;
 pub mod silhouette;
 
@@ -89,6 +90,11 @@ pub struct CameraReport {
     /// The mask's area over the mesh silhouette's at the given pose (a mask thresholded
     /// from photographs loses the object's unlit part).
     pub mask_coverage: Option<f64>,
+    /// For a mask thresholded from photographs: the fraction of the mesh's silhouette
+    /// (at the given pose) that the photographs can tell, i.e. not dark near where the
+    /// mesh would be unlit in all of them ([`photometric::known_region`]); the
+    /// coverage and the mismatches are over that part.
+    pub known_fraction: Option<f64>,
     /// The silhouette search's result: mismatch, curvature, pose uncertainty.
     pub silhouette: Option<SilhouetteFit>,
     /// Why this camera's new pose must not be written, if it must not.
@@ -151,6 +157,8 @@ pub fn register_scan(
         }
         _ => None,
     };
+    // Light and view tests of the photometric term and the unlit region.
+    let bvh = (method == Method::Silhouette).then(|| crate::model::visibility::MeshBvh::build(&scan.mesh));
     let mut reports = Vec::new();
     for (index, cam) in scan.cameras.iter().enumerate() {
         let cf = &file.cameras[&cam.id];
@@ -180,12 +188,15 @@ pub fn register_scan(
             points: None,
             silhouette_evaluations: None,
             mask_coverage: None,
+            known_fraction: None,
             silhouette: None,
             refusal: None,
             world_to_camera: start.to_rows(),
             pose: start,
             focal: None,
         };
+        // Where a thresholded mask can be told from background (None: everywhere).
+        let mut known: Option<crate::model::mask::Coverage> = None;
         match method {
             Method::Gantry => {}
             Method::Points => {
@@ -205,9 +216,35 @@ pub fn register_scan(
                 }
             }
             Method::Silhouette => {
-                let (m, _) = mask.as_ref().expect("required above");
-                let area = m.area();
-                let silhouette_area = renderer.coverage(&k, &start, options.supersample).area();
+                let (m, source) = mask.as_ref().expect("required above");
+                let scene = photometric::Scene::new(&scan.mesh, bvh.as_ref().expect("built above"));
+                // object_mask names a thresholded mask so; a PNG mask is the object's.
+                let thresholded = source.starts_with("threshold ");
+                let region = thresholded.then(|| {
+                    photometric::known_region(
+                        scan,
+                        &scene,
+                        index,
+                        &k,
+                        &start,
+                        m,
+                        options.unlit_margin_px,
+                    )
+                });
+                known = region.as_ref().map(|(w, _)| w.clone());
+                report.known_fraction = region.as_ref().map(|(_, f)| *f);
+                let weighted_area = |c: &crate::model::mask::Coverage| match &known {
+                    Some(w) => c
+                        .values
+                        .iter()
+                        .zip(&w.values)
+                        .map(|(a, b)| (a * b) as f64)
+                        .sum::<f64>(),
+                    None => c.area(),
+                };
+                let area = weighted_area(m);
+                let silhouette_area =
+                    weighted_area(&renderer.coverage(&k, &start, options.supersample));
                 report.mask_coverage = Some(area / silhouette_area.max(1e-9));
                 let coverage = area / silhouette_area.max(1e-9);
                 let (lo, hi) = options.mask_coverage;
@@ -221,9 +258,13 @@ pub fn register_scan(
                     // Not the object's silhouette: a search would fit the pose to the wrong
                     // outline, so none is made.
                     report.refusal = Some(format!(
-                        "camera \"{}\": the mask covers {:.0}% of the mesh's silhouette at the given pose (allowed {:.0}% to {:.0}%): {}",
+                        "camera \"{}\": the mask covers {:.0}% of the mesh's silhouette at the given pose{} (allowed {:.0}% to {:.0}%): {}",
                         cam.id,
                         100.0 * coverage,
+                        report.known_fraction.map_or(String::new(), |f| format!(
+                            " over the {:.0}% of it the photographs can tell from background",
+                            100.0 * f
+                        )),
                         100.0 * lo,
                         100.0 * hi,
                         if coverage < lo {
@@ -233,7 +274,31 @@ pub fn register_scan(
                         }
                     ));
                 } else {
-                    let fit = register_silhouette(renderer, &scan.mesh, &k, &start, m, options);
+                    let mut fit = register_silhouette(
+                        renderer,
+                        &scan.mesh,
+                        &k,
+                        &start,
+                        m,
+                        known.as_ref(),
+                        options,
+                    );
+                    if options.photometry {
+                        if let Some(term) =
+                            photometric::Photometry::build(scan, &scene, index, &k, &fit.pose)?
+                        {
+                            fit = photometric::refine_with_photometry(
+                                renderer,
+                                &scan.mesh,
+                                &k,
+                                m,
+                                known.as_ref(),
+                                &term,
+                                &fit,
+                                options,
+                            );
+                        }
+                    }
                     report.pose = fit.pose;
                     report.silhouette_evaluations = Some(fit.evaluations);
                     report.refusal = silhouette_refusal(&cam.id, &fit, options);
@@ -254,8 +319,17 @@ pub fn register_scan(
                     .xor_area(&binary),
             );
             let ss = options.supersample;
-            report.mismatch_before = Some(renderer.coverage(&k, &start, ss).mismatch(m));
-            report.mismatch_after = Some(renderer.coverage(&k_after, &report.pose, ss).mismatch(m));
+            let w = known.as_ref();
+            report.mismatch_before = Some(photometric::weighted_mismatch(
+                &renderer.coverage(&k, &start, ss),
+                m,
+                w,
+            ));
+            report.mismatch_after = Some(photometric::weighted_mismatch(
+                &renderer.coverage(&k_after, &report.pose, ss),
+                m,
+                w,
+            ));
             if method == Method::Silhouette
                 && report.refusal.is_none()
                 && report.mismatch_after > report.mismatch_before
@@ -287,7 +361,7 @@ fn silhouette_refusal(
     let worst = fit.uncertainty_px.first().copied().unwrap_or(0.0);
     if worst > options.max_uncertainty_px {
         reasons.push(format!(
-            "the outline does not pin the pose: a {} of {} pixels changes the mismatch by no more than its noise (curvature {:.3}; allowed {:.1} px); the object's outline is nearly the same from nearby poses (a near-sphere, a body of revolution), so use --method points",
+            "the outline does not pin the pose: a {} of {} pixels changes the mismatch by no more than its noise (curvature {:.3}; allowed {:.1} px); the object's outline is nearly the same from nearby poses (a near-sphere, a body of revolution), so use --method points or photographs lit from more sides",
             fit.weakest_motion,
             if worst.is_finite() { format!("{worst:.1}") } else { "any number of".into() },
             fit.curvature.first().copied().unwrap_or(0.0),

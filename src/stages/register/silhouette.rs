@@ -13,6 +13,7 @@ use crate::math::simplex::downhill_simplex;
 use crate::model::camera::{rotation_exp, Intrinsics, Pose};
 use crate::model::mask::Coverage;
 use crate::model::mesh::Mesh;
+use crate::stages::register::photometric::weighted_mismatch;
 use crate::stages::register::RegisterError;
 
 /// How the silhouette search runs.
@@ -45,6 +46,14 @@ pub struct SilhouetteOptions {
     pub max_uncertainty_px: f64,
     /// ... when the final mismatch exceeds this fraction of the mask's area. Default 0.05.
     pub max_mismatch_fraction: f64,
+    /// After the outline, refine with the photographs against the mesh rendered under
+    /// the scan's lights ([`super::photometric`]), which pins what the outline cannot.
+    /// Default true.
+    pub photometry: bool,
+    /// A thresholded mask's dark pixels this close (pixels) to where the mesh would be
+    /// unlit in every photograph are not compared ([`super::photometric::known_region`]).
+    /// Default 12 (more than a 2°/2% pose error moves the outline).
+    pub unlit_margin_px: f64,
 }
 
 impl Default for SilhouetteOptions {
@@ -60,6 +69,8 @@ impl Default for SilhouetteOptions {
             mask_coverage: (0.9, 1.1),
             max_uncertainty_px: 1.0,
             max_mismatch_fraction: 0.05,
+            photometry: true,
+            unlit_margin_px: 12.0,
         }
     }
 }
@@ -84,6 +95,10 @@ pub struct SilhouetteFit {
     pub curvature: Vec<f64>,
     pub uncertainty_px: Vec<f64>,
     pub weakest_motion: String,
+    /// With photometry: its residual at the end (fraction of the photographs' energy)
+    /// and how many vertices it read.
+    pub photometric_residual: Option<f64>,
+    pub photometric_points: Option<usize>,
 }
 
 /// Names of the search's six motions ([`pose_at`]).
@@ -130,13 +145,14 @@ pub(crate) fn pose_at(
 }
 
 /// Minimise the mismatch of the mesh's anti-aliased silhouette and the object coverage
-/// `mask` over the pose, coarse to fine.
+/// `mask` over the pose, coarse to fine; only where `known` (weights) says, if given.
 pub fn register_silhouette(
     renderer: &dyn SilhouetteRenderer,
     mesh: &Mesh,
     k: &Intrinsics,
     start: &Pose,
     mask: &Coverage,
+    known: Option<&Coverage>,
     options: &SilhouetteOptions,
 ) -> SilhouetteFit {
     let (lo, hi) = mesh.bounds();
@@ -144,7 +160,7 @@ pub fn register_silhouette(
     let radius = (0.5 * (hi - lo).length() as f64).max(1e-9);
     let depth = start.apply(centre).z.max(radius);
     let ss = options.supersample.max(1);
-    let initial_mismatch = renderer.coverage(k, start, ss).mismatch(mask);
+    let initial_mismatch = weighted_mismatch(&renderer.coverage(k, start, ss), mask, known);
     let mut x = vec![0.0; 6];
     let mut step = options.initial_step_px;
     let mut evaluations = 1;
@@ -152,6 +168,7 @@ pub fn register_silhouette(
     for &level in &options.levels {
         let kl = k.scaled(level);
         let ml = Coverage::box_filtered(mask, level as usize);
+        let known_l = known.map(|w| Coverage::box_filtered(w, level as usize));
         let runs = if level == finest {
             options.restarts.max(1)
         } else {
@@ -162,7 +179,7 @@ pub fn register_silhouette(
             let (best, _, used) = downhill_simplex(
                 |p| {
                     let pose = pose_at(start, k, centre, depth, radius, p);
-                    renderer.coverage(&kl, &pose, ss).mismatch(&ml)
+                    weighted_mismatch(&renderer.coverage(&kl, &pose, ss), &ml, known_l.as_ref())
                 },
                 &x,
                 &[step; 6],
@@ -175,13 +192,23 @@ pub fn register_silhouette(
         }
     }
     let pose = pose_at(start, k, centre, depth, radius, &x);
-    let final_mismatch = renderer.coverage(k, &pose, ss).mismatch(mask);
-    let mask_area = mask.area();
+    let final_mismatch = weighted_mismatch(&renderer.coverage(k, &pose, ss), mask, known);
+    let mask_area = match known {
+        Some(w) => mask
+            .values
+            .iter()
+            .zip(&w.values)
+            .map(|(m, k)| (m * k) as f64)
+            .sum(),
+        None => mask.area(),
+    };
     // The objective's curvature at the end: central differences of one pixel.
     let f = |p: &[f64]| {
-        renderer
-            .coverage(k, &pose_at(start, k, centre, depth, radius, p), ss)
-            .mismatch(mask)
+        weighted_mismatch(
+            &renderer.coverage(k, &pose_at(start, k, centre, depth, radius, p), ss),
+            mask,
+            known,
+        )
     };
     let h = 1.0;
     let mut hessian = [0.0f64; 36];
@@ -237,6 +264,8 @@ pub fn register_silhouette(
         curvature: values,
         uncertainty_px: uncertainty,
         weakest_motion: weakest,
+        photometric_residual: None,
+        photometric_points: None,
     }
 }
 
