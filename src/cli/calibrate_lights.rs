@@ -36,9 +36,9 @@ impl CalibrateLightsCommand {
             self.report.as_deref(),
             &crate::stages::calibrate_lights::HighlightOptions {
                 model_passes: self.model_passes,
-                min_cos_view_model: self
-                    .min_cos_view_model
-                    .unwrap_or(crate::stages::calibrate_lights::HighlightOptions::default().min_cos_view_model),
+                min_cos_view_model: self.min_cos_view_model.unwrap_or(
+                    crate::stages::calibrate_lights::HighlightOptions::default().min_cos_view_model,
+                ),
                 ..Default::default()
             },
             &Bars::new(global.quiet),

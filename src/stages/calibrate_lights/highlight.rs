@@ -412,17 +412,22 @@ mod tests {
                 // rho in [0, 0.5): substitution rho = t / (1 - t) would be neater; a fine
                 // grid to 0.5 rad is enough here (the kernel's tail beyond is < 1e-3).
                 let rho = (i as f64 + 0.5) * 0.5 / n_r as f64;
-                let k = sigma * sigma / (std::f64::consts::PI * (sigma * sigma + rho * rho).powi(2));
+                let k =
+                    sigma * sigma / (std::f64::consts::PI * (sigma * sigma + rho * rho).powi(2));
                 for j in 0..n_phi {
                     let phi = (j as f64 + 0.5) * std::f64::consts::TAU / n_phi as f64;
                     let (x, y) = (theta + rho * phi.cos(), rho * phi.sin());
                     if x * x + y * y < a * a {
-                        sum += k * rho * (0.5 / n_r as f64) * (std::f64::consts::TAU / n_phi as f64);
+                        sum +=
+                            k * rho * (0.5 / n_r as f64) * (std::f64::consts::TAU / n_phi as f64);
                     }
                 }
             }
             let closed = disc_profile(theta, a, sigma);
-            assert!((closed - sum).abs() < 2e-3, "theta {theta}: closed {closed}, numerical {sum}");
+            assert!(
+                (closed - sum).abs() < 2e-3,
+                "theta {theta}: closed {closed}, numerical {sum}"
+            );
         }
         // A sharp mirror: the disc itself.
         assert!((disc_profile(0.0, 0.02, 1e-6) - 1.0).abs() < 1e-6);

@@ -158,7 +158,8 @@ pub fn register_scan(
         _ => None,
     };
     // Light and view tests of the photometric term and the unlit region.
-    let bvh = (method == Method::Silhouette).then(|| crate::model::visibility::MeshBvh::build(&scan.mesh));
+    let bvh = (method == Method::Silhouette)
+        .then(|| crate::model::visibility::MeshBvh::build(&scan.mesh));
     let mut reports = Vec::new();
     for (index, cam) in scan.cameras.iter().enumerate() {
         let cf = &file.cameras[&cam.id];

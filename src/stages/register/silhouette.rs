@@ -93,12 +93,25 @@ pub struct SilhouetteFit {
     /// or the object's front) that changes the mismatch by its noise level, largest
     /// first, with the motion that dominates it.
     pub curvature: Vec<f64>,
+    /// Infinite (no curvature: the motion is not pinned at all) is written as null.
+    #[serde(serialize_with = "finite_or_null")]
     pub uncertainty_px: Vec<f64>,
     pub weakest_motion: String,
     /// With photometry: its residual at the end (fraction of the photographs' energy)
     /// and how many vertices it read.
     pub photometric_residual: Option<f64>,
     pub photometric_points: Option<usize>,
+}
+
+/// A list of numbers with the non-finite ones as null (JSON has no infinity, and the
+/// report writer refuses non-finite numbers).
+fn finite_or_null<S: serde::Serializer>(values: &[f64], s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeSeq;
+    let mut seq = s.serialize_seq(Some(values.len()))?;
+    for v in values {
+        seq.serialize_element(&v.is_finite().then_some(*v))?;
+    }
+    seq.end()
 }
 
 /// Names of the search's six motions ([`pose_at`]).
