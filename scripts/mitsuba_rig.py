@@ -6,10 +6,16 @@
   mitsuba_rig.py render --out /work/rigs/A --seed 1 [rig options]
       writes calibration.json (lumifit-light-calibration/1), images/*.exr, truth.json,
       and a copy with 2% multiplicative image noise: calibration_noise2.json,
-      images_noise2/*.exr.
+      images_noise2/*.exr. With --ring-flash also a photograph per camera lit by a
+      flash at the camera (a point light at its centre; issue 18) and
+      calibration_flash.json / calibration_flash_noise2.json, which omit the spheres:
+      calibrate-lights finds them from those photographs.
   mitsuba_rig.py evaluate --rig /work/rigs/A --report report.json
       prints the light position errors (% of each light's distance to the spheres'
-      centroid) and the highlight errors in pixels against the true specular point.
+      centroid) and the highlight errors in pixels against the true specular point; for
+      a report with found spheres, also their centre errors (% of the rig's size: the
+      diameter of the sphere around the spheres' centroid that holds them all) and
+      radius errors (%).
   mitsuba_rig.py silhouettes --scan SCAN [--masks]
       re-renders a `lumifit synth --perturb-poses` scan's photographs (and with --masks its
       object masks, from the film's alpha) at the true poses.
@@ -211,6 +217,9 @@ def scene_dict(mi, a, spheres, light, cam, spp, crop=None):
     )
     for i, sp in enumerate(spheres):
         s[f"sphere{i}"] = {"type": "sphere", "center": sp["centre"], "radius": sp["radius"], "bsdf": bsdf}
+    if light is None:
+        s["room"] = {"type": "constant", "radiance": {"type": "rgb", "value": [a.ambient] * 3}}
+        return s
     # A bulb: a small spherical area emitter whose total power gives the requested
     # radiance; its own surface is black.
     s["bulb"] = {
@@ -267,6 +276,22 @@ def render(a):
             mi.Bitmap(np.maximum(noisy, 0.0).astype(np.float32)).write(os.path.join(a.out, "images_noise2", name))
             images.append({"camera": cid, "light": lid, "name": name})
             print(f"rendered {cid} {lid}", flush=True)
+    flash = []
+    if a.ring_flash:
+        for cid, cam in cams.items():
+            m = np.asarray(cam["world_to_camera"])
+            cc = -m[:3, :3].T @ m[:3, 3]
+            scene = scene_dict(mi, a, spheres, None, cam, a.flash_spp)
+            # The flash: a point light at the camera's centre (a ring flash around the
+            # lens, seen from the spheres, is as good as at the centre).
+            scene["flash"] = {"type": "point", "position": cc.tolist(), "intensity": {"type": "rgb", "value": [a.flash_intensity] * 3}}
+            img = np.array(mi.render(mi.load_dict(scene)), dtype=np.float32)
+            name = f"{cid}_flash.exr"
+            mi.Bitmap(img).write(os.path.join(a.out, "images", name))
+            noisy = img * rng.normal(1.0, 0.02, img.shape).astype(np.float32)
+            mi.Bitmap(np.maximum(noisy, 0.0).astype(np.float32)).write(os.path.join(a.out, "images_noise2", name))
+            flash.append({"camera": cid, "name": name})
+            print(f"rendered {cid} flash", flush=True)
     for folder, suffix in [("images", ""), ("images_noise2", "_noise2")]:
         cal = {
             "format": "lumifit-light-calibration/1",
@@ -276,6 +301,11 @@ def render(a):
         }
         with open(os.path.join(a.out, f"calibration{suffix}.json"), "w") as f:
             json.dump(cal, f, indent=1)
+        if flash:
+            del cal["spheres"]
+            cal["flash_images"] = [{"file": f"{folder}/{i['name']}", "camera": i["camera"]} for i in flash]
+            with open(os.path.join(a.out, f"calibration_flash{suffix}.json"), "w") as f:
+                json.dump(cal, f, indent=1)
     with open(os.path.join(a.out, "truth.json"), "w") as f:
         json.dump({"lights": lights, "spheres": spheres, "clipped": clipped, "options": vars(a)}, f, indent=1)
 
@@ -286,6 +316,22 @@ def evaluate(a):
     report = json.load(open(a.report))
     spheres = truth["spheres"]
     centroid = np.mean([s["centre"] for s in spheres], axis=0)
+    if "spheres_found" in report:
+        # Found spheres come in their own order: each is matched to the nearest true one.
+        size = 2 * max(np.linalg.norm(np.asarray(s["centre"]) - centroid) + s["radius"] for s in spheres)
+        order, ce, re_ = [], [], []
+        for f in report["spheres_found"]:
+            j = int(np.argmin([np.linalg.norm(np.asarray(f["centre"]) - np.asarray(s["centre"])) for s in spheres]))
+            order.append(j)
+            ce.append(100 * np.linalg.norm(np.asarray(f["centre"]) - np.asarray(spheres[j]["centre"])) / size)
+            re_.append(100 * abs(f["radius"] - spheres[j]["radius"]) / spheres[j]["radius"])
+            if a.verbose:
+                print(f"sphere {j}: centre error {ce[-1]:.4f}% of the rig, radius error {re_[-1]:.3f}%, residual {f['residual_rms']:.2e}")
+        print(
+            f"{a.rig} {a.calibration}: {len(order)} spheres found of {len(spheres)}: centre error max {max(ce):.4f}% of the rig's size ({size:.3f}), "
+            f"radius error max {max(re_):.3f}%"
+        )
+        spheres = [spheres[j] for j in order]
     errors = []
     for l in report["lights"]:
         t = np.asarray(truth["lights"][l["light"]]["position"])
@@ -397,6 +443,9 @@ def main():
     r.add_argument("--spp", type=int, default=16)
     r.add_argument("--hi-spp", type=int, default=1024)
     r.add_argument("--window", type=int, default=24)
+    r.add_argument("--ring-flash", action="store_true", help="also photographs lit by a flash at each camera (issue 18)")
+    r.add_argument("--flash-spp", type=int, default=256)
+    r.add_argument("--flash-intensity", type=float, default=2.0)
     e = sub.add_parser("evaluate")
     e.add_argument("--rig", required=True)
     e.add_argument("--calibration", default="calibration.json")

@@ -191,7 +191,9 @@ fn the_loader_refuses_distortion_it_cannot_apply_naming_the_file() {
 }
 
 #[test]
-fn register_and_calibrate_lights_refuse_a_lens_they_do_not_model() {
+fn register_accepts_a_lens_it_now_models() {
+    // Registration and light calibration apply the lens (tests/lens_calibration.rs); a
+    // scan with one is registered like any other.
     let dir = tempfile::tempdir().unwrap();
     write_scan_with(
         dir.path(),
@@ -203,19 +205,21 @@ fn register_and_calibrate_lights_refuse_a_lens_they_do_not_model() {
             dir.path().to_str().unwrap(),
             "--method",
             "gantry",
+            "--dry-run",
             "--quiet",
         ])
         .env("XDG_RUNTIME_DIR", "/tmp")
         .output()
         .unwrap();
-    assert!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        e.contains("has lens distortion, which register does not model"),
-        "{e}"
-    );
-    // The file's pinhole view refuses likewise.
+    assert!(!e.contains("lens distortion"), "{e}");
     let file = camera(Some(lens()));
-    assert!(file.pinhole("c").unwrap_err().contains("lens distortion"));
-    assert!(camera(None).pinhole("c").is_ok());
+    assert!(lumifit::model::camera::Intrinsics::from_camera(&file)
+        .lens
+        .is_some());
+    assert!(
+        lumifit::model::camera::Intrinsics::from_camera(&camera(None))
+            .lens
+            .is_none()
+    );
 }

@@ -245,6 +245,11 @@ pub struct CalibrationSynthArgs {
     /// OUT/calibration (calibration.json for calibrate-lights).
     #[arg(long)]
     pub mirror_spheres: bool,
+    /// With --mirror-spheres: also a ring-flash photograph from every rig camera and
+    /// OUT/calibration/calibration_flash.json, which omits the spheres (calibrate-lights
+    /// finds them from those photographs).
+    #[arg(long, requires = "mirror_spheres")]
+    pub ring_flash: bool,
     /// Perturb the camera poses by DEG degrees and FRAC of their distance (true poses in
     /// ground_truth/cameras.json, object masks in silhouettes/).
     #[arg(long, value_name = "DEG,FRAC", value_parser = parse_pair)]

@@ -46,13 +46,34 @@ fn calibrate_lights_command(
     options: &crate::stages::calibrate_lights::HighlightOptions,
     progress: &dyn Progress,
 ) -> Result<()> {
-    let (file, dir) = crate::stages::calibrate_lights::load_calibration(calibration)?;
-    // Light calibration models pinhole cameras: a lens it would ignore is refused.
-    for (id, camera) in &file.cameras {
-        camera
-            .pinhole(id)
-            .map_err(|problem| anyhow::anyhow!("{}: {problem}", calibration.display()))?;
-    }
+    let (mut file, dir) = crate::stages::calibrate_lights::load_calibration(calibration)?;
+    // No spheres given: found from the flash photographs.
+    let found = if file.spheres.is_empty() {
+        use crate::stages::calibrate_lights::spheres;
+        let found = spheres::find_spheres(
+            &file.cameras,
+            &file.flash_images,
+            &dir,
+            &spheres::SphereOptions::default(),
+        )?;
+        for (i, s) in found.iter().enumerate() {
+            println!(
+                "sphere {i}: centre [{:.5}, {:.5}, {:.5}] from {} flash highlights (residual RMS {:.5}), radius {:.5} (spread {:.5} over {} outlines)",
+                s.centre[0],
+                s.centre[1],
+                s.centre[2],
+                s.views,
+                s.residual_rms,
+                s.radius,
+                s.radius_spread,
+                s.radii.len()
+            );
+        }
+        file.spheres = spheres::as_sphere_files(&found);
+        Some(found)
+    } else {
+        None
+    };
     let bar = progress.bar(file.images.len() as u64, "finding highlights");
     let cal =
         crate::stages::calibrate_lights::calibrate_lights(&file, &dir, options, |done, _| {
@@ -99,7 +120,20 @@ fn calibrate_lights_command(
         }
     }
     if let Some(path) = report {
-        crate::io::atomic::write_json(path, &cal)?;
+        #[derive(serde::Serialize)]
+        struct Report<'a> {
+            #[serde(skip_serializing_if = "Option::is_none")]
+            spheres_found: Option<&'a [crate::stages::calibrate_lights::spheres::FoundSphere]>,
+            #[serde(flatten)]
+            calibration: &'a crate::stages::calibrate_lights::Calibration,
+        }
+        crate::io::atomic::write_json(
+            path,
+            &Report {
+                spheres_found: found.as_deref(),
+                calibration: &cal,
+            },
+        )?;
     }
     if let Some(scan) = scan {
         let json = if scan.is_dir() {

@@ -73,8 +73,13 @@ impl HdrCommand {
             .iter()
             .filter(|p| p.mask.is_some())
             .count();
+        let exif: usize = report
+            .photographs
+            .iter()
+            .map(|p| p.exposures_from_exif)
+            .sum();
         println!(
-            "merged {} photographs ({} response, levels up to {}) into {} in {:.1} s; {} pixels saturated in every bracket, masked in {} masks",
+            "merged {} photographs ({} response, levels up to {}) into {} in {:.1} s; {} pixels saturated in every bracket, masked in {} masks; {exif} exposure times from EXIF",
             report.photographs.len(),
             report.response,
             report.max_level,

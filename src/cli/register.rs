@@ -81,14 +81,6 @@ impl RegisterCommand {
         } = self;
         let method = Method::from(method);
         let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
-        // Registration models pinhole cameras: a lens it would ignore is refused.
-        if let Some(camera) = scan.cameras.iter().find(|c| c.lens.is_some()) {
-            anyhow::bail!(
-                "{}: camera \"{}\" has lens distortion, which register does not model; undistort its photographs (and drop \"distortion\") first",
-                scan.json_path.display(),
-                camera.id
-            );
-        }
         let ctx = if method == Method::Points && choice == BackendChoice::Auto {
             // Silhouettes only report the mismatch here: no warning without a GPU.
             crate::backend::gpu::device::GpuContext::new(global.adapter.as_deref())

@@ -25,32 +25,35 @@ pub struct SynthCommand {
     /// linear), 4x apart, into OUT/brackets with the sidecar OUT/brackets/brackets.json.
     #[arg(long, value_name = "BITS", value_parser = clap::builder::PossibleValuesParser::new(["8", "16"]))]
     brackets: Option<String>,
+    /// The brackets' file format (jpeg: 8-bit only, quality 95, exposure times in EXIF
+    /// and not in the sidecar).
+    #[arg(long, value_name = "FORMAT", default_value = "png", value_parser = clap::builder::PossibleValuesParser::new(["png", "tiff", "jpeg"]))]
+    bracket_format: String,
 }
 
 impl SynthCommand {
     pub fn run(self, global: &Global) -> Result<()> {
         let (out, options) = (self.out, self.options.options());
         let lens = self.lens.distortion();
-        if !lens.is_zero()
-            && (self.calibration.mirror_spheres || self.calibration.perturb_poses.is_some())
-        {
-            anyhow::bail!(
-                "--distortion-* cannot be combined with --mirror-spheres or --perturb-poses (light calibration and registration model pinhole cameras)"
-            );
-        }
         // Sizes are refused before anything is written; the scan appears whole or not at all.
         crate::lab::synth::SynthScene::build(&options)?;
         let set = OutputSet::begin(&out, "synth", &[])?;
         let summary = synthesise_with_lens(&options, &lens, set.dir(), &Bars::new(global.quiet))?;
-        synth_calibration(&options, &self.calibration, set.dir())?;
+        synth_calibration(&options, &self.calibration, &lens, set.dir())?;
         if let Some(bits) = &self.brackets {
             let bits: u32 = bits.parse()?;
+            let format = crate::lab::synth::brackets::BracketFormat::parse(&self.bracket_format)
+                .expect("clap checked the format");
+            if format == crate::lab::synth::brackets::BracketFormat::Jpeg && bits != 8 {
+                anyhow::bail!("--bracket-format jpeg needs --brackets 8 (JPEG is 8-bit)");
+            }
             let sidecar = crate::lab::synth::brackets::write_brackets(
                 set.dir(),
                 &set.dir().join("brackets"),
                 bits,
                 5,
                 4.0,
+                format,
             )?;
             println!("wrote {bits}-bit brackets, sidecar {}", sidecar.display());
         }
@@ -72,6 +75,7 @@ impl SynthCommand {
 pub fn synth_calibration(
     options: &SynthOptions,
     args: &CalibrationSynthArgs,
+    lens: &crate::model::camera::Distortion,
     out: &Path,
 ) -> Result<()> {
     if !args.mirror_spheres && args.perturb_poses.is_none() {
@@ -88,6 +92,7 @@ pub fn synth_calibration(
         let rig = crate::lab::synth::calibration::MirrorRig {
             noise: options.noise,
             seed: options.seed,
+            lens: *lens,
             ..Default::default()
         };
         let dir = out.join("calibration");
@@ -102,6 +107,21 @@ pub fn synth_calibration(
             file.images.len(),
             dir.join("calibration.json").display()
         );
+        if args.ring_flash {
+            let flash = crate::lab::synth::ring_flash::write_flash_photographs(
+                &dir,
+                &file,
+                radius as f64,
+                &rig,
+            )?;
+            let json = dir.join("calibration_flash.json");
+            crate::io::atomic::write_json(&json, &flash)?;
+            println!(
+                "wrote {} ring-flash photographs and {} (no spheres: found from the flash)",
+                flash.flash_images.len(),
+                json.display()
+            );
+        }
     }
     if let Some((degrees, fraction)) = args.perturb_poses {
         crate::lab::synth::calibration::perturb_scan(

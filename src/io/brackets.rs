@@ -1,6 +1,8 @@
 //! Exposure brackets on disk for `lumifit hdr`: the sidecar JSON that lists each
-//! photograph's brackets and exposure times, 8- and 16-bit PNG reading, and the 8-bit
-//! masks of pixels saturated in every bracket.
+//! photograph's brackets and exposure times, 8- and 16-bit PNG and TIFF and 8-bit JPEG
+//! reading (every size checked against [`crate::io::limits`] from the header, before
+//! the pixels are decoded), exposure times from EXIF where the sidecar gives none, and
+//! the 8-bit masks of pixels saturated in every bracket.
 
 use std::path::{Path, PathBuf};
 
@@ -47,8 +49,277 @@ pub struct PhotographBrackets {
 #[serde(deny_unknown_fields)]
 pub struct BracketFile {
     pub file: String,
-    /// Exposure time, seconds.
-    pub exposure: f64,
+    /// Exposure time, seconds; absent: the file's EXIF `ExposureTime`. Given, it
+    /// overrides the EXIF (a camera's EXIF rounds times, e.g. 1/3 s for 0.3125 s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exposure: Option<f64>,
+}
+
+/// Where a bracket's exposure time came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExposureSource {
+    Sidecar,
+    Exif,
+}
+
+/// A bracket of any supported format (by extension: `.png`, `.tif`/`.tiff`,
+/// `.jpg`/`.jpeg`), its exposure the sidecar's `exposure` or else the file's EXIF.
+pub fn read_bracket(
+    path: &Path,
+    exposure: Option<f64>,
+) -> Result<(Bracket, ExposureSource), ScanError> {
+    let (exposure, source) = match exposure {
+        Some(t) => (t, ExposureSource::Sidecar),
+        None => (exif_exposure(path)?, ExposureSource::Exif),
+    };
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .unwrap_or_default();
+    let bracket = match ext.as_str() {
+        "png" => read_bracket_png(path, exposure)?,
+        "tif" | "tiff" => read_bracket_tiff(path, exposure)?,
+        "jpg" | "jpeg" => read_bracket_jpeg(path, exposure)?,
+        _ => {
+            return Err(ScanError::Invalid {
+                path: path.to_path_buf(),
+                problem: format!(
+                    "bracket format \"{ext}\" is not supported (PNG, TIFF or JPEG: .png, .tif, .tiff, .jpg, .jpeg)"
+                ),
+            })
+        }
+    };
+    Ok((bracket, source))
+}
+
+/// The EXIF `ExposureTime` (seconds) of a JPEG, TIFF or PNG, or an error saying that
+/// neither the sidecar nor the file gives one.
+pub fn exif_exposure(path: &Path) -> Result<f64, ScanError> {
+    let invalid = |problem: String| ScanError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let file = std::fs::File::open(path).map_err(|source| ScanError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let exif = exif::Reader::new()
+        .read_from_container(&mut std::io::BufReader::new(file))
+        .map_err(|e| {
+            invalid(format!(
+                "the sidecar gives no exposure and the file's EXIF cannot be read ({e})"
+            ))
+        })?;
+    let field = exif
+        .get_field(exif::Tag::ExposureTime, exif::In::PRIMARY)
+        .ok_or_else(|| {
+            invalid("the sidecar gives no exposure and the file's EXIF has no ExposureTime".into())
+        })?;
+    let t = match &field.value {
+        exif::Value::Rational(v) if !v.is_empty() => v[0].to_f64(),
+        exif::Value::SRational(v) if !v.is_empty() => v[0].to_f64(),
+        _ => f64::NAN,
+    };
+    if !(t.is_finite() && t > 0.0) {
+        return Err(invalid(format!(
+            "EXIF ExposureTime {} is not a positive time",
+            field.display_value()
+        )));
+    }
+    Ok(t)
+}
+
+/// Refuse an image too large to read, from its header's size.
+fn check_size(path: &Path, width: u64, height: u64) -> Result<(), ScanError> {
+    match crate::io::limits::image_too_large(width, height) {
+        Some(problem) => Err(ScanError::Invalid {
+            path: path.to_path_buf(),
+            problem,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Gray or RGB levels, with or without alpha (dropped), as RGB.
+fn to_rgb(levels: &[u16], channels: usize, w: usize, h: usize) -> Vec<[u16; 3]> {
+    (0..w * h)
+        .map(|p| {
+            let base = p * channels;
+            if channels < 3 {
+                [levels[base]; 3]
+            } else {
+                [levels[base], levels[base + 1], levels[base + 2]]
+            }
+        })
+        .collect()
+}
+
+/// An 8- or 16-bit TIFF (gray or RGB, with or without alpha; any compression the `tiff`
+/// crate decodes) as a bracket.
+pub fn read_bracket_tiff(path: &Path, exposure: f64) -> Result<Bracket, ScanError> {
+    let invalid = |problem: String| ScanError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let file = std::fs::File::open(path).map_err(|source| ScanError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let tiff_err = |e: tiff::TiffError| invalid(format!("cannot read TIFF: {e}"));
+    let mut decoder =
+        tiff::decoder::Decoder::new(std::io::BufReader::new(file)).map_err(tiff_err)?;
+    let (w, h) = decoder.dimensions().map_err(tiff_err)?;
+    check_size(path, w as u64, h as u64)?;
+    // The size is within the limits: let the decoder allocate that much and no more.
+    let mut limits = tiff::decoder::Limits::default();
+    limits.decoding_buffer_size = (w as usize * h as usize * 4 * 2).max(1 << 20);
+    let mut decoder = decoder.with_limits(limits);
+    let (channels, bits) = match decoder.colortype().map_err(tiff_err)? {
+        tiff::ColorType::Gray(b) => (1, b),
+        tiff::ColorType::GrayA(b) => (2, b),
+        tiff::ColorType::RGB(b) => (3, b),
+        tiff::ColorType::RGBA(b) => (4, b),
+        other => {
+            return Err(invalid(format!(
+                "TIFF colour type {other:?} is not supported (gray or RGB, 8 or 16 bits)"
+            )))
+        }
+    };
+    let levels: Vec<u16> = match decoder.read_image().map_err(tiff_err)? {
+        tiff::decoder::DecodingResult::U8(v) if bits == 8 => v.into_iter().map(u16::from).collect(),
+        tiff::decoder::DecodingResult::U16(v) if bits == 16 => v,
+        _ => {
+            return Err(invalid(format!(
+                "{bits}-bit TIFF samples are not supported (8 or 16 bits)"
+            )))
+        }
+    };
+    let (w, h) = (w as usize, h as usize);
+    if levels.len() < w * h * channels {
+        return Err(invalid("TIFF holds fewer samples than its size".into()));
+    }
+    Ok(Bracket {
+        exposure,
+        width: w,
+        height: h,
+        max_level: if bits == 16 { 65535 } else { 255 },
+        pixels: to_rgb(&levels, channels, w, h),
+    })
+}
+
+/// An 8-bit baseline or progressive JPEG (gray or RGB) as a bracket. Its levels are the
+/// camera's tone curve, which `lumifit hdr` recovers.
+pub fn read_bracket_jpeg(path: &Path, exposure: f64) -> Result<Bracket, ScanError> {
+    let invalid = |problem: String| ScanError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let file = std::fs::File::open(path).map_err(|source| ScanError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut decoder = jpeg_decoder::Decoder::new(std::io::BufReader::new(file));
+    decoder
+        .read_info()
+        .map_err(|e| invalid(format!("cannot read JPEG: {e}")))?;
+    let info = decoder
+        .info()
+        .ok_or_else(|| invalid("cannot read JPEG: no frame header".into()))?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    check_size(path, w as u64, h as u64)?;
+    let channels = match info.pixel_format {
+        jpeg_decoder::PixelFormat::L8 => 1,
+        jpeg_decoder::PixelFormat::RGB24 => 3,
+        other => {
+            return Err(invalid(format!(
+                "JPEG pixel format {other:?} is not supported (8-bit gray or RGB)"
+            )))
+        }
+    };
+    decoder.set_max_decoding_buffer_size((w * h * channels).max(1 << 16));
+    let data = decoder
+        .decode()
+        .map_err(|e| invalid(format!("cannot decode JPEG: {e}")))?;
+    if data.len() < w * h * channels {
+        return Err(invalid("JPEG holds fewer samples than its size".into()));
+    }
+    let levels: Vec<u16> = data.into_iter().map(u16::from).collect();
+    Ok(Bracket {
+        exposure,
+        width: w,
+        height: h,
+        max_level: 255,
+        pixels: to_rgb(&levels, channels, w, h),
+    })
+}
+
+/// Write a bracket as an uncompressed 8- or 16-bit RGB TIFF (the lab's synthetic
+/// brackets).
+pub fn write_bracket_tiff(path: &Path, bracket: &Bracket) -> Result<(), ExportError> {
+    let err = |e: tiff::TiffError| ExportError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(e.to_string()),
+    };
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    {
+        let mut encoder = tiff::encoder::TiffEncoder::new(&mut bytes).map_err(err)?;
+        let (w, h) = (bracket.width as u32, bracket.height as u32);
+        if bracket.max_level > 255 {
+            let data: Vec<u16> = bracket.pixels.iter().flatten().copied().collect();
+            encoder
+                .write_image::<tiff::encoder::colortype::RGB16>(w, h, &data)
+                .map_err(err)?;
+        } else {
+            let data: Vec<u8> = bracket.pixels.iter().flatten().map(|&z| z as u8).collect();
+            encoder
+                .write_image::<tiff::encoder::colortype::RGB8>(w, h, &data)
+                .map_err(err)?;
+        }
+    }
+    crate::io::atomic::write_atomic(path, &bytes.into_inner())
+}
+
+/// Write an 8-bit bracket as an RGB JPEG of `quality` (1–100) carrying its exposure
+/// time as EXIF `ExposureTime` (the lab's synthetic brackets, as a camera writes them).
+pub fn write_bracket_jpeg(path: &Path, bracket: &Bracket, quality: u8) -> Result<(), ExportError> {
+    let err = |problem: String| ExportError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(problem),
+    };
+    let data: Vec<u8> = bracket.pixels.iter().flatten().map(|&z| z as u8).collect();
+    // EXIF as cameras store it: a rational of microseconds.
+    let field = exif::Field {
+        tag: exif::Tag::ExposureTime,
+        ifd_num: exif::In::PRIMARY,
+        value: exif::Value::Rational(vec![exif::Rational {
+            num: (bracket.exposure * 1e6).round() as u32,
+            denom: 1_000_000,
+        }]),
+    };
+    let mut tiff_exif = std::io::Cursor::new(Vec::new());
+    let mut writer = exif::experimental::Writer::new();
+    writer.push_field(&field);
+    writer
+        .write(&mut tiff_exif, false)
+        .map_err(|e| err(format!("cannot write EXIF: {e}")))?;
+    let mut app1 = b"Exif\0\0".to_vec();
+    app1.extend_from_slice(&tiff_exif.into_inner());
+    let mut bytes = Vec::new();
+    let mut encoder = jpeg_encoder::Encoder::new(&mut bytes, quality);
+    encoder
+        .add_app_segment(1, &app1)
+        .map_err(|e| err(format!("cannot write EXIF: {e}")))?;
+    encoder
+        .encode(
+            &data,
+            bracket.width as u16,
+            bracket.height as u16,
+            jpeg_encoder::ColorType::Rgb,
+        )
+        .map_err(|e| err(format!("cannot encode JPEG: {e}")))?;
+    crate::io::atomic::write_atomic(path, &bytes)
 }
 
 /// Read and check a sidecar; bracket paths are returned resolved.
@@ -101,6 +372,8 @@ pub fn read_bracket_png(path: &Path, exposure: f64) -> Result<Bracket, ScanError
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder.read_info().map_err(png_err)?;
+    let (hw, hh) = (reader.info().width, reader.info().height);
+    check_size(path, hw as u64, hh as u64)?;
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf).map_err(png_err)?;
     let (w, h) = (info.width as usize, info.height as usize);

@@ -118,17 +118,6 @@ impl CameraFile {
             .map(DistortionFile::coefficients)
             .unwrap_or_default()
     }
-
-    /// The camera as a pinhole for the solvers that model no lens (registration, light
-    /// calibration): refused where it has a distortion those would silently ignore.
-    pub fn pinhole(&self, id: &str) -> Result<Intrinsics, String> {
-        if !self.lens().is_zero() {
-            return Err(format!(
-                "camera \"{id}\" has lens distortion, which this command does not model; undistort its photographs (and drop \"distortion\") first"
-            ));
-        }
-        Ok(Intrinsics::from_camera(self))
-    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -624,6 +613,7 @@ impl Intrinsics {
             fy: c.fy,
             cx: c.cx,
             cy: c.cy,
+            lens: Lens::new(c.lens()),
         }
     }
 }

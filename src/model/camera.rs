@@ -269,7 +269,8 @@ impl Pose {
     }
 }
 
-/// Pinhole intrinsics (SPEC: `x = fx X/Z + cx`).
+/// Intrinsics (SPEC: `x = fx X/Z + cx`, through the lens when `lens` is set) as
+/// registration and light calibration solve with them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {
     pub width: u32,
@@ -278,14 +279,68 @@ pub struct Intrinsics {
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
+    /// Lens distortion on normalised coordinates; None for a pinhole. Scaling the
+    /// resolution ([`Intrinsics::supersampled`], [`Intrinsics::scaled`]) keeps it: it
+    /// acts before the focal length.
+    pub lens: Option<Lens>,
 }
 
 impl Intrinsics {
-    /// Continuous pixel coordinates of a world point, None behind the camera.
+    /// A pinhole camera.
+    pub fn pinhole(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64) -> Intrinsics {
+        Intrinsics {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+            lens: None,
+        }
+    }
+
+    /// Continuous pixel coordinates of a world point, None behind the camera or beyond
+    /// the lens's valid field ([`Lens::max_r2`]).
     pub fn project(&self, pose: &Pose, p: DVec3) -> Option<DVec2> {
         let q = pose.apply(p);
-        (q.z > 0.0)
-            .then(|| DVec2::new(self.fx * q.x / q.z + self.cx, self.fy * q.y / q.z + self.cy))
+        if q.z <= 0.0 {
+            return None;
+        }
+        self.pixel_of(DVec2::new(q.x / q.z, q.y / q.z))
+    }
+
+    /// Pixel of normalised image coordinates `(X/Z, Y/Z)`, through the lens; None beyond
+    /// its valid field.
+    #[inline]
+    pub fn pixel_of(&self, a: DVec2) -> Option<DVec2> {
+        let d = match &self.lens {
+            None => a,
+            Some(lens) => {
+                if a.length_squared() > lens.max_r2 {
+                    return None;
+                }
+                lens.distortion.distort(a)
+            }
+        };
+        Some(DVec2::new(self.fx * d.x + self.cx, self.fy * d.y + self.cy))
+    }
+
+    /// Normalised image coordinates of the ray through continuous pixel coordinates: the
+    /// inverse of [`Intrinsics::pixel_of`].
+    #[inline]
+    pub fn unproject(&self, pixel: DVec2) -> DVec2 {
+        let d = DVec2::new((pixel.x - self.cx) / self.fx, (pixel.y - self.cy) / self.fy);
+        match &self.lens {
+            None => d,
+            Some(lens) => lens.distortion.undistort(d),
+        }
+    }
+
+    /// The pinhole pixel (same fx, fy, cx, cy, no lens) that the distorted pixel
+    /// `pixel` images: what a solver written for pinholes is given.
+    pub fn undistorted_pixel(&self, pixel: DVec2) -> DVec2 {
+        let a = self.unproject(pixel);
+        DVec2::new(self.fx * a.x + self.cx, self.fy * a.y + self.cy)
     }
 
     /// The same camera at `factor` times the resolution: pixel `(x, y)` of `self` is
@@ -300,6 +355,7 @@ impl Intrinsics {
             fy: self.fy * s,
             cx: self.cx * s,
             cy: self.cy * s,
+            lens: self.lens,
         }
     }
 
@@ -313,6 +369,7 @@ impl Intrinsics {
             fy: self.fy * s,
             cx: self.cx * s,
             cy: self.cy * s,
+            lens: self.lens,
         }
     }
 }

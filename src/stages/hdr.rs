@@ -292,6 +292,8 @@ pub struct HdrPhotograph {
     pub brackets: usize,
     pub saturated_pixels: usize,
     pub dark_pixels: usize,
+    /// Brackets whose exposure time came from the file's EXIF (the sidecar gave none).
+    pub exposures_from_exif: usize,
     /// The mask written (relative to the scan), where some pixel was saturated in every
     /// bracket.
     pub mask: Option<String>,
@@ -319,7 +321,7 @@ pub fn merge_brackets(
     options: &MergeOptions,
     mut on_step: impl FnMut(usize, usize),
 ) -> Result<HdrReport, crate::io::error::Error> {
-    use crate::io::brackets::{read_bracket_png, read_brackets_file, write_mask_png};
+    use crate::io::brackets::{read_bracket, read_brackets_file, write_mask_png, ExposureSource};
     use crate::io::error::ScanError;
     let start = std::time::Instant::now();
     let (file, dir) = read_brackets_file(sidecar)?;
@@ -327,24 +329,29 @@ pub fn merge_brackets(
         path: path.to_path_buf(),
         problem,
     };
-    let load = |k: usize| -> Result<Vec<Bracket>, ScanError> {
+    let load = |k: usize| -> Result<(Vec<Bracket>, usize), ScanError> {
         let photo = &file.photographs[k];
         let names: Vec<String> = photo
             .brackets
             .iter()
             .map(|b| dir.join(&b.file).display().to_string())
             .collect();
-        let brackets = photo
+        let read = photo
             .brackets
             .iter()
-            .map(|b| read_bracket_png(&dir.join(&b.file), b.exposure))
+            .map(|b| read_bracket(&dir.join(&b.file), b.exposure))
             .collect::<Result<Vec<_>, _>>()?;
+        let from_exif = read
+            .iter()
+            .filter(|(_, s)| *s == ExposureSource::Exif)
+            .count();
+        let brackets: Vec<Bracket> = read.into_iter().map(|(b, _)| b).collect();
         check_brackets(&brackets, &names)
             .map_err(|p| invalid(sidecar, format!("photograph {}: {p}", photo.out)))?;
-        Ok(brackets)
+        Ok((brackets, from_exif))
     };
     let total = file.photographs.len();
-    let first = load(0)?;
+    let (first, _) = load(0)?;
     let max_level = first[0].max_level;
     let recover = match choice {
         ResponseChoice::Recover => true,
@@ -358,7 +365,7 @@ pub fn merge_brackets(
     let response = if recover {
         let mut sets = vec![first];
         for k in 1..total.min(RECOVERY_SETS) {
-            sets.push(load(k)?);
+            sets.push(load(k)?.0);
         }
         recover_response(&sets, options).map_err(|p| invalid(sidecar, p))?
     } else {
@@ -366,7 +373,7 @@ pub fn merge_brackets(
     };
     let mut photographs = Vec::with_capacity(total);
     for (k, photo) in file.photographs.iter().enumerate() {
-        let brackets = load(k)?;
+        let (brackets, exposures_from_exif) = load(k)?;
         if brackets[0].max_level != max_level {
             return Err(invalid(
                 sidecar,
@@ -397,6 +404,7 @@ pub fn merge_brackets(
             brackets: brackets.len(),
             saturated_pixels: merged.saturated_pixels,
             dark_pixels: merged.dark_pixels,
+            exposures_from_exif,
             mask,
         });
         on_step(k + 1, total);

@@ -2,6 +2,7 @@
 //! projection, normal fitting, light calibration, registration, and merging exposure
 //! brackets.
 
+pub mod align;
 pub mod calibrate_lights;
 pub mod cluster;
 pub mod hdr;

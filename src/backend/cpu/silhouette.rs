@@ -24,8 +24,12 @@ pub fn silhouette_vertex(q: DVec3, k: &Intrinsics) -> [f64; 4] {
 /// The mesh's silhouette at `pose`, CPU reference of the GPU render pass: a pixel is
 /// inside when its centre is inside some projected triangle (edge functions, either
 /// winding). Triangles with a corner behind the camera are dropped (the GPU clips
-/// them; a registered object lies in front of its camera).
+/// them; a registered object lies in front of its camera). A camera with a lens goes
+/// to [`silhouette_through_lens`].
 pub fn silhouette(mesh: &Mesh, k: &Intrinsics, pose: &Pose) -> Mask {
+    if k.lens.is_some() {
+        return silhouette_through_lens(mesh, k, pose);
+    }
     let (w, h) = (k.width as usize, k.height as usize);
     let mut inside = vec![false; w * h];
     let projected: Vec<Option<[f64; 2]>> = mesh
@@ -63,6 +67,80 @@ pub fn silhouette(mesh: &Mesh, k: &Intrinsics, pose: &Pose) -> Mask {
                 let e0 = edge(a, b, px, py) * area.signum();
                 let e1 = edge(b, c, px, py) * area.signum();
                 let e2 = edge(c, a, px, py) * area.signum();
+                if e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 {
+                    inside[y * w + x] = true;
+                }
+            }
+        }
+    }
+    Mask {
+        width: w,
+        height: h,
+        inside,
+    }
+}
+
+/// The silhouette through a lens, exactly: a pixel is inside when the ray through its
+/// centre (the lens's inverse, [`Intrinsics::unproject`]) meets some triangle, i.e. its
+/// undistorted normalised coordinates fall inside the triangle's pinhole projection
+/// (the same edge rule as [`silhouette`]). Straight edges curve through a lens, so a
+/// triangle's pixels are searched in the box of its edges' distorted images (8 points
+/// an edge, one pixel of margin); a triangle reaching beyond the lens's valid field is
+/// searched over the whole image.
+pub fn silhouette_through_lens(mesh: &Mesh, k: &Intrinsics, pose: &Pose) -> Mask {
+    use glam::DVec2;
+    use rayon::prelude::*;
+    let (w, h) = (k.width as usize, k.height as usize);
+    let centres: Vec<DVec2> = (0..w * h)
+        .into_par_iter()
+        .map(|i| k.unproject(DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5)))
+        .collect();
+    let normalised: Vec<Option<DVec2>> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let q = pose.apply(p.as_dvec3());
+            (q.z > 0.0).then(|| DVec2::new(q.x / q.z, q.y / q.z))
+        })
+        .collect();
+    let mut inside = vec![false; w * h];
+    for tri in &mesh.triangles {
+        let [Some(a), Some(b), Some(c)] = tri.map(|i| normalised[i as usize]) else {
+            continue;
+        };
+        let area = (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
+        if area == 0.0 || area.is_nan() {
+            continue;
+        }
+        let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
+        let mut whole = false;
+        for (p, q) in [(a, b), (b, c), (c, a)] {
+            for s in 0..8 {
+                match k.pixel_of(p.lerp(q, s as f64 / 8.0)) {
+                    Some(px) => {
+                        lo = lo.min(px);
+                        hi = hi.max(px);
+                    }
+                    None => whole = true,
+                }
+            }
+        }
+        if whole {
+            lo = DVec2::ZERO;
+            hi = DVec2::new(w as f64, h as f64);
+        }
+        let x0 = (lo.x - 1.0).floor().max(0.0) as usize;
+        let x1 = ((hi.x + 1.0).ceil().max(0.0) as usize).min(w);
+        let y0 = (lo.y - 1.0).floor().max(0.0) as usize;
+        let y1 = ((hi.y + 1.0).ceil().max(0.0) as usize).min(h);
+        let edge =
+            |p: DVec2, q: DVec2, r: DVec2| (q.x - p.x) * (r.y - p.y) - (q.y - p.y) * (r.x - p.x);
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let r = centres[y * w + x];
+                let e0 = edge(a, b, r) * area.signum();
+                let e1 = edge(b, c, r) * area.signum();
+                let e2 = edge(c, a, r) * area.signum();
                 if e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 {
                     inside[y * w + x] = true;
                 }

@@ -60,6 +60,10 @@ pub struct GpuSilhouette<'a> {
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     index_count: u32,
+    /// The mesh, for cameras with a lens: the rasteriser draws straight edges, which a
+    /// lens curves, so those silhouettes are the CPU's exact per-pixel test
+    /// ([`crate::backend::cpu::silhouette::silhouette_through_lens`]).
+    mesh: &'a Mesh,
     /// Render targets and read-back buffers per image size (one per search level).
     targets: Mutex<HashMap<(u32, u32), Target>>,
 }
@@ -79,7 +83,7 @@ pub fn silhouette_renderer<'a>(
 }
 
 impl<'a> GpuSilhouette<'a> {
-    pub fn new(ctx: &'a GpuContext, mesh: &Mesh) -> Self {
+    pub fn new(ctx: &'a GpuContext, mesh: &'a Mesh) -> Self {
         let device = &ctx.device;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("silhouette"),
@@ -159,6 +163,7 @@ impl<'a> GpuSilhouette<'a> {
             vertices,
             indices,
             index_count: 3 * mesh.triangles.len() as u32,
+            mesh,
             targets: Mutex::new(HashMap::new()),
         }
     }
@@ -202,6 +207,9 @@ impl SilhouetteRenderer for GpuSilhouette<'_> {
     }
 
     fn silhouette(&self, k: &Intrinsics, pose: &Pose) -> Mask {
+        if k.lens.is_some() {
+            return crate::backend::cpu::silhouette::silhouette_through_lens(self.mesh, k, pose);
+        }
         let device = &self.ctx.device;
         let mut targets = self.targets.lock().expect("silhouette targets");
         let target = targets

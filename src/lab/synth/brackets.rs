@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use crate::io::brackets::{
-    write_bracket_png, Bracket, BracketFile, BracketsFile, PhotographBrackets, BRACKETS_FORMAT,
+    write_bracket_jpeg, write_bracket_png, write_bracket_tiff, Bracket, BracketFile, BracketsFile,
+    PhotographBrackets, BRACKETS_FORMAT,
 };
 use crate::io::error::Error;
 use crate::io::scan::Scan;
@@ -30,15 +31,47 @@ pub fn exposures(brightest: f64, count: usize, ratio: f64) -> Vec<f64> {
         .collect()
 }
 
+/// File formats of synthetic brackets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BracketFormat {
+    Png,
+    /// Uncompressed TIFF.
+    Tiff,
+    /// JPEG of quality 95 (4:4:4), its exposure time in EXIF only (the sidecar omits it).
+    Jpeg,
+}
+
+impl BracketFormat {
+    pub fn parse(s: &str) -> Option<BracketFormat> {
+        match s {
+            "png" => Some(BracketFormat::Png),
+            "tiff" => Some(BracketFormat::Tiff),
+            "jpeg" => Some(BracketFormat::Jpeg),
+            _ => None,
+        }
+    }
+    fn extension(self) -> &'static str {
+        match self {
+            BracketFormat::Png => "png",
+            BracketFormat::Tiff => "tif",
+            BracketFormat::Jpeg => "jpg",
+        }
+    }
+}
+
+/// JPEG quality of synthetic brackets.
+pub const JPEG_QUALITY: u8 = 95;
+
 /// Write `count` brackets of every photograph of the scan at `scan_dir` into `out`
-/// (`<stem>_e<k>.png`) and the sidecar `out/brackets.json` (outputs named as the scan's
-/// image entries). Returns the sidecar's path.
+/// (`<stem>_e<k>.png`, `.tif` or `.jpg`) and the sidecar `out/brackets.json` (outputs
+/// named as the scan's image entries). Returns the sidecar's path. JPEG is 8-bit only.
 pub fn write_brackets(
     scan_dir: &Path,
     out: &Path,
     bits: u32,
     count: usize,
     ratio: f64,
+    format: BracketFormat,
 ) -> Result<PathBuf, Error> {
     let scan = Scan::load(scan_dir, Default::default())?;
     let mut brightest = 0.0f64;
@@ -56,7 +89,7 @@ pub fn write_brackets(
         let stem = crate::io::import::stem(&entry.name);
         let mut brackets = Vec::with_capacity(count);
         for (j, &t) in times.iter().enumerate() {
-            let file = format!("{stem}_e{j}.png");
+            let file = format!("{stem}_e{j}.{}", format.extension());
             let bracket = Bracket {
                 exposure: t,
                 width: photo.width,
@@ -68,8 +101,22 @@ pub fn write_brackets(
                     .map(|p| p.map(|v| synthetic_level(v as f64 * t, bits)))
                     .collect(),
             };
-            write_bracket_png(&out.join(&file), &bracket)?;
-            brackets.push(BracketFile { file, exposure: t });
+            let path = out.join(&file);
+            let exposure = match format {
+                BracketFormat::Png => {
+                    write_bracket_png(&path, &bracket)?;
+                    Some(t)
+                }
+                BracketFormat::Tiff => {
+                    write_bracket_tiff(&path, &bracket)?;
+                    Some(t)
+                }
+                BracketFormat::Jpeg => {
+                    write_bracket_jpeg(&path, &bracket, JPEG_QUALITY)?;
+                    None
+                }
+            };
+            brackets.push(BracketFile { file, exposure });
         }
         photographs.push(PhotographBrackets {
             out: entry.name.clone(),

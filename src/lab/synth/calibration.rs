@@ -35,6 +35,8 @@ pub struct MirrorRig {
     pub emitter: f64,
     pub noise: f32,
     pub seed: u64,
+    /// The rig cameras' lens (zero: pinholes); photographs are rendered through it.
+    pub lens: crate::model::camera::Distortion,
 }
 
 impl Default for MirrorRig {
@@ -47,6 +49,7 @@ impl Default for MirrorRig {
             emitter: 0.12,
             noise: 0.0,
             seed: 1,
+            lens: crate::model::camera::Distortion::default(),
         }
     }
 }
@@ -71,7 +74,7 @@ fn hit_sphere(o: DVec3, d: DVec3, c: DVec3, r: f64) -> Option<f64> {
 
 /// Radiance along a ray: mirrors reflect (up to three bounces, so spheres show each
 /// other's highlights: second reflections), the emitter is seen only after a bounce.
-fn trace(
+pub(crate) fn trace(
     spheres: &[SphereFile],
     light: DVec3,
     emitter_radius: f64,
@@ -157,7 +160,8 @@ pub fn write_mirror_spheres(
                 cx: rig.width as f64 / 2.0 - 1.5,
                 cy: rig.height as f64 / 2.0 + 0.5,
                 world_to_camera: super::look_at(*d * distance as f32),
-                distortion: None,
+                distortion: (!rig.lens.is_zero())
+                    .then(|| crate::io::scan::DistortionFile::opencv(&rig.lens)),
             },
         );
     }
@@ -179,10 +183,8 @@ pub fn write_mirror_spheres(
                 .map(|i| i / (std::f64::consts::PI * rho * rho));
             let (w, h) = (rig.width as usize, rig.height as usize);
             let seed = rig.seed.wrapping_mul(7919).wrapping_add(index);
-            let ray = |px: DVec2| {
-                let d = DVec3::new((px.x - k.cx) / k.fx, (px.y - k.cy) / k.fy, 1.0);
-                (pose.rotation.transpose() * d).normalize()
-            };
+            let ray =
+                |px: DVec2| (pose.rotation.transpose() * k.unproject(px).extend(1.0)).normalize();
             // Mean radiance of pixel (x, y) over an n x n jittered grid.
             let pixel = |x: usize, y: usize, n: usize, rng: &mut rand_pcg::Pcg64Mcg| {
                 let mut sum = [0.0f64; 3];
@@ -263,6 +265,7 @@ pub fn write_mirror_spheres(
         cameras,
         spheres,
         images,
+        flash_images: Vec::new(),
         intensities,
     };
     crate::io::atomic::write_json(&dir.join("calibration.json"), &calibration)?;
@@ -290,7 +293,7 @@ pub fn write_silhouettes(dir: &Path, mesh: &Mesh, scan: &ScanFile) -> Result<(),
                     ((s / n) as f64 + 0.5) / n as f64,
                 );
                 let px = DVec2::new(x as f64 + sx, y as f64 + sy);
-                let d = DVec3::new((px.x - k.cx) / k.fx, (px.y - k.cy) / k.fy, 1.0);
+                let d = k.unproject(px).extend(1.0);
                 let d = (pose.rotation.transpose() * d).normalize().as_vec3();
                 if bvh.closest_hit(origin, d, 0.0, f32::INFINITY).is_some() {
                     hits += 1;

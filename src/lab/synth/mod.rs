@@ -8,6 +8,7 @@
 pub mod brackets;
 pub mod calibration;
 pub mod check;
+pub mod ring_flash;
 pub mod samples;
 pub mod scenes;
 

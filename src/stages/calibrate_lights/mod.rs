@@ -35,6 +35,7 @@ use crate::io::scan::CameraFile;
 use crate::model::camera::{Intrinsics, Pose};
 
 pub mod highlight;
+pub mod spheres;
 
 pub const CALIBRATION_FORMAT: &str = "lumifit-light-calibration/1";
 
@@ -43,8 +44,13 @@ pub const CALIBRATION_FORMAT: &str = "lumifit-light-calibration/1";
 pub struct CalibrationFile {
     pub format: String,
     pub cameras: BTreeMap<String, CameraFile>,
+    /// Absent or empty: found from `flash_images` ([`spheres::find_spheres`]).
+    #[serde(default)]
     pub spheres: Vec<SphereFile>,
     pub images: Vec<CalibrationImage>,
+    /// Photographs lit by a flash at the camera, to find the spheres from.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub flash_images: Vec<spheres::FlashImage>,
     /// Intensities of lights that the scan does not have yet (optional).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub intensities: BTreeMap<String, [f64; 3]>,
@@ -210,8 +216,10 @@ pub fn load_calibration(path: &Path) -> Result<(CalibrationFile, PathBuf), Calib
     for (id, c) in &file.cameras {
         crate::io::scan::camera_from_file(id, c).map_err(|e| invalid(e.to_string()))?;
     }
-    if file.spheres.is_empty() {
-        return Err(invalid("no spheres listed".into()));
+    if file.spheres.is_empty() && file.flash_images.is_empty() {
+        return Err(invalid(
+            "no spheres listed and no flash_images to find them from".into(),
+        ));
     }
     for (i, s) in file.spheres.iter().enumerate() {
         if !(s.centre.iter().all(|v| v.is_finite()) && s.radius.is_finite() && s.radius > 0.0) {
@@ -251,9 +259,10 @@ pub(crate) fn hit_sphere(origin: DVec3, dir: DVec3, centre: DVec3, radius: f64) 
     (t > 0.0).then_some(t)
 }
 
-/// World-space unit ray direction through continuous pixel coordinates.
+/// World-space unit ray direction through continuous pixel coordinates (through the
+/// camera's lens, if it has one).
 pub(crate) fn ray_direction(k: &Intrinsics, pose: &Pose, pixel: DVec2) -> DVec3 {
-    let d = DVec3::new((pixel.x - k.cx) / k.fx, (pixel.y - k.cy) / k.fy, 1.0);
+    let d = k.unproject(pixel).extend(1.0);
     (pose.rotation.transpose() * d).normalize()
 }
 

@@ -380,6 +380,7 @@ mod tests {
             fy: 400.0,
             cx: 162.5,
             cy: 118.5,
+            lens: None,
         }
     }
 
@@ -535,6 +536,7 @@ mod tests {
             fy: 120.0,
             cx: 40.3,
             cy: 29.8,
+            lens: None,
         };
         // Moved sideways by px / fx of its depth: the image shifts by px.
         let pose = Pose {

@@ -57,8 +57,9 @@ pub fn dlt_pose(k: &Intrinsics, points: &[Correspondence]) -> Result<Pose, Strin
     let s = 3f64.sqrt() / spread;
     let mut ata = [0.0f64; 144];
     for (c, w) in points.iter().zip(&world) {
-        let x = (c.pixel[0] - k.cx) / k.fx;
-        let y = (c.pixel[1] - k.cy) / k.fy;
+        // Through the lens's inverse: the DLT is linear in pinhole coordinates.
+        let a = k.unproject(glam::DVec2::from_array(c.pixel));
+        let (x, y) = (a.x, a.y);
         let p = (*w - centroid) * s;
         let rows = [
             [
@@ -183,15 +184,27 @@ pub fn reprojection_residuals(
         let b = rw * (r0 * DVec3::from_array(c.point));
         let q = b + t;
         let (iz, x, y) = (1.0 / q.z, q.x / q.z, q.y / q.z);
-        out.push(fx * x + k.cx - c.pixel[0]);
-        out.push(fy * y + k.cy - c.pixel[1]);
+        // Through the lens (SPEC section 1) when the camera has one: u = fx d(a) + cx.
+        let a = glam::DVec2::new(x, y);
+        let (d, dd) = match &k.lens {
+            None => (a, glam::DMat2::IDENTITY),
+            Some(lens) => (lens.distortion.distort(a), lens.distortion.jacobian(a)),
+        };
+        out.push(fx * d.x + k.cx - c.pixel[0]);
+        out.push(fy * d.y + k.cy - c.pixel[1]);
         if let Some(j) = jacobian.as_deref_mut() {
-            // dq/dw = -[b]x J_l(w), dq/dt = I.
+            // dq/dw = -[b]x J_l(w), dq/dt = I; da/dq = [1/Z, 0, -x/Z; 0, 1/Z, -y/Z].
             let dq_dw = -skew(b) * jl;
-            let du_dq = DVec3::new(fx * iz, 0.0, -fx * x * iz);
-            let dv_dq = DVec3::new(0.0, fy * iz, -fy * y * iz);
-            // d/dfx of u is X/Z, of v (fy = fx * fy0 / fx0) is (fy0 / fx0) Y/Z.
-            for (row, focal) in [(du_dq, x), (dv_dq, y * k.fy / k.fx)] {
+            let da_dq = [DVec3::new(iz, 0.0, -x * iz), DVec3::new(0.0, iz, -y * iz)];
+            // dd/dq = J_lens da/dq (J_lens columns: by a.x, by a.y).
+            let dd_dq = [
+                da_dq[0] * dd.x_axis.x + da_dq[1] * dd.y_axis.x,
+                da_dq[0] * dd.x_axis.y + da_dq[1] * dd.y_axis.y,
+            ];
+            let du_dq = dd_dq[0] * fx;
+            let dv_dq = dd_dq[1] * fy;
+            // d/dfx of u is d.x, of v (fy = fx * fy0 / fx0) is (fy0 / fx0) d.y.
+            for (row, focal) in [(du_dq, d.x), (dv_dq, d.y * k.fy / k.fx)] {
                 let mut r = [0.0; MAX_PARAMS];
                 let g = dq_dw.transpose() * row;
                 r[..3].copy_from_slice(&g.to_array());

@@ -1,0 +1,244 @@
+//! `import ... --align-silhouettes`: the similarity that carries an imported camera
+//! frame (COLMAP's, Metashape's) onto the mesh, found from the object's silhouettes
+//! where no marker points are measured. It reuses `register`'s silhouette machinery (the
+//! renderer, the anti-aliased coverage mismatch, the object masks, downhill simplex),
+//! but searches the seven parameters of one similarity for all cameras at once: the
+//! other tool's relative poses are kept, and only the frame moves.
+//!
+//! Start: the model's object centre is the point nearest every camera's optical axis,
+//! the mesh's the centre of its bounds; the scale makes the cameras' distance to the
+//! centre match the distance at which the mesh's silhouette has the masks' area; the
+//! rotation is the best of the 24 rotations of the cube (the model frame's axes onto
+//! the mesh's, the usual ambiguity of a reconstruction) at the coarsest level. Then
+//! downhill simplex on (rotation vector, translation, log scale), coarse to fine.
+
+use glam::{DMat3, DVec3};
+
+use crate::backend::SilhouetteRenderer;
+use crate::io::import::Similarity;
+use crate::math::simplex::downhill_simplex;
+use crate::model::camera::{rotation_exp, Intrinsics, Pose};
+use crate::model::mask::Coverage;
+use crate::model::mesh::Mesh;
+
+/// Search settings.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct AlignOptions {
+    /// Resolution divisors, coarse to fine. Default 8, 4, 2.
+    pub levels: Vec<u32>,
+    /// Samples per pixel side of the anti-aliased silhouettes. Default 4.
+    pub supersample: u32,
+    /// Most mismatch evaluations per level. Default 300.
+    pub max_evaluations: usize,
+    /// Most cameras searched with (spread over the list; all are carried). Default 12.
+    pub max_cameras: usize,
+}
+
+impl Default for AlignOptions {
+    fn default() -> Self {
+        AlignOptions {
+            levels: vec![8, 4, 2],
+            supersample: 4,
+            max_evaluations: 300,
+            max_cameras: 12,
+        }
+    }
+}
+
+/// A camera in the imported frame with its object coverage.
+pub struct AlignView {
+    pub k: Intrinsics,
+    pub pose: Pose,
+    pub mask: Coverage,
+}
+
+/// The similarity found and how well the silhouettes agree.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Alignment {
+    #[serde(skip)]
+    pub similarity: Similarity,
+    pub scale: f64,
+    /// Mismatch (anti-aliased XOR area over the masks' area) at the start (best cube
+    /// rotation) and at the end, at the finest level.
+    pub initial_mismatch_fraction: f64,
+    pub final_mismatch_fraction: f64,
+    pub cameras: usize,
+    pub evaluations: usize,
+}
+
+/// The 24 proper rotations that map the coordinate axes onto (signed) axes.
+fn cube_rotations() -> Vec<DMat3> {
+    let axes = [DVec3::X, DVec3::Y, DVec3::Z];
+    let mut out = Vec::new();
+    for (i, a) in axes.iter().enumerate() {
+        for (j, b) in axes.iter().enumerate() {
+            if i == j {
+                continue;
+            }
+            for sa in [1.0, -1.0] {
+                for sb in [1.0, -1.0] {
+                    let x = *a * sa;
+                    let y = *b * sb;
+                    out.push(DMat3::from_cols(x, y, x.cross(y)));
+                }
+            }
+        }
+    }
+    out
+}
+
+fn similarity_at(base: &Similarity, pivot: DVec3, radius: f64, x: &[f64]) -> Similarity {
+    // Rotation and scale about the mesh's centre `pivot`, so that they barely move it.
+    let r = rotation_exp(DVec3::new(x[0], x[1], x[2]));
+    let s = x[6].exp();
+    let shift = DVec3::new(x[3], x[4], x[5]) * radius;
+    Similarity {
+        scale: base.scale * s,
+        rotation: r * base.rotation,
+        translation: s * (r * (base.translation - pivot)) + pivot + shift,
+    }
+}
+
+/// Find the similarity from the cameras' frame onto the mesh's.
+pub fn align_by_silhouettes(
+    renderer: &dyn SilhouetteRenderer,
+    mesh: &Mesh,
+    views: &[AlignView],
+    options: &AlignOptions,
+) -> Result<Alignment, String> {
+    if views.len() < 2 {
+        return Err(format!(
+            "{} camera(s) with an object mask; aligning by silhouettes needs at least 2",
+            views.len()
+        ));
+    }
+    // A spread subset of the cameras for the search.
+    let step = views.len().div_ceil(options.max_cameras.max(1));
+    let chosen: Vec<&AlignView> = views.iter().step_by(step.max(1)).collect();
+    let axes: Vec<(DVec3, DVec3, f64)> = chosen
+        .iter()
+        .map(|v| {
+            (
+                v.pose.centre(),
+                (v.pose.rotation.transpose() * DVec3::Z).normalize(),
+                1.0,
+            )
+        })
+        .collect();
+    let model_centre = crate::stages::calibrate_lights::nearest_point(&axes)
+        .ok_or("the cameras' optical axes are (nearly) parallel: they do not look at one object")?;
+    let (lo, hi) = mesh.bounds();
+    let mesh_centre = ((lo + hi) * 0.5).as_dvec3();
+    let radius = mesh
+        .positions
+        .iter()
+        .map(|p| p.as_dvec3().distance(mesh_centre))
+        .fold(0.0, f64::max);
+    if radius.is_nan() || radius <= 0.0 {
+        return Err("the mesh has no extent".into());
+    }
+    let areas: Vec<f64> = chosen.iter().map(|v| v.mask.area()).collect();
+    if areas.iter().any(|a| *a < 1.0) {
+        return Err("a camera's object mask has no object pixels".into());
+    }
+    // Scale: at distance d the mesh's silhouette covers about pi (f r / d)^2 pixels.
+    let mut ratio = 0.0;
+    for (v, area) in chosen.iter().zip(&areas) {
+        let f = 0.5 * (v.k.fx + v.k.fy);
+        let d_mesh = f * radius * (std::f64::consts::PI / area).sqrt();
+        ratio += d_mesh / v.pose.centre().distance(model_centre).max(1e-300);
+    }
+    let scale0 = ratio / chosen.len() as f64;
+    let total_area: f64 = areas.iter().sum();
+    let masks: Vec<Vec<Coverage>> = chosen
+        .iter()
+        .map(|v| {
+            options
+                .levels
+                .iter()
+                .map(|&l| Coverage::box_filtered(&v.mask, l as usize))
+                .collect()
+        })
+        .collect();
+    let mut evaluations = 0usize;
+    let mismatch = |sim: &Similarity, level: usize, evaluations: &mut usize| -> f64 {
+        *evaluations += 1;
+        let factor = options.levels[level];
+        let mut sum = 0.0;
+        for (v, m) in chosen.iter().zip(&masks) {
+            let k = v.k.scaled(factor);
+            let pose = sim.carry(&v.pose);
+            let c = renderer.coverage(&k, &pose, options.supersample);
+            sum += c.mismatch(&m[level]) * (factor * factor) as f64;
+        }
+        sum / total_area
+    };
+    let start_of = |r: DMat3| Similarity {
+        scale: scale0,
+        rotation: r,
+        translation: mesh_centre - scale0 * (r * model_centre),
+    };
+    let mut candidates: Vec<(f64, Similarity)> = cube_rotations()
+        .into_iter()
+        .map(|r| {
+            let s = start_of(r);
+            (mismatch(&s, 0, &mut evaluations), s)
+        })
+        .collect();
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // Refine the three best starts at the coarsest level, keep the best.
+    let mut best: Option<(f64, Similarity)> = None;
+    for (_, start) in candidates.iter().take(3) {
+        let (x, v, n) = downhill_simplex(
+            |x| mismatch(&similarity_at(start, mesh_centre, radius, x), 0, &mut 0),
+            &[0.0; 7],
+            &[0.3, 0.3, 0.3, 0.1, 0.1, 0.1, 0.1],
+            options.max_evaluations,
+            1e-7,
+        );
+        evaluations += n;
+        if best.as_ref().is_none_or(|(b, _)| v < *b) {
+            best = Some((v, similarity_at(start, mesh_centre, radius, &x)));
+        }
+    }
+    let (_, mut sim) = best.expect("24 starts");
+    let last = options.levels.len() - 1;
+    let initial = mismatch(&candidates[0].1, last, &mut evaluations);
+    let mut step = 0.05;
+    for level in 1..options.levels.len() {
+        let start = sim;
+        let (x, _, n) = downhill_simplex(
+            |x| {
+                mismatch(
+                    &similarity_at(&start, mesh_centre, radius, x),
+                    level,
+                    &mut 0,
+                )
+            },
+            &[0.0; 7],
+            &[
+                step,
+                step,
+                step,
+                step * 0.5,
+                step * 0.5,
+                step * 0.5,
+                step * 0.5,
+            ],
+            options.max_evaluations,
+            1e-9,
+        );
+        evaluations += n;
+        sim = similarity_at(&start, mesh_centre, radius, &x);
+        step *= 0.5;
+    }
+    let final_fraction = mismatch(&sim, last, &mut evaluations);
+    Ok(Alignment {
+        similarity: sim,
+        scale: sim.scale,
+        initial_mismatch_fraction: initial,
+        final_mismatch_fraction: final_fraction,
+        cameras: chosen.len(),
+        evaluations,
+    })
+}
