@@ -81,6 +81,9 @@ struct FlashView {
     width: usize,
     height: usize,
     luminance: Vec<f32>,
+    /// The photograph's median luminance: the flash's reflection has faded into the
+    /// scene where it falls below twice this.
+    median: f64,
     /// Highlight blobs: energy-weighted centroid and equivalent radius (pixels).
     blobs: Vec<(DVec2, f64)>,
 }
@@ -177,10 +180,18 @@ fn sample(view: &FlashView, p: DVec2) -> Option<f64> {
 }
 
 /// The outline's edge along the profile from `centre` in `direction` (unit, pixels),
-/// from `r0` outwards: the first gradient peak above half the profile's largest, to a
-/// sub-pixel. Returns its distance from `centre` in pixels.
+/// from `r0` outwards and beyond the flash reflection's tail (where the profile first
+/// falls below twice the photograph's median). An outline is a step between two flat
+/// runs, where a glossy reflection's tail is a slope: each position is scored by the
+/// difference of the means of the 2 pixels before and after it over their spreads, and
+/// the edge is the first local maximum scoring at least half the largest, to a
+/// sub-pixel where the profile crosses midway between the two runs' levels. Returns its distance from
+/// `centre` in pixels.
 fn edge_along(view: &FlashView, centre: DVec2, direction: DVec2, r0: f64) -> Option<f64> {
     const STEP: f64 = 0.25;
+    // Window (samples) each side and the gap left for the anti-aliased edge itself.
+    const WINDOW: usize = 8;
+    const GAP: usize = 2;
     let mut profile = Vec::new();
     let mut r = r0;
     while let Some(v) = sample(view, centre + direction * r) {
@@ -190,43 +201,48 @@ fn edge_along(view: &FlashView, centre: DVec2, direction: DVec2, r0: f64) -> Opt
             break;
         }
     }
-    if profile.len() < 12 {
+    let reach = WINDOW + GAP;
+    if profile.len() < 2 * reach + 4 {
         return None;
     }
-    // Smoothed over one pixel (4 steps), then the central difference.
-    let smooth: Vec<f64> = (0..profile.len())
-        .map(|i| {
-            let lo = i.saturating_sub(2);
-            let hi = (i + 2).min(profile.len() - 1);
-            profile[lo..=hi].iter().sum::<f64>() / (hi - lo + 1) as f64
-        })
-        .collect();
-    let gradient: Vec<f64> = (1..smooth.len() - 1)
-        .map(|i| (smooth[i + 1] - smooth[i - 1]).abs())
-        .collect();
-    let largest = gradient.iter().copied().fold(0.0, f64::max);
+    let tail = profile
+        .iter()
+        .position(|v| *v < 2.0 * view.median)
+        .unwrap_or(profile.len());
+    let stats = |run: &[f64]| {
+        let m = run.iter().sum::<f64>() / run.len() as f64;
+        let var = run.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / run.len() as f64;
+        (m, var.sqrt())
+    };
+    let mut score = vec![0.0f64; profile.len()];
+    for (i, out) in score
+        .iter_mut()
+        .enumerate()
+        .take(profile.len() - reach)
+        .skip((tail + reach).max(reach))
+    {
+        let (ml, sl) = stats(&profile[i - reach..i - GAP]);
+        let (mr, sr) = stats(&profile[i + GAP..i + reach]);
+        *out = (mr - ml).abs() / (sl + sr + 1e-3 * (ml.abs() + mr.abs()) + 1e-30);
+    }
+    let largest = score.iter().copied().fold(0.0, f64::max);
     if largest <= 0.0 {
         return None;
     }
-    let first = gradient.iter().position(|g| *g >= 0.5 * largest)?;
-    let mut peak = first;
-    while peak + 1 < gradient.len() && gradient[peak + 1] >= gradient[peak] {
-        peak += 1;
+    let mut i = score.iter().position(|v| *v >= 0.5 * largest)?;
+    while i + 1 < score.len() && score[i + 1] >= score[i] {
+        i += 1;
     }
-    // Parabola through the peak and its neighbours.
-    let offset = if peak > 0 && peak + 1 < gradient.len() {
-        let (a, b, c) = (gradient[peak - 1], gradient[peak], gradient[peak + 1]);
-        let d = a - 2.0 * b + c;
-        if d < 0.0 {
-            (0.5 * (a - c) / d).clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
-    } else {
-        0.0
-    };
-    // gradient[i] is at profile index i + 1.
-    Some(r0 + (peak as f64 + 1.0 + offset) * STEP)
+    // Where the profile crosses midway between the two runs' levels, nearest the step:
+    // for a box-filtered (anti-aliased) edge sampled bilinearly, the edge itself.
+    let (ml, _) = stats(&profile[i - reach..i - GAP]);
+    let (mr, _) = stats(&profile[i + GAP..i + reach]);
+    let mid = 0.5 * (ml + mr);
+    let crossing = (i - reach..i + reach - 1)
+        .filter(|&j| (profile[j] - mid) * (profile[j + 1] - mid) <= 0.0 && profile[j] != profile[j + 1])
+        .min_by_key(|&j| j.abs_diff(i))?;
+    let t = (mid - profile[crossing]) / (profile[crossing + 1] - profile[crossing]);
+    Some(r0 + (crossing as f64 + t) * STEP)
 }
 
 /// The sphere's radius from one photograph's outline: `D sin(median α)` and the number
@@ -315,12 +331,16 @@ pub fn find_spheres(
             .map(|s| *s == crate::model::photo::PixelStatus::Ok)
             .collect();
         let found = blobs(&luminance, &usable, photo.width, options);
+        let mut sorted: Vec<f32> = luminance.iter().copied().filter(|v| v.is_finite()).collect();
+        sorted.sort_by(f32::total_cmp);
+        let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0) as f64;
         views.push(FlashView {
             k: Intrinsics::from_camera(cam),
             pose: Pose::from_rows(&cam.world_to_camera),
             width: photo.width,
             height: photo.height,
             luminance,
+            median,
             blobs: found,
         });
     }
