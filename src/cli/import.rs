@@ -211,7 +211,7 @@ fn align_by_silhouettes(
     let found = align_by_silhouettes(&renderer, &scan.mesh, &views, &AlignOptions::default())
         .map_err(|p| anyhow::anyhow!("{}: cannot align by silhouettes: {p}", source.display()))?;
     println!(
-        "aligned by the silhouettes of {} cameras: scale {:.6}, mismatch {:.2}% of the masks' area (best axis-aligned start: {:.2}%), {} silhouette evaluations",
+        "aligned by the silhouettes of {} cameras: scale {:.6}, mismatch {:.2}% of the masks' area (best start: {:.2}%), {} silhouette evaluations",
         found.cameras,
         found.scale,
         100.0 * found.final_mismatch_fraction,

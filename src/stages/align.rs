@@ -8,8 +8,9 @@
 //! Start: the model's object centre is the point nearest every camera's optical axis,
 //! the mesh's the centre of its bounds; the scale makes the cameras' distance to the
 //! centre match the distance at which the mesh's silhouette has the masks' area; the
-//! rotation is the best of the 24 rotations of the cube (the model frame's axes onto
-//! the mesh's, the usual ambiguity of a reconstruction) at the coarsest level. Then
+//! rotation is the best, at the coarsest level, of the 24 rotations of the cube (the
+//! model frame's axes onto the mesh's, the usual ambiguity of a reconstruction) and of
+//! seeded random rotations (no rotation is far from one). Then
 //! downhill simplex on (rotation vector, translation, log scale), coarse to fine.
 
 use glam::{DMat3, DVec3};
@@ -32,6 +33,9 @@ pub struct AlignOptions {
     pub max_evaluations: usize,
     /// Most cameras searched with (spread over the list; all are carried). Default 12.
     pub max_cameras: usize,
+    /// Random start rotations besides the 24 axis-aligned ones, scored at the coarsest
+    /// level. Default 480.
+    pub random_starts: usize,
 }
 
 impl Default for AlignOptions {
@@ -41,6 +45,7 @@ impl Default for AlignOptions {
             supersample: 4,
             max_evaluations: 300,
             max_cameras: 12,
+            random_starts: 480,
         }
     }
 }
@@ -64,6 +69,28 @@ pub struct Alignment {
     pub final_mismatch_fraction: f64,
     pub cameras: usize,
     pub evaluations: usize,
+}
+
+/// Start rotations: the 24 that map the coordinate axes onto (signed) axes (the usual
+/// ambiguity of a reconstruction's frame) and `extra` seeded uniform random ones, so
+/// that every rotation is within about 20° of a start.
+fn start_rotations(extra: usize) -> Vec<DMat3> {
+    use rand::{Rng, SeedableRng};
+    let mut out = cube_rotations();
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0xA11C);
+    for _ in 0..extra {
+        // Shoemake's uniform quaternion.
+        let (u1, u2, u3): (f64, f64, f64) = (rng.random(), rng.random(), rng.random());
+        let tau = std::f64::consts::TAU;
+        let q = glam::DQuat::from_xyzw(
+            (1.0 - u1).sqrt() * (tau * u2).sin(),
+            (1.0 - u1).sqrt() * (tau * u2).cos(),
+            u1.sqrt() * (tau * u3).sin(),
+            u1.sqrt() * (tau * u3).cos(),
+        );
+        out.push(DMat3::from_quat(q.normalize()));
+    }
+    out
 }
 
 /// The 24 proper rotations that map the coordinate axes onto (signed) axes.
@@ -178,7 +205,7 @@ pub fn align_by_silhouettes(
         rotation: r,
         translation: mesh_centre - scale0 * (r * model_centre),
     };
-    let mut candidates: Vec<(f64, Similarity)> = cube_rotations()
+    let mut candidates: Vec<(f64, Similarity)> = start_rotations(options.random_starts)
         .into_iter()
         .map(|r| {
             let s = start_of(r);

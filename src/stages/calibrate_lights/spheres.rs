@@ -184,10 +184,16 @@ fn sample(view: &FlashView, p: DVec2) -> Option<f64> {
 /// falls below twice the photograph's median). An outline is a step between two flat
 /// runs, where a glossy reflection's tail is a slope: each position is scored by the
 /// difference of the means of the 2 pixels before and after it over their spreads, and
-/// the edge is the first local maximum scoring at least half the largest, to a
-/// sub-pixel where the profile crosses midway between the two runs' levels. Returns its distance from
-/// `centre` in pixels.
-fn edge_along(view: &FlashView, centre: DVec2, direction: DVec2, r0: f64) -> Option<f64> {
+/// the edge is the best scoring position within `range` (pixels from `centre`), to a
+/// sub-pixel where the profile crosses midway between the two runs' levels. Returns its
+/// distance from `centre` in pixels.
+fn edge_along(
+    view: &FlashView,
+    centre: DVec2,
+    direction: DVec2,
+    r0: f64,
+    range: (f64, f64),
+) -> Option<f64> {
     const STEP: f64 = 0.25;
     // Window (samples) each side and the gap left for the anti-aliased edge itself.
     const WINDOW: usize = 8;
@@ -225,13 +231,11 @@ fn edge_along(view: &FlashView, centre: DVec2, direction: DVec2, r0: f64) -> Opt
         let (mr, sr) = stats(&profile[i + GAP..i + reach]);
         *out = (mr - ml).abs() / (sl + sr + 1e-3 * (ml.abs() + mr.abs()) + 1e-30);
     }
-    let largest = score.iter().copied().fold(0.0, f64::max);
-    if largest <= 0.0 {
+    let at = |r: f64| ((r - r0) / STEP).max(0.0) as usize;
+    let (lo, hi) = (at(range.0), at(range.1).min(score.len()));
+    let i = (lo..hi).max_by(|a, b| score[*a].total_cmp(&score[*b]))?;
+    if score[i] <= 0.0 {
         return None;
-    }
-    let mut i = score.iter().position(|v| *v >= 0.5 * largest)?;
-    while i + 1 < score.len() && score[i + 1] >= score[i] {
-        i += 1;
     }
     // Where the profile crosses midway between the two runs' levels, nearest the step:
     // for a box-filtered (anti-aliased) edge sampled bilinearly, the edge itself.
@@ -239,7 +243,9 @@ fn edge_along(view: &FlashView, centre: DVec2, direction: DVec2, r0: f64) -> Opt
     let (mr, _) = stats(&profile[i + GAP..i + reach]);
     let mid = 0.5 * (ml + mr);
     let crossing = (i - reach..i + reach - 1)
-        .filter(|&j| (profile[j] - mid) * (profile[j + 1] - mid) <= 0.0 && profile[j] != profile[j + 1])
+        .filter(|&j| {
+            (profile[j] - mid) * (profile[j + 1] - mid) <= 0.0 && profile[j] != profile[j + 1]
+        })
         .min_by_key(|&j| j.abs_diff(i))?;
     let t = (mid - profile[crossing]) / (profile[crossing + 1] - profile[crossing]);
     Some(r0 + (crossing as f64 + t) * STEP)
@@ -256,13 +262,29 @@ fn radius_in(
     let eye = view.pose.centre();
     let pixel = view.k.project(&view.pose, centre)?;
     let axis = (centre - eye).normalize();
+    // Twice: the strongest step of each whole profile, then the strongest within 15% of
+    // their median (a neighbouring sphere's outline or a reflection inside the disc is
+    // out of that range, and noise has less room).
+    let mut range = (r0, f64::INFINITY);
     let mut angles = Vec::new();
-    for i in 0..options.directions {
-        let phi = std::f64::consts::TAU * i as f64 / options.directions as f64;
-        let dir = DVec2::new(phi.cos(), phi.sin());
-        if let Some(r) = edge_along(view, pixel, dir, r0) {
-            let ray = ray_direction(&view.k, &view.pose, pixel + dir * r);
-            angles.push(ray.dot(axis).clamp(-1.0, 1.0).acos());
+    for pass in 0..2 {
+        let mut radii = Vec::new();
+        angles.clear();
+        for i in 0..options.directions {
+            let phi = std::f64::consts::TAU * i as f64 / options.directions as f64;
+            let dir = DVec2::new(phi.cos(), phi.sin());
+            if let Some(r) = edge_along(view, pixel, dir, r0, range) {
+                let ray = ray_direction(&view.k, &view.pose, pixel + dir * r);
+                angles.push(ray.dot(axis).clamp(-1.0, 1.0).acos());
+                radii.push(r);
+            }
+        }
+        if pass == 0 {
+            if radii.is_empty() {
+                return None;
+            }
+            let m = median(&mut radii);
+            range = (0.85 * m, 1.15 * m);
         }
     }
     if angles.len() < options.directions / 4 {
@@ -331,7 +353,11 @@ pub fn find_spheres(
             .map(|s| *s == crate::model::photo::PixelStatus::Ok)
             .collect();
         let found = blobs(&luminance, &usable, photo.width, options);
-        let mut sorted: Vec<f32> = luminance.iter().copied().filter(|v| v.is_finite()).collect();
+        let mut sorted: Vec<f32> = luminance
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .collect();
         sorted.sort_by(f32::total_cmp);
         let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0) as f64;
         views.push(FlashView {
