@@ -210,7 +210,7 @@ fn tiff_and_jpeg_brackets_merge_back_within_2_percent_with_exif_exposures() {
     for (bits, format, name) in [
         (8, BracketFormat::Tiff, "tiff8"),
         (16, BracketFormat::Tiff, "tiff16"),
-        (8, BracketFormat::Jpeg, "jpeg8"),
+        (8, BracketFormat::Jpeg(100), "jpeg8"),
     ] {
         let brackets = dir.path().join(format!("b{name}"));
         let sidecar = write_brackets(&original, &brackets, bits, 5, 4.0, format).unwrap();
@@ -261,7 +261,7 @@ fn a_sidecar_exposure_overrides_the_exif() {
     let original = dir.path().join("scan");
     scan(&original);
     let brackets = dir.path().join("b");
-    let sidecar = write_brackets(&original, &brackets, 8, 3, 4.0, BracketFormat::Jpeg).unwrap();
+    let sidecar = write_brackets(&original, &brackets, 8, 3, 4.0, BracketFormat::Jpeg(95)).unwrap();
     let file = &brackets.join(
         serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&sidecar).unwrap())
             .unwrap()["photographs"][0]["brackets"][0]["file"]

@@ -29,6 +29,9 @@ pub struct SynthCommand {
     /// and not in the sidecar).
     #[arg(long, value_name = "FORMAT", default_value = "png", value_parser = clap::builder::PossibleValuesParser::new(["png", "tiff", "jpeg"]))]
     bracket_format: String,
+    /// Quality (1–100) of JPEG brackets.
+    #[arg(long, default_value_t = crate::lab::synth::brackets::JPEG_QUALITY, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
 }
 
 impl SynthCommand {
@@ -42,9 +45,13 @@ impl SynthCommand {
         synth_calibration(&options, &self.calibration, &lens, set.dir())?;
         if let Some(bits) = &self.brackets {
             let bits: u32 = bits.parse()?;
-            let format = crate::lab::synth::brackets::BracketFormat::parse(&self.bracket_format)
-                .expect("clap checked the format");
-            if format == crate::lab::synth::brackets::BracketFormat::Jpeg && bits != 8 {
+            let mut format =
+                crate::lab::synth::brackets::BracketFormat::parse(&self.bracket_format)
+                    .expect("clap checked the format");
+            if let crate::lab::synth::brackets::BracketFormat::Jpeg(q) = &mut format {
+                *q = self.jpeg_quality;
+            }
+            if matches!(format, crate::lab::synth::brackets::BracketFormat::Jpeg(_)) && bits != 8 {
                 anyhow::bail!("--bracket-format jpeg needs --brackets 8 (JPEG is 8-bit)");
             }
             let sidecar = crate::lab::synth::brackets::write_brackets(

@@ -25,7 +25,10 @@ use crate::model::mesh::Mesh;
 /// Search settings.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct AlignOptions {
-    /// Resolution divisors, coarse to fine. Default 8, 4, 2.
+    /// Resolution divisors, coarse to fine; empty (the default): three levels halving
+    /// down from the power of two that leaves the first camera's shorter side about 60
+    /// pixels (an object a few pixels wide does not tell rotations apart), the finest no
+    /// finer than full resolution.
     pub levels: Vec<u32>,
     /// Samples per pixel side of the anti-aliased silhouettes. Default 4.
     pub supersample: u32,
@@ -41,7 +44,7 @@ pub struct AlignOptions {
 impl Default for AlignOptions {
     fn default() -> Self {
         AlignOptions {
-            levels: vec![8, 4, 2],
+            levels: Vec::new(),
             supersample: 4,
             max_evaluations: 300,
             max_cameras: 12,
@@ -139,6 +142,27 @@ pub fn align_by_silhouettes(
             views.len()
         ));
     }
+    let levels: Vec<u32> = if options.levels.is_empty() {
+        let side = views[0].k.width.min(views[0].k.height).max(1);
+        let coarse = (side / 60).max(1).next_power_of_two();
+        let coarse = if coarse > (side / 60).max(1) {
+            coarse / 2
+        } else {
+            coarse
+        }
+        .max(1);
+        let mut l = vec![coarse];
+        while l.len() < 3 && *l.last().expect("one") > 1 {
+            l.push(l.last().expect("one") / 2);
+        }
+        l
+    } else {
+        options.levels.clone()
+    };
+    let options = &AlignOptions {
+        levels,
+        ..options.clone()
+    };
     // A spread subset of the cameras for the search.
     let step = views.len().div_ceil(options.max_cameras.max(1));
     let chosen: Vec<&AlignView> = views.iter().step_by(step.max(1)).collect();

@@ -37,8 +37,9 @@ pub enum BracketFormat {
     Png,
     /// Uncompressed TIFF.
     Tiff,
-    /// JPEG of quality 95 (4:4:4), its exposure time in EXIF only (the sidecar omits it).
-    Jpeg,
+    /// JPEG of this quality (1–100; 4:4:4 from 90 up), its exposure time in EXIF only
+    /// (the sidecar omits it).
+    Jpeg(u8),
 }
 
 impl BracketFormat {
@@ -46,7 +47,7 @@ impl BracketFormat {
         match s {
             "png" => Some(BracketFormat::Png),
             "tiff" => Some(BracketFormat::Tiff),
-            "jpeg" => Some(BracketFormat::Jpeg),
+            "jpeg" => Some(BracketFormat::Jpeg(JPEG_QUALITY)),
             _ => None,
         }
     }
@@ -54,12 +55,12 @@ impl BracketFormat {
         match self {
             BracketFormat::Png => "png",
             BracketFormat::Tiff => "tif",
-            BracketFormat::Jpeg => "jpg",
+            BracketFormat::Jpeg(_) => "jpg",
         }
     }
 }
 
-/// JPEG quality of synthetic brackets.
+/// Default JPEG quality of synthetic brackets.
 pub const JPEG_QUALITY: u8 = 95;
 
 /// Write `count` brackets of every photograph of the scan at `scan_dir` into `out`
@@ -111,8 +112,8 @@ pub fn write_brackets(
                     write_bracket_tiff(&path, &bracket)?;
                     Some(t)
                 }
-                BracketFormat::Jpeg => {
-                    write_bracket_jpeg(&path, &bracket, JPEG_QUALITY)?;
+                BracketFormat::Jpeg(quality) => {
+                    write_bracket_jpeg(&path, &bracket, quality)?;
                     None
                 }
             };
