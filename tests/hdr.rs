@@ -234,7 +234,7 @@ fn tiff_and_jpeg_brackets_merge_back_within_2_percent_with_exif_exposures() {
         let total: usize = report.photographs.iter().map(|p| p.brackets).sum();
         assert_eq!(
             from_exif,
-            if format == BracketFormat::Jpeg {
+            if matches!(format, BracketFormat::Jpeg(_)) {
                 total
             } else {
                 0
