@@ -58,6 +58,11 @@ pub struct RegisterCommand {
     /// Report only; leave scan.json as it is.
     #[arg(long)]
     dry_run: bool,
+    /// Method silhouette: after the outline, refine with the photographs against the
+    /// mesh rendered under the scan's lights (for outlines that cannot pin a pose: a
+    /// near-sphere, a torus about its axis).
+    #[arg(long)]
+    photometry: bool,
     /// Where the per-camera report goes as JSON.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -76,6 +81,7 @@ impl RegisterCommand {
             threshold,
             backend: choice,
             dry_run,
+            photometry,
             report,
             load,
         } = self;
@@ -101,7 +107,10 @@ impl RegisterCommand {
                 threshold,
             },
             renderer.as_ref(),
-            &Default::default(),
+            &crate::stages::register::silhouette::SilhouetteOptions {
+                photometry,
+                ..Default::default()
+            },
             |done, _| bar.set_position(done as u64),
         )?;
         bar.finish_and_clear();

@@ -96,7 +96,12 @@ pub fn novel_views(
         }
         let brightest = photo.rgb.iter().flatten().fold(0.0f32, |m, &v| m.max(v));
         peak_photo = peak_photo.max(brightest);
-        for (r, p) in rendered.rgb.iter().flatten().zip(photo.rgb.iter().flatten()) {
+        for (r, p) in rendered
+            .rgb
+            .iter()
+            .flatten()
+            .zip(photo.rgb.iter().flatten())
+        {
             let floor = (2.0 * p).max(0.01 * brightest);
             false_energy += (r - floor).max(0.0) as f64;
             photo_energy += *p as f64;

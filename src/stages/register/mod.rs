@@ -321,12 +321,12 @@ pub fn register_scan(
             );
             let ss = options.supersample;
             let w = known.as_ref();
-            report.mismatch_before = Some(photometric::weighted_mismatch(
+            report.mismatch_before = Some(silhouette::weighted_mismatch(
                 &renderer.coverage(&k, &start, ss),
                 m,
                 w,
             ));
-            report.mismatch_after = Some(photometric::weighted_mismatch(
+            report.mismatch_after = Some(silhouette::weighted_mismatch(
                 &renderer.coverage(&k_after, &report.pose, ss),
                 m,
                 w,

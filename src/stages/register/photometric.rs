@@ -28,7 +28,9 @@ use crate::model::mask::Coverage;
 use crate::model::mesh::Mesh;
 use crate::model::photo::{bilinear_taps, PixelStatus};
 use crate::model::visibility::MeshBvh;
-use crate::stages::register::silhouette::{pose_at, SilhouetteFit, SilhouetteOptions, MOTIONS};
+use crate::stages::register::silhouette::{
+    pose_at, weighted_mismatch, SilhouetteFit, SilhouetteOptions, MOTIONS,
+};
 use crate::stages::register::RegisterError;
 
 const LUMA: [f32; 3] = [0.2126, 0.7152, 0.0722];
@@ -354,21 +356,6 @@ pub fn known_region(
     )
 }
 
-/// The silhouette mismatch counted only where `known` (weights 0 to 1) says so; the
-/// plain mismatch without it.
-pub fn weighted_mismatch(a: &Coverage, b: &Coverage, known: Option<&Coverage>) -> f64 {
-    match known {
-        None => a.mismatch(b),
-        Some(w) => a
-            .values
-            .iter()
-            .zip(&b.values)
-            .zip(&w.values)
-            .map(|((x, y), k)| (k * (x - y).abs()) as f64)
-            .sum(),
-    }
-}
-
 /// Start from the silhouette's answer `fit` and minimise `mismatch / noise_s + cost /
 /// noise_p` (both in units of their noise: `noise_s` as the silhouette search judges it,
 /// `noise_p` the options' `noise_fraction` of the photometric cost at the outline's
@@ -511,6 +498,7 @@ mod tests {
             fy: 150.0,
             cx: 60.3,
             cy: 44.8,
+            lens: None,
         };
         let pose = Pose {
             rotation: DMat3::IDENTITY,

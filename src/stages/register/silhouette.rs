@@ -13,7 +13,6 @@ use crate::math::simplex::downhill_simplex;
 use crate::model::camera::{rotation_exp, Intrinsics, Pose};
 use crate::model::mask::Coverage;
 use crate::model::mesh::Mesh;
-use crate::stages::register::photometric::weighted_mismatch;
 use crate::stages::register::RegisterError;
 
 /// How the silhouette search runs.
@@ -48,7 +47,8 @@ pub struct SilhouetteOptions {
     pub max_mismatch_fraction: f64,
     /// After the outline, refine with the photographs against the mesh rendered under
     /// the scan's lights ([`super::photometric`]), which pins what the outline cannot.
-    /// Default true.
+    /// Default false: on the lumpy synth scan (whose outline pins every motion) it left
+    /// 0.72 px where the outline alone reaches under 0.3 px (`tests/calibration.rs`).
     pub photometry: bool,
     /// A thresholded mask's dark pixels this close (pixels) to where the mesh would be
     /// unlit in every photograph are not compared ([`super::photometric::known_region`]).
@@ -69,7 +69,7 @@ impl Default for SilhouetteOptions {
             mask_coverage: (0.9, 1.1),
             max_uncertainty_px: 1.0,
             max_mismatch_fraction: 0.05,
-            photometry: true,
+            photometry: false,
             unlit_margin_px: 12.0,
         }
     }
@@ -389,4 +389,19 @@ pub fn object_mask(
             images.len()
         ),
     ))
+}
+
+/// The silhouette mismatch counted only where `known` (weights 0 to 1) says so; the
+/// plain mismatch without it.
+pub fn weighted_mismatch(a: &Coverage, b: &Coverage, known: Option<&Coverage>) -> f64 {
+    match known {
+        None => a.mismatch(b),
+        Some(w) => a
+            .values
+            .iter()
+            .zip(&b.values)
+            .zip(&w.values)
+            .map(|((x, y), k)| (k * (x - y).abs()) as f64)
+            .sum(),
+    }
 }
