@@ -50,11 +50,12 @@ impl EvaluateCommand {
         );
         let mut figures = serde_json::Map::new();
         if let Some(truth) = &self.truth {
-            let (e, size, cells) = brdf_error(&self.fit, truth).context("per-texel BRDF error")?;
+            let found = brdf_error(&self.fit, truth).context("per-texel BRDF error")?;
             if let Some(path) = &self.error_map {
-                let plane = crate::lab::fidelity::error_plane(&e, size, &cells);
-                crate::io::exr::write_exr_channels(path, size.0, size.1, &[("E", &plane)])?;
+                let (w, h) = found.size;
+                crate::io::exr::write_exr_channels(path, w, h, &[("E", &found.error_plane())])?;
             }
+            let e = found.evaluation;
             println!(
                 "per-texel BRDF error {:.3}% over {} texels; per region {}",
                 100.0 * e.overall,

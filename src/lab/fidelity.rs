@@ -29,12 +29,7 @@ pub struct NovelViews {
 
 /// Per-texel BRDF error of a fit folder against a ground-truth folder in the fit format,
 /// over the texels where both have weight (the fit's texels with a surface and samples).
-/// Also returns the atlas size and the evaluated cells (row-major atlas indices), in the
-/// order of `Evaluation::per_cell`.
-pub fn brdf_error(
-    fit_dir: &Path,
-    truth_dir: &Path,
-) -> Result<(Evaluation, (usize, usize), Vec<usize>), FitError> {
+pub fn brdf_error(fit_dir: &Path, truth_dir: &Path) -> Result<BrdfError, FitError> {
     let (fit_materials, fit_maps) = load_fit(fit_dir)?;
     let (truth_materials, truth_maps) = load_fit(truth_dir)?;
     let cells: Vec<usize> = (0..fit_maps.width * fit_maps.height)
@@ -59,16 +54,30 @@ pub fn brdf_error(
         &truth_planes,
         &cells,
     );
-    Ok((e, (fit_maps.width, fit_maps.height), cells))
+    Ok(BrdfError {
+        evaluation: e,
+        size: (fit_maps.width, fit_maps.height),
+        cells,
+    })
 }
 
-/// The per-texel errors of [`brdf_error`] as an atlas-sized plane (0 where not evaluated).
-pub fn error_plane(e: &Evaluation, size: (usize, usize), cells: &[usize]) -> Vec<f32> {
-    let mut plane = vec![0.0f32; size.0 * size.1];
-    for (&c, &v) in cells.iter().zip(&e.per_cell) {
-        plane[c] = v as f32;
+/// [`brdf_error`]'s answer: the evaluation, the atlas size and the evaluated cells
+/// (row-major atlas indices, in the order of `Evaluation::per_cell`).
+pub struct BrdfError {
+    pub evaluation: Evaluation,
+    pub size: (usize, usize),
+    pub cells: Vec<usize>,
+}
+
+impl BrdfError {
+    /// The per-texel errors as an atlas-sized plane (0 where not evaluated).
+    pub fn error_plane(&self) -> Vec<f32> {
+        let mut plane = vec![0.0f32; self.size.0 * self.size.1];
+        for (&c, &v) in self.cells.iter().zip(&self.evaluation.per_cell) {
+            plane[c] = v as f32;
+        }
+        plane
     }
-    plane
 }
 
 /// Render the fit for every image of `novel` into `render_dir` and compare.
