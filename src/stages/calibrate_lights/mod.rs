@@ -411,26 +411,7 @@ pub fn calibrate_lights(
         let cam = &file.cameras[&img.camera];
         let k = Intrinsics::from_camera(cam);
         let pose = Pose::from_rows(&cam.world_to_camera);
-        let path = dir.join(&img.file);
-        if !path.is_file() {
-            return Err(ScanError::MissingFile {
-                path,
-                what: "calibration image".into(),
-            }
-            .into());
-        }
-        let photo = crate::io::exr::read_exr_rgb(&path)?;
-        if photo.width != cam.width as usize || photo.height != cam.height as usize {
-            return Err(ScanError::ImageSize {
-                path,
-                camera: img.camera.clone(),
-                found_w: photo.width,
-                found_h: photo.height,
-                want_w: cam.width,
-                want_h: cam.height,
-            }
-            .into());
-        }
+        let photo = read_photo(&dir.join(&img.file), &img.camera, cam, "calibration image")?;
         let (w, h) = (photo.width, photo.height);
         let luminance: Vec<f32> = photo
             .rgb
@@ -837,6 +818,34 @@ pub fn update_scan_lights(
         Ok(())
     })
     .map_err(CalibrateError::from)
+}
+
+/// A calibration photograph of camera `camera_id`: present, an RGB EXR, of the camera's
+/// size; `what` names it in the error.
+pub(crate) fn read_photo(
+    path: &Path,
+    camera_id: &str,
+    cam: &CameraFile,
+    what: &str,
+) -> Result<crate::model::photo::Photo, ScanError> {
+    if !path.is_file() {
+        return Err(ScanError::MissingFile {
+            path: path.to_path_buf(),
+            what: what.into(),
+        });
+    }
+    let photo = crate::io::exr::read_exr_rgb(path)?;
+    if photo.width != cam.width as usize || photo.height != cam.height as usize {
+        return Err(ScanError::ImageSize {
+            path: path.to_path_buf(),
+            camera: camera_id.to_string(),
+            found_w: photo.width,
+            found_h: photo.height,
+            want_w: cam.width,
+            want_h: cam.height,
+        });
+    }
+    Ok(photo)
 }
 
 #[cfg(test)]

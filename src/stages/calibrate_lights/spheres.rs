@@ -21,7 +21,6 @@ use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
 use super::{line_distance, nearest_point, ray_direction, CalibrateError, SphereFile};
-use crate::io::error::ScanError;
 use crate::io::scan::CameraFile;
 use crate::model::camera::{Intrinsics, Pose};
 
@@ -322,26 +321,7 @@ pub fn find_spheres(
                     img.file, img.camera
                 ),
             })?;
-        let path = dir.join(&img.file);
-        if !path.is_file() {
-            return Err(ScanError::MissingFile {
-                path,
-                what: "flash image".into(),
-            }
-            .into());
-        }
-        let photo = crate::io::exr::read_exr_rgb(&path)?;
-        if photo.width != cam.width as usize || photo.height != cam.height as usize {
-            return Err(ScanError::ImageSize {
-                path,
-                camera: img.camera.clone(),
-                found_w: photo.width,
-                found_h: photo.height,
-                want_w: cam.width,
-                want_h: cam.height,
-            }
-            .into());
-        }
+        let photo = super::read_photo(&dir.join(&img.file), &img.camera, cam, "flash image")?;
         let luminance: Vec<f32> = photo
             .rgb
             .iter()
