@@ -29,7 +29,7 @@ use crate::model::mesh::Mesh;
 use crate::model::photo::{bilinear_taps, PixelStatus};
 use crate::model::visibility::MeshBvh;
 use crate::stages::register::silhouette::{
-    pose_at, weighted_mismatch, SilhouetteFit, SilhouetteOptions, MOTIONS,
+    pose_at, pose_uncertainty, weighted_mismatch, SilhouetteFit, SilhouetteOptions,
 };
 use crate::stages::register::RegisterError;
 
@@ -424,27 +424,8 @@ pub fn refine_with_photometry(
         }
     }
     let (values, vectors) = crate::math::linalg::symmetric_eigen(&hessian, 6);
-    let uncertainty: Vec<f64> = values
-        .iter()
-        .map(|l| {
-            if *l > 0.0 {
-                (2.0 / l).sqrt()
-            } else {
-                f64::INFINITY
-            }
-        })
-        .collect();
-    let weakest = vectors
-        .first()
-        .map(|v| {
-            let (i, _) = v
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
-                .expect("six components");
-            MOTIONS[i].to_string()
-        })
-        .unwrap_or_default();
+    // The objective is in units of its noise already.
+    let (uncertainty, weakest) = pose_uncertainty(&values, &vectors, 1.0);
     let pose = pose(&x);
     let final_mismatch = weighted_mismatch(&renderer.coverage(k, &pose, ss), mask, known);
     let mask_area = match known {

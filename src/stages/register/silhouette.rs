@@ -246,27 +246,7 @@ pub fn register_silhouette(
     let noise = options
         .noise_px
         .max(options.noise_fraction * final_mismatch);
-    let uncertainty: Vec<f64> = values
-        .iter()
-        .map(|l| {
-            if *l > 0.0 {
-                (2.0 * noise / l).sqrt()
-            } else {
-                f64::INFINITY
-            }
-        })
-        .collect();
-    let weakest = vectors
-        .first()
-        .map(|v| {
-            let (i, _) = v
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
-                .expect("six components");
-            MOTIONS[i].to_string()
-        })
-        .unwrap_or_default();
+    let (uncertainty, weakest) = pose_uncertainty(&values, &vectors, noise);
     SilhouetteFit {
         pose,
         initial_mismatch,
@@ -404,4 +384,37 @@ pub fn weighted_mismatch(a: &Coverage, b: &Coverage, known: Option<&Coverage>) -
             .map(|((x, y), k)| (k * (x - y).abs()) as f64)
             .sum(),
     }
+}
+
+/// From the eigen-decomposition of an objective's curvature over the six pose motions
+/// (eigenvalues ascending) and its noise: per eigenvector the motion in pixels that
+/// changes the objective by its noise, `√(2 noise / λ)` (infinite where `λ ≤ 0`), and the
+/// motion the weakest eigenvector is mostly made of.
+pub(crate) fn pose_uncertainty(
+    values: &[f64],
+    vectors: &[Vec<f64>],
+    noise: f64,
+) -> (Vec<f64>, String) {
+    let uncertainty = values
+        .iter()
+        .map(|l| {
+            if *l > 0.0 {
+                (2.0 * noise / l).sqrt()
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect();
+    let weakest = vectors
+        .first()
+        .map(|v| {
+            let (i, _) = v
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+                .expect("six components");
+            MOTIONS[i].to_string()
+        })
+        .unwrap_or_default();
+    (uncertainty, weakest)
 }
