@@ -91,8 +91,9 @@ pub fn prepare_relief(
         ..scan.clone()
     };
     // What comes after the fit (previews, renders) draws the scan's own mesh, so the
-    // preparation hands on that mesh's BVH; the displaced one served the resampling.
-    let base_bvh = MeshBvh::build(&scan.mesh);
+    // preparation hands on that mesh's BVH (base's, built once); the displaced one served
+    // the resampling.
+    let base_bvh = base.bvh.clone();
     let bvh_seconds = t.elapsed().as_secs_f64();
     let out = resample(&displaced, &atlas, &bvh, resampler, options, progress)?;
     Ok(Prepared {

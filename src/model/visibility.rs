@@ -162,6 +162,7 @@ pub struct Visible {
 }
 
 /// The mesh in a BVH, for closest-hit and segment queries.
+#[derive(Clone)]
 pub struct MeshBvh {
     bvh: CwBvh,
     triangles: Vec<Triangle>,

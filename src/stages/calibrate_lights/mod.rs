@@ -296,33 +296,13 @@ pub(crate) fn find_highlight(
     let level = background + options.blob_level * (peak - background);
     let height = luminance.len() / width;
     let above = |i: usize| region[i] && usable[i] && luminance[i] > level;
-    let mut label = vec![usize::MAX; luminance.len()];
+    let mut seen = vec![false; luminance.len()];
     let mut best: Option<(f64, Vec<usize>)> = None;
     for &seed in &pixels {
-        if !above(seed) || label[seed] != usize::MAX {
+        if !above(seed) || seen[seed] {
             continue;
         }
-        let mut blob = vec![seed];
-        label[seed] = seed;
-        let mut next = 0;
-        while next < blob.len() {
-            let i = blob[next];
-            next += 1;
-            let (x, y) = ((i % width) as i64, (i / width) as i64);
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * width + nx as usize;
-                    if label[j] == usize::MAX && above(j) {
-                        label[j] = seed;
-                        blob.push(j);
-                    }
-                }
-            }
-        }
+        let blob = grow_blob(seed, width, height, &mut seen, above);
         let energy: f64 = blob
             .iter()
             .map(|&i| (luminance[i] - background) as f64)
@@ -818,6 +798,39 @@ pub fn update_scan_lights(
         Ok(())
     })
     .map_err(CalibrateError::from)
+}
+
+/// The 8-connected blob of pixels `above` that holds `seed` (an image `width` × `height`,
+/// row-major), marking each in `seen`; pixels already seen are not taken again.
+pub(crate) fn grow_blob(
+    seed: usize,
+    width: usize,
+    height: usize,
+    seen: &mut [bool],
+    above: impl Fn(usize) -> bool,
+) -> Vec<usize> {
+    seen[seed] = true;
+    let mut blob = vec![seed];
+    let mut next = 0;
+    while next < blob.len() {
+        let i = blob[next];
+        next += 1;
+        let (x, y) = ((i % width) as i64, (i / width) as i64);
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
+                    continue;
+                }
+                let j = ny as usize * width + nx as usize;
+                if !seen[j] && above(j) {
+                    seen[j] = true;
+                    blob.push(j);
+                }
+            }
+        }
+    }
+    blob
 }
 
 /// A calibration photograph of camera `camera_id`: present, an RGB EXR, of the camera's

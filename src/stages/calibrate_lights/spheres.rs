@@ -119,27 +119,7 @@ fn blobs(
         if seen[seed] || !above(seed) {
             continue;
         }
-        seen[seed] = true;
-        let mut blob = vec![seed];
-        let mut next = 0;
-        while next < blob.len() {
-            let i = blob[next];
-            next += 1;
-            let (x, y) = ((i % width) as i64, (i / width) as i64);
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * width + nx as usize;
-                    if !seen[j] && above(j) {
-                        seen[j] = true;
-                        blob.push(j);
-                    }
-                }
-            }
-        }
+        let blob = super::grow_blob(seed, width, height, &mut seen, above);
         let (mut e, mut sx, mut sy) = (0.0, 0.0, 0.0);
         for &i in &blob {
             let w = (luminance[i] - median).max(0.0) as f64;

@@ -29,7 +29,7 @@ use crate::model::mesh::Mesh;
 use crate::model::photo::{bilinear_taps, PixelStatus};
 use crate::model::visibility::MeshBvh;
 use crate::stages::register::silhouette::{
-    pose_at, pose_uncertainty, weighted_mismatch, SilhouetteFit, SilhouetteOptions,
+    pose_at, pose_curvature, pose_uncertainty, weighted_mismatch, SilhouetteFit, SilhouetteOptions,
 };
 use crate::stages::register::RegisterError;
 
@@ -405,25 +405,7 @@ pub fn refine_with_photometry(
     }
     let objective = |p: &[f64]| mismatch(p) / noise_s + photometry.cost(k, &pose(p)) / noise_p;
     let at_min = objective(&x);
-    let h = 1.0;
-    let mut hessian = [0.0f64; 36];
-    let at = |i: usize, j: usize, si: f64, sj: f64| {
-        let mut p = x.clone();
-        p[i] += si * h;
-        p[j] += sj * h;
-        objective(&p)
-    };
-    for i in 0..6 {
-        hessian[i * 6 + i] = (at(i, i, 0.5, 0.5) + at(i, i, -0.5, -0.5) - 2.0 * at_min) / (h * h);
-        for j in 0..i {
-            let v = (at(i, j, 1.0, 1.0) - at(i, j, 1.0, -1.0) - at(i, j, -1.0, 1.0)
-                + at(i, j, -1.0, -1.0))
-                / (4.0 * h * h);
-            hessian[i * 6 + j] = v;
-            hessian[j * 6 + i] = v;
-        }
-    }
-    let (values, vectors) = crate::math::linalg::symmetric_eigen(&hessian, 6);
+    let (values, vectors) = pose_curvature(objective, &x, at_min);
     // The objective is in units of its noise already.
     let (uncertainty, weakest) = pose_uncertainty(&values, &vectors, 1.0);
     let pose = pose(&x);

@@ -223,26 +223,7 @@ pub fn register_silhouette(
             known,
         )
     };
-    let h = 1.0;
-    let mut hessian = [0.0f64; 36];
-    let at = |i: usize, j: usize, si: f64, sj: f64| {
-        let mut p = x.clone();
-        p[i] += si * h;
-        p[j] += sj * h;
-        f(&p)
-    };
-    for i in 0..6 {
-        hessian[i * 6 + i] =
-            (at(i, i, 0.5, 0.5) + at(i, i, -0.5, -0.5) - 2.0 * final_mismatch) / (h * h);
-        for j in 0..i {
-            let v = (at(i, j, 1.0, 1.0) - at(i, j, 1.0, -1.0) - at(i, j, -1.0, 1.0)
-                + at(i, j, -1.0, -1.0))
-                / (4.0 * h * h);
-            hessian[i * 6 + j] = v;
-            hessian[j * 6 + i] = v;
-        }
-    }
-    let (values, vectors) = crate::math::linalg::symmetric_eigen(&hessian, 6);
+    let (values, vectors) = pose_curvature(f, &x, final_mismatch);
     let noise = options
         .noise_px
         .max(options.noise_fraction * final_mismatch);
@@ -384,6 +365,34 @@ pub fn weighted_mismatch(a: &Coverage, b: &Coverage, known: Option<&Coverage>) -
             .map(|((x, y), k)| (k * (x - y).abs()) as f64)
             .sum(),
     }
+}
+
+/// The curvature of `f` over the six pose motions at `x` (`f(x) = at_x`), by central
+/// differences of one pixel, as its eigenvalues (ascending) and eigenvectors.
+pub(crate) fn pose_curvature(
+    f: impl Fn(&[f64]) -> f64,
+    x: &[f64],
+    at_x: f64,
+) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let h = 1.0;
+    let mut hessian = [0.0f64; 36];
+    let at = |i: usize, j: usize, si: f64, sj: f64| {
+        let mut p = x.to_vec();
+        p[i] += si * h;
+        p[j] += sj * h;
+        f(&p)
+    };
+    for i in 0..6 {
+        hessian[i * 6 + i] = (at(i, i, 0.5, 0.5) + at(i, i, -0.5, -0.5) - 2.0 * at_x) / (h * h);
+        for j in 0..i {
+            let v = (at(i, j, 1.0, 1.0) - at(i, j, 1.0, -1.0) - at(i, j, -1.0, 1.0)
+                + at(i, j, -1.0, -1.0))
+                / (4.0 * h * h);
+            hessian[i * 6 + j] = v;
+            hessian[j * 6 + i] = v;
+        }
+    }
+    crate::math::linalg::symmetric_eigen(&hessian, 6)
 }
 
 /// From the eigen-decomposition of an objective's curvature over the six pose motions
