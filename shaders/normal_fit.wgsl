@@ -115,6 +115,9 @@ fn lobe_geometry(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32)
 
 // [f, df/dcos_i, df/dcos_o] of one channel.
 fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> vec3<f32> {
+    if (GGX) {
+        return ggx_geometry_gradient(p, SampleGeometry(cos_i, cos_o, cos_io));
+    }
     var v = vec3<f32>(p.a.x * INV_PI, 0.0, 0.0);
     if (LOBES >= 1u) {
         v += lobe_geometry(p.a.y, p.a.z, p.a.w, cos_i, cos_o, cos_io);
@@ -131,6 +134,9 @@ fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) ->
 // f of one channel: the value of brdf_and_geometry_gradient (the search needs no
 // derivatives), from lafortune.wgsl's lobe_value.
 fn brdf_value(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> f32 {
+    if (GGX) {
+        return ggx_value(p, SampleGeometry(cos_i, cos_o, cos_io));
+    }
     let tangential = cos_io - cos_i * cos_o;
     let normal = cos_i * cos_o;
     var f = p.a.x * INV_PI;

@@ -53,7 +53,19 @@ fn random_lumitexels(texels: usize, max: usize, seed: u64) -> Lumitexels {
     lt
 }
 
+/// Random parameters of a shader variant: 1–3 Lafortune lobes, or `GGX` (the GGX model).
+const GGX: usize = lumifit::model::lafortune::MAX_LOBES + 1;
+
 fn random_params(rng: &mut impl Rng, lobes: usize) -> ClusterParams {
+    if lobes == GGX {
+        return [0, 1, 2].map(|_| {
+            ChannelParams::ggx(
+                rng.random_range(0.05..0.8),
+                rng.random_range(0.02..0.9),
+                rng.random_range(0.05..0.8),
+            )
+        });
+    }
     [0, 1, 2].map(|_| {
         let mut p = [0.0; MAX_PARAMS];
         p[0] = rng.random_range(0.05..0.8);
@@ -63,7 +75,7 @@ fn random_params(rng: &mut impl Rng, lobes: usize) -> ClusterParams {
             p[2 + 3 * k] = c * rng.random_range(0.9..1.05);
             p[3 + 3 * k] = rng.random_range(2.0..60.0);
         }
-        ChannelParams { lobes, p }
+        ChannelParams::lafortune(lobes, p)
     })
 }
 
@@ -127,7 +139,7 @@ fn lm_normal_equations_match_the_cpu_reference() {
     let data = random_lumitexels(3000, 40, 1);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(2);
     let texels: Vec<u32> = (0..3000).collect();
-    for lobes in 1..=3 {
+    for lobes in 1..=GGX {
         let params: Vec<ClusterParams> = (0..4).map(|_| random_params(&mut rng, lobes)).collect();
         // Four clusters of interleaved texels: many tiles each, summed by reduce_tiles.
         let cluster: Vec<u32> = (0..3000).map(|t| (t * 7 % 4) as u32).collect();
@@ -191,17 +203,20 @@ fn texel_errors_and_projection_match_the_cpu_reference() {
     let texels: Vec<u32> = (0..2000).rev().collect();
     // 3 and 6 basis BRDFs take the vector projection kernel (one and two column blocks),
     // 10 the wide one.
-    for k in [3, 6, 10] {
-        let basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, 1)).collect();
+    for (k, variant) in [(3, 1), (6, 1), (10, 1), (3, GGX), (10, GGX)] {
+        let basis: Vec<ClusterParams> = (0..k).map(|_| random_params(&mut rng, variant)).collect();
         let want = lumifit::backend::cpu::texel_errors::texel_errors(&data, &texels, &basis);
         let got = gpu().texel_errors(&data, &texels, &basis);
         // f32 lobes b^n with n up to 60 are good to about n·2^-24 relative (4e-6), their
         // squared errors to twice that: 3e-5 leaves a margin and still catches any wrong
-        // term.
+        // term. GGX's D near its peak divides by t² with t = 1 − (N·H)²(1 − α²) ≥ α²,
+        // formed from f32 cosines: good to about 2^-23/α² relative (5e-5 at the test's
+        // α ≥ 0.05), its squared errors to twice that.
+        let tolerance = if variant == GGX { 1e-3 } else { 3e-5 };
         for (i, (w, g)) in want.iter().zip(&got).enumerate() {
             assert!(
-                (w - g).abs() <= 3e-5 * w.abs() + 1e-9,
-                "k = {k}: texel_errors entry {i}: cpu {w} gpu {g}"
+                (w - g).abs() <= tolerance * w.abs() + 1e-9,
+                "k = {k}, variant {variant}: texel_errors entry {i}: cpu {w} gpu {g}"
             );
         }
         let want = lumifit::backend::cpu::projection::projection(&data, &texels, &basis);
@@ -209,10 +224,14 @@ fn texel_errors_and_projection_match_the_cpu_reference() {
         let (gram, at, worst) = rel_diff(&got.gram, &want.gram);
         let (atb, _, _) = rel_diff(&got.atb, &want.atb);
         let (btb, _, _) = rel_diff(&got.btb, &want.btb);
-        println!("k = {k}: projection: gram {gram:.2e} atb {atb:.2e} btb {btb:.2e}");
+        println!(
+            "k = {k}, variant {variant}: projection: gram {gram:.2e} atb {atb:.2e} btb {btb:.2e}"
+        );
+        // GGX: the peak's f32 precision above, squared in the Gram matrix.
+        let tolerance = if variant == GGX { 5e-4 } else { 1e-5 };
         assert!(
-            gram < 1e-5 && atb < 1e-5 && btb < 1e-5,
-            "k = {k}: gram {gram:e} (worst at {at} by {worst:e}) atb {atb:e} btb {btb:e}"
+            gram < tolerance && atb < tolerance && btb < 1e-5,
+            "k = {k}, variant {variant}: gram {gram:e} (worst at {at} by {worst:e}) atb {atb:e} btb {btb:e}"
         );
     }
 }
@@ -440,7 +459,7 @@ fn normal_fit_matches_the_cpu_reference() {
         glam::Vec3::new(r.a, r.b, 1.0).normalize()
     };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
-    for lobes in 1..=3 {
+    for lobes in 1..=GGX {
         let basis: Vec<ClusterParams> = (0..3).map(|_| random_params(&mut rng, lobes)).collect();
         let problems = tilted_problems(&basis, 3000, 22 + lobes as u64);
         let options = NormalFitOptions::default();

@@ -476,6 +476,7 @@ fn a_non_finite_number_is_never_written() {
         lumifit::model::lafortune::MaterialsFile::new(vec![lumifit::model::lafortune::Lafortune {
             rho_d: [f64::NAN, 0.1, 0.1],
             lobes: vec![],
+            ggx: None,
         }]);
     let path = dir.path().join("materials.json");
     let e = lumifit::io::atomic::write_json(&path, &m).unwrap_err();

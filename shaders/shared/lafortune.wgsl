@@ -1,5 +1,6 @@
-// The isotropic Lafortune model, shared by every kernel (prepended to each stage's
-// source). Mirrors src/model/lafortune.rs: model_and_gradient and model.
+// The basis models, shared by every kernel (prepended to each stage's source): the
+// isotropic Lafortune model, and with GGX the microfacet model [rho_d, f0, alpha].
+// Mirrors src/model/lafortune.rs (model_and_gradient, model) and src/model/ggx.rs.
 
 const MAX_PARAMS: u32 = 10u;
 // Lobes whose value e^(n ln b) is below e^LOBE_CUTOFF (about 1e-13, far under the f32
@@ -8,6 +9,8 @@ const MAX_PARAMS: u32 = 10u;
 const LOBE_CUTOFF: f32 = -30.0;
 // Lobes per BRDF, fixed per pipeline: the branches on it fold away when it is compiled.
 override LOBES: u32 = 1u;
+// The GGX model instead (with LOBES = 1, so the packed blocks cover its 3 parameters).
+override GGX: bool = false;
 const INV_PI: f32 = 0.318309886183790671;
 
 struct SampleGeometry {
@@ -70,7 +73,83 @@ struct ModelGradient {
     grad: Params,
 }
 
+// The GGX model's terms of one sample (src/model/ggx.rs `terms`); valid = false below
+// either horizon, where f_r is 0.
+struct GgxTerms {
+    valid: bool,
+    f: f32,
+    s: f32,
+    d: f32,
+    vis: f32,
+    t: f32,
+    n_h: f32,
+    inv_len: f32,
+    root_i: f32,
+    root_o: f32,
+}
+
+fn ggx_terms(f0: f32, alpha: f32, g: SampleGeometry) -> GgxTerms {
+    let v_h2 = 0.5 * (1.0 + g.cos_io);
+    let v_h = sqrt(max(v_h2, 0.0));
+    let inv_len = select(0.0, 0.5 / v_h, v_h2 > 1e-12);
+    let n_h = clamp((g.cos_i + g.cos_o) * inv_len, 0.0, 1.0);
+    let s = pow(max(1.0 - v_h, 0.0), 5.0);
+    let a2 = alpha * alpha;
+    let t = n_h * n_h * (a2 - 1.0) + 1.0;
+    let d = a2 * INV_PI / (t * t);
+    let root_i = sqrt(a2 + (1.0 - a2) * g.cos_i * g.cos_i);
+    let root_o = sqrt(a2 + (1.0 - a2) * g.cos_o * g.cos_o);
+    let vis = 1.0 / ((g.cos_i + root_i) * (g.cos_o + root_o));
+    let valid = g.cos_i > 0.0 && g.cos_o > 0.0;
+    return GgxTerms(valid, f0 + (1.0 - f0) * s, s, d, vis, t, n_h, inv_len, root_i, root_o);
+}
+
+// f_r of the GGX model (src/model/ggx.rs ggx_value).
+fn ggx_value(p: Params, g: SampleGeometry) -> f32 {
+    let t = ggx_terms(p.a.y, p.a.z, g);
+    return select(0.0, (1.0 - t.f) * p.a.x * INV_PI + t.f * t.vis * t.d, t.valid);
+}
+
+// f_r cos_i of the GGX model and its gradient by (rho_d, f0, alpha) in a.xyz
+// (src/model/ggx.rs ggx_model_and_gradient).
+fn ggx_model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
+    let rho_d = p.a.x;
+    let alpha = p.a.z;
+    let t = ggx_terms(p.a.y, alpha, g);
+    let a2 = alpha * alpha;
+    let spec = t.vis * t.d;
+    let dd = (t.t - 2.0 * a2 * t.n_h * t.n_h) * INV_PI / (t.t * t.t * t.t);
+    let dvis = -t.vis * ((1.0 - g.cos_i * g.cos_i) / (2.0 * t.root_i * (g.cos_i + t.root_i))
+        + (1.0 - g.cos_o * g.cos_o) / (2.0 * t.root_o * (g.cos_o + t.root_o)));
+    let c = select(0.0, g.cos_i, t.valid);
+    let grad = vec4<f32>(
+        c * (1.0 - t.f) * INV_PI,
+        c * (1.0 - t.s) * (spec - rho_d * INV_PI),
+        c * t.f * 2.0 * alpha * (dd * t.vis + t.d * dvis),
+        0.0,
+    );
+    let value = c * ((1.0 - t.f) * rho_d * INV_PI + t.f * spec);
+    return ModelGradient(value, Params(grad, vec4<f32>(0.0), vec4<f32>(0.0)));
+}
+
+// [f_r, df/dcos_i, df/dcos_o] of the GGX model with cos_io fixed (src/model/ggx.rs
+// ggx_geometry_gradient).
+fn ggx_geometry_gradient(p: Params, g: SampleGeometry) -> vec3<f32> {
+    let alpha = p.a.z;
+    let t = ggx_terms(p.a.y, alpha, g);
+    let a2 = alpha * alpha;
+    let f = (1.0 - t.f) * p.a.x * INV_PI + t.f * t.vis * t.d;
+    let dd_dnh = select(0.0, -4.0 * a2 * t.n_h * (a2 - 1.0) * INV_PI / (t.t * t.t * t.t) * t.inv_len, t.n_h < 1.0);
+    let dvis_i = -t.vis * (1.0 + (1.0 - a2) * g.cos_i / t.root_i) / (g.cos_i + t.root_i);
+    let dvis_o = -t.vis * (1.0 + (1.0 - a2) * g.cos_o / t.root_o) / (g.cos_o + t.root_o);
+    let v = vec3<f32>(f, t.f * (dd_dnh * t.vis + t.d * dvis_i), t.f * (dd_dnh * t.vis + t.d * dvis_o));
+    return select(vec3<f32>(0.0), v, t.valid);
+}
+
 fn model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
+    if (GGX) {
+        return ggx_model_and_gradient(p, g);
+    }
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let normal = g.cos_i * g.cos_o;
     var f = p.a.x * INV_PI;
@@ -96,6 +175,9 @@ fn model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
 
 // f_r cos_i of one channel.
 fn model(p: Params, g: SampleGeometry) -> f32 {
+    if (GGX) {
+        return g.cos_i * ggx_value(p, g);
+    }
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let normal = g.cos_i * g.cos_o;
     var f = p.a.x * INV_PI;

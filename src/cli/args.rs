@@ -9,6 +9,7 @@ use crate::fit::FitOptions;
 use crate::io::scan::ScanLoadOptions;
 use crate::lab::synth::scenes::SceneKind;
 use crate::lab::synth::SynthOptions;
+use crate::model::lafortune::BasisModel;
 use crate::model::mesh::MeshLoadOptions;
 use crate::model::visibility::VisibilityOptions;
 use crate::stages::cluster::ClusterOptions;
@@ -22,6 +23,11 @@ pub struct FitArgs {
     /// Lobes per basis BRDF (1-3); by default chosen by validation (1 without it).
     #[arg(long)]
     pub lobes: Option<usize>,
+    /// The basis BRDFs' form: lafortune (lobes, SPEC section 2), ggx (one GGX lobe with
+    /// Fresnel over a diffuse term, glTF's model), or auto: chosen by validation among
+    /// both (Lafortune without validation).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub model: ModelChoice,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: BackendChoice,
     /// Keep the mesh normals: skip the per-texel normal fit.
@@ -47,6 +53,9 @@ impl FitArgs {
             visibility,
         )?;
         options.relief.passes = self.relief_passes;
+        if self.model == ModelChoice::Ggx {
+            options.cluster.model = BasisModel::Ggx;
+        }
         options.validate().map_err(anyhow::Error::msg)?;
         Ok(options)
     }
@@ -60,6 +69,8 @@ impl FitArgs {
         Ok(ValidationOptions {
             fraction: self.validate,
             lobes: self.lobes.map_or(defaults.lobes, |l| (l, l)),
+            lafortune: self.model != ModelChoice::Ggx,
+            ggx: self.model != ModelChoice::Lafortune,
             ..defaults
         })
     }
@@ -132,6 +143,30 @@ impl VisibilityArgs {
                 min_cos_light: self.min_cos_light,
                 ..VisibilityOptions::default()
             },
+        }
+    }
+}
+
+/// `fit --model`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModelChoice {
+    Auto,
+    Lafortune,
+    Ggx,
+}
+
+/// `fit-samples --model` (one fit, nothing to choose by).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SamplesModel {
+    Lafortune,
+    Ggx,
+}
+
+impl SamplesModel {
+    pub fn basis(self) -> BasisModel {
+        match self {
+            SamplesModel::Lafortune => BasisModel::Lafortune,
+            SamplesModel::Ggx => BasisModel::Ggx,
         }
     }
 }

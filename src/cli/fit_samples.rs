@@ -5,10 +5,12 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
+use crate::cli::args::SamplesModel;
 use crate::cli::device::{kernels, BackendChoice, Global};
-use crate::fit::samples::fit_samples;
+use crate::fit::samples::fit_samples_model;
 use crate::io::atomic::OutputSet;
 use crate::io::samples_csv::read_samples_csv;
+use crate::model::lafortune::BasisModel;
 
 #[derive(Args)]
 pub struct FitSamplesCommand {
@@ -17,6 +19,9 @@ pub struct FitSamplesCommand {
     out: PathBuf,
     #[arg(long, default_value_t = 1)]
     lobes: usize,
+    /// The BRDF's form: Lafortune lobes (`--lobes`) or one GGX lobe with Fresnel.
+    #[arg(long, value_enum, default_value = "lafortune")]
+    model: SamplesModel,
     #[arg(long, value_enum, default_value = "auto")]
     backend: BackendChoice,
     /// Exponent starts (1-3); the best per channel is kept.
@@ -30,9 +35,11 @@ impl FitSamplesCommand {
             csv,
             out,
             lobes,
+            model,
             backend: choice,
             starts,
         } = self;
+        let model = model.basis();
         if !(1..=crate::model::lafortune::MAX_LOBES).contains(&lobes) {
             anyhow::bail!("--lobes is {lobes}; it must be 1, 2 or 3");
         }
@@ -55,7 +62,7 @@ impl FitSamplesCommand {
                 crate::io::samples_csv::MAX_R
             );
         }
-        let fit = fit_samples(backend, &set, lobes, starts, &Default::default());
+        let fit = fit_samples_model(backend, &set, model, lobes, starts, &Default::default());
         let dir = output.dir();
         crate::io::atomic::write_json(
             &dir.join("materials.json"),
@@ -71,7 +78,8 @@ impl FitSamplesCommand {
                 "skipped_degenerate": set.skipped_degenerate,
                 "renormalised_directions": set.renormalised,
                 "backend": backend.name(),
-                "lobes": lobes,
+                "model": model.name(),
+                "lobes": if model == BasisModel::Ggx { 1 } else { lobes },
                 "final_error": fit.cost,
                 "iterations": fit.lm.map(|s| s.iterations),
                 "lm": fit.lm,

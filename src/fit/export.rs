@@ -107,6 +107,8 @@ pub struct BasisSummary {
 /// What `export` measured (written as `OUT.conversion.json`, printed by the CLI).
 #[derive(Clone, Debug, Serialize)]
 pub struct ConversionSummary {
+    /// The fit's basis model (`materials.json`'s `model`).
+    pub converted_from: &'static str,
     pub options: ConversionOptions,
     /// Errors of the exported values (8-bit textures), over texels with weights.
     pub core: ErrorStats,
@@ -225,6 +227,7 @@ pub fn convert_fit(
         })
         .collect();
     let summary = ConversionSummary {
+        converted_from: crate::model::lafortune::model_name(materials),
         options,
         core: core_stats,
         specular: spec_stats,
@@ -495,7 +498,7 @@ pub fn write_gltf(
             .map(|png| (png, [converted.specular_factor; 3])),
         extras: serde_json::json!({
             "lumifit": {
-                "converted_from": "lafortune",
+                "converted_from": summary.converted_from,
                 "conversion_error_rel_rms_mean": if converted.use_specular { summary.specular.mean } else { summary.core.mean },
                 "conversion_error_rel_rms_p95": if converted.use_specular { summary.specular.p95 } else { summary.core.p95 },
             }
@@ -672,8 +675,12 @@ pub fn write_textures(
     crate::io::atomic::write_json(
         &basis,
         &serde_json::json!({
-            "model": "lafortune",
-            "formula": "f_r = rho_d / pi + sum_k max(0, cxy_k (wi.x wo.x + wi.y wo.y) + cz_k wi.z wo.z)^n_k per RGB channel, in the frame of the shading normal (normals.exr / normal_gl); a texel's BRDF is sum_c w_c f_c with w_c from lafortune_weights.exr channel w<c>",
+            "model": crate::model::lafortune::model_name(materials),
+            "formula": if crate::model::lafortune::model_name(materials) == "ggx" {
+                "f_r = (1 - F) rho_d / pi + F V D per RGB channel with F = f0 + (1 - f0)(1 - |V.H|)^5 and glTF 2.0 Appendix B's D and V for alpha (= roughness^2), in the frame of the shading normal (normals.exr / normal_gl); a texel's BRDF is sum_c w_c f_c with w_c from lafortune_weights.exr channel w<c>"
+            } else {
+                "f_r = rho_d / pi + sum_k max(0, cxy_k (wi.x wo.x + wi.y wo.y) + cz_k wi.z wo.z)^n_k per RGB channel, in the frame of the shading normal (normals.exr / normal_gl); a texel's BRDF is sum_c w_c f_c with w_c from lafortune_weights.exr channel w<c>"
+            },
             "clusters": materials,
         }),
     )?;

@@ -624,6 +624,14 @@ pub fn project_and_fill(
     projection
 }
 
+/// A candidate model in words: "GGX" or "K lobe(s)".
+fn model_label(model: crate::model::lafortune::BasisModel, lobes: usize) -> String {
+    match model {
+        crate::model::lafortune::BasisModel::Ggx => "the GGX model".to_string(),
+        crate::model::lafortune::BasisModel::Lafortune => format!("{lobes} lobe(s)"),
+    }
+}
+
 /// `materials.json` with each cluster's error and texel count beside its parameters.
 #[derive(Serialize)]
 pub(crate) struct MaterialsWithStats<'a> {
@@ -669,15 +677,15 @@ impl FitOutcome {
                 .iter()
                 .map(|c| {
                     format!(
-                        "{} lobe(s), {} clusters: {:.2}%",
-                        c.lobes,
+                        "{}, {} clusters: {:.2}%",
+                        model_label(c.model, c.lobes),
                         c.clusters,
                         100.0 * c.rel_rmse
                     )
                 })
                 .collect();
             text += &format!(
-                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {} lobe(s) [{}]\n",
+                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {} [{}]\n",
                 v.images,
                 if v.cameras.is_empty() {
                     "single photographs".to_string()
@@ -685,7 +693,7 @@ impl FitOutcome {
                     format!("cameras {}", v.cameras.join(", "))
                 },
                 100.0 * v.rel_rmse,
-                v.chosen_lobes,
+                model_label(v.chosen_model, v.chosen_lobes),
                 tried.join("; ")
             );
         }

@@ -66,7 +66,7 @@ fn write_fit_files(
         }
     }
     let materials = MaterialsWithStats {
-        model: "lafortune",
+        model: crate::model::lafortune::model_name(&outcome.materials),
         clusters: outcome
             .materials
             .iter()

@@ -247,12 +247,8 @@ pub fn load_fit(fit_dir: &Path) -> Result<(Vec<Lafortune>, FitMaps), FitError> {
             path: path.clone(),
             source,
         })?;
-    if materials.model != "lafortune" || materials.clusters.is_empty() {
-        return Err(ScanError::Invalid {
-            path,
-            problem: "expected model \"lafortune\" with at least one cluster".into(),
-        }
-        .into());
+    if let Err(problem) = materials.check_model() {
+        return Err(ScanError::Invalid { path, problem }.into());
     }
     for (k, m) in materials.clusters.iter().enumerate() {
         m.check_physical().map_err(|why| ScanError::Invalid {

@@ -402,6 +402,12 @@ td.l,th.l{text-align:left}.maps{display:flex;flex-wrap:wrap;gap:18px}.map{width:
                     l.cxy[0], l.cxy[1], l.cxy[2], l.cz[0], l.cz[1], l.cz[2], l.n[0], l.n[1], l.n[2]
                 )
             })
+            .chain(m.ggx.iter().map(|l| {
+                format!(
+                    "GGX f<sub>0</sub> [{:.3}, {:.3}, {:.3}], α [{:.3}, {:.3}, {:.3}]<br>",
+                    l.f0[0], l.f0[1], l.f0[2], l.alpha[0], l.alpha[1], l.alpha[2]
+                )
+            }))
             .collect();
         let stops: Vec<String> = cl.lm.iter().map(|s| format!("{:?}", s.stop)).collect();
         let _ = write!(

@@ -8,7 +8,7 @@
 use crate::backend::Backend;
 use crate::io::samples_csv::SampleSet;
 use crate::math::lm::{LmOptions, Summary};
-use crate::model::lafortune::{ClusterParams, Lafortune};
+use crate::model::lafortune::{BasisModel, ClusterParams, Lafortune};
 use crate::model::lumitexels::Lumitexels;
 use crate::stages::cluster::{fit_clusters, initial_guesses};
 
@@ -52,10 +52,22 @@ pub(crate) fn strided_subsample(data: &Lumitexels, count: usize) -> Lumitexels {
     }
 }
 
-/// Fit one BRDF with `lobes` lobes from `starts` exponent starts.
+/// Fit one Lafortune BRDF with `lobes` lobes from `starts` exponent starts.
 pub fn fit_samples(
     backend: &dyn Backend,
     set: &SampleSet,
+    lobes: usize,
+    starts: usize,
+    options: &LmOptions,
+) -> SamplesFit {
+    fit_samples_model(backend, set, BasisModel::Lafortune, lobes, starts, options)
+}
+
+/// Fit one BRDF of `model` (with `lobes` Lafortune lobes) from `starts` starts.
+pub fn fit_samples_model(
+    backend: &dyn Backend,
+    set: &SampleSet,
+    model: BasisModel,
     lobes: usize,
     starts: usize,
     options: &LmOptions,
@@ -67,7 +79,7 @@ pub fn fit_samples(
     let n = data.sample_count();
     let (guesses, start_samples, start_evaluations) = if starts > 1 && n > 2 * START_SUBSAMPLE {
         let sub = strided_subsample(data, START_SUBSAMPLE);
-        let guesses = initial_guesses(backend, &sub, &members, lobes, starts);
+        let guesses = initial_guesses(backend, &sub, &members, model, lobes, starts);
         let fit = fit_clusters(backend, &sub, &members, &guesses, options);
         (
             vec![vec![fit.params[0]]],
@@ -76,7 +88,7 @@ pub fn fit_samples(
         )
     } else {
         (
-            initial_guesses(backend, data, &members, lobes, starts),
+            initial_guesses(backend, data, &members, model, lobes, starts),
             n,
             0,
         )

@@ -16,6 +16,7 @@ use crate::fit::pipeline::{prepare, Prepared};
 use crate::fit::render::{FitAppearance, PixelSampling, Renderer};
 use crate::fit::{fit_prepared, FitError, FitOptions, FitOutcome};
 use crate::io::scan::Scan;
+use crate::model::lafortune::BasisModel;
 use crate::model::photo::PixelStatus;
 
 /// Options of validation (`fit --validate FRACTION`).
@@ -26,6 +27,10 @@ pub struct ValidationOptions {
     /// Lobe counts tried, an inclusive range within 1–3. Default (1, 3); `--lobes K`
     /// fixes it to (K, K).
     pub lobes: (usize, usize),
+    /// Which basis models are candidates: Lafortune (with each lobe count of `lobes`)
+    /// and the GGX model. Default both.
+    pub lafortune: bool,
+    pub ggx: bool,
     /// Samples per pixel of the held-out renderings. Default 4.
     pub spp: usize,
 }
@@ -35,6 +40,8 @@ impl Default for ValidationOptions {
         ValidationOptions {
             fraction: 0.1,
             lobes: (1, crate::model::lafortune::MAX_LOBES),
+            lafortune: true,
+            ggx: true,
             spp: 4,
         }
     }
@@ -49,6 +56,8 @@ pub const MIN_IMAGES_TO_VALIDATE: usize = 8;
 /// One candidate model and how well it re-rendered the held-out photographs.
 #[derive(Clone, Debug, Serialize)]
 pub struct Candidate {
+    pub model: BasisModel,
+    /// Lafortune lobes (1 for the GGX model).
     pub lobes: usize,
     pub clusters: usize,
     /// `f64::MAX` when its rendering was not finite.
@@ -67,6 +76,7 @@ pub struct ValidationReport {
     /// `sqrt(sum (render - photo)² / sum photo²)` over the held-out photographs' usable
     /// pixels, of the chosen model fitted without them.
     pub rel_rmse: f64,
+    pub chosen_model: BasisModel,
     pub chosen_lobes: usize,
     pub candidates: Vec<Candidate>,
 }
@@ -179,9 +189,21 @@ pub fn fit_validated(
     if let Some((kept, held, cameras)) = split(scan, validation.fraction) {
         let prepared = prepare(&kept, device.resampler, &options.resample, progress)?;
         let mut candidates = Vec::new();
-        for lobes in lo.max(1)..=hi.min(crate::model::lafortune::MAX_LOBES).max(lo.max(1)) {
+        // In order of parameters per channel: GGX 3, then Lafortune 1 + 3 per lobe.
+        let mut tried: Vec<(BasisModel, usize)> = Vec::new();
+        if validation.ggx {
+            tried.push((BasisModel::Ggx, 1));
+        }
+        if validation.lafortune || tried.is_empty() {
+            let lo = lo.max(1);
+            for lobes in lo..=hi.min(crate::model::lafortune::MAX_LOBES).max(lo) {
+                tried.push((BasisModel::Lafortune, lobes));
+            }
+        }
+        for (model, lobes) in tried {
             let t = Instant::now();
             let mut candidate_options = *options;
+            candidate_options.cluster.model = model;
             candidate_options.cluster.lobes = lobes;
             let outcome = fit_prepared(
                 &kept,
@@ -200,13 +222,14 @@ pub fn fit_validated(
                 f64::MAX
             };
             candidates.push(Candidate {
+                model,
                 lobes,
                 clusters: outcome.materials.len(),
                 rel_rmse,
                 seconds: t.elapsed().as_secs_f64(),
             });
         }
-        // The fewest lobes within 1% of the best: more parameters must earn their keep.
+        // The fewest parameters within 1% of the best: more must earn their keep.
         let best = candidates
             .iter()
             .map(|c| c.rel_rmse)
@@ -216,12 +239,14 @@ pub fn fit_validated(
             .find(|c| c.rel_rmse <= best * 1.01)
             .expect("at least one candidate")
             .clone();
+        chosen_options.cluster.model = chosen.model;
         chosen_options.cluster.lobes = chosen.lobes;
         report = Some(ValidationReport {
             fraction: validation.fraction,
             images: held.images.len(),
             cameras,
             rel_rmse: chosen.rel_rmse,
+            chosen_model: chosen.model,
             chosen_lobes: chosen.lobes,
             candidates,
         });

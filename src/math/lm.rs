@@ -562,6 +562,7 @@ mod tests {
     #[test]
     fn recovers_a_lobe_and_reports_why_it_stopped() {
         let mut truth = ChannelParams {
+            ggx: false,
             lobes: 1,
             p: [0.0; MAX_PARAMS],
         };
@@ -588,6 +589,7 @@ mod tests {
     #[test]
     fn a_coarse_cost_precision_stops_early_and_says_so() {
         let mut truth = ChannelParams {
+            ggx: false,
             lobes: 1,
             p: [0.0; MAX_PARAMS],
         };
@@ -627,6 +629,7 @@ mod tests {
     #[test]
     fn fits_stay_admissible_when_the_data_are_not() {
         let mut truth = ChannelParams {
+            ggx: false,
             lobes: 1,
             p: [0.0; MAX_PARAMS],
         };
@@ -663,6 +666,7 @@ mod tests {
     fn box_constraints_hold_and_non_finite_costs_are_rejected() {
         // Targets that want a negative albedo: the fit must stop at rho_d = 0.
         let mut truth = ChannelParams {
+            ggx: false,
             lobes: 0,
             p: [0.0; MAX_PARAMS],
         };
@@ -679,6 +683,7 @@ mod tests {
         // An evaluator that returns NaN for the first two candidates: those steps are
         // rejected and the solver still converges.
         let mut truth = ChannelParams {
+            ggx: false,
             lobes: 0,
             p: [0.0; MAX_PARAMS],
         };
@@ -709,12 +714,14 @@ mod tests {
         // A lobe that is clamped to zero on every sample has an all-zero Jacobian block:
         // JᵀJ is singular, the diagonal floor keeps the damped system solvable.
         let mut truth = ChannelParams {
+            ggx: false,
             lobes: 0,
             p: [0.0; MAX_PARAMS],
         };
         truth.p[0] = 0.5;
         let data = dataset(&truth);
         let mut start = ChannelParams {
+            ggx: false,
             lobes: 1,
             p: [0.0; MAX_PARAMS],
         };

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::math::lm::LmParameters;
 use crate::model::energy;
+use crate::model::ggx;
 
 /// One specular lobe: `max(0, cxy (x·x') + cz (z·z'))^n` per channel.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,11 +20,23 @@ pub struct Lobe {
     pub n: [f64; 3],
 }
 
-/// A Lafortune BRDF with a diffuse term and 1–3 lobes, as written in `materials.json`.
+/// A microfacet lobe (the `ggx` basis model, [`crate::model::ggx`]): Schlick F0 and
+/// `α = roughness²` per channel.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GgxLobe {
+    pub f0: [f64; 3],
+    pub alpha: [f64; 3],
+}
+
+/// A basis BRDF as written in `materials.json`: a diffuse term and 1–3 Lafortune lobes
+/// (model `lafortune`), or a diffuse term under one GGX lobe (model `ggx`, `lobes`
+/// empty): `f_r = (1 − F) rho_d / π + F V D` ([`crate::model::ggx`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Lafortune {
     pub rho_d: [f64; 3],
     pub lobes: Vec<Lobe>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ggx: Option<GgxLobe>,
 }
 
 /// The geometry of one sample in the local frame: all an isotropic BRDF needs.
@@ -67,6 +80,10 @@ pub fn lobe_value(cxy: f64, cz: f64, n: f64, g: &SampleGeometry) -> f64 {
 impl Lafortune {
     /// `f_r` of one channel.
     pub fn eval_channel(&self, channel: usize, g: &SampleGeometry) -> f64 {
+        if let Some(lobe) = &self.ggx {
+            let (f0, alpha) = (lobe.f0[channel], lobe.alpha[channel]);
+            return ggx::ggx_value(self.rho_d[channel], f0, alpha, g);
+        }
         let mut f = self.rho_d[channel] / PI;
         for lobe in &self.lobes {
             f += lobe_value(lobe.cxy[channel], lobe.cz[channel], lobe.n[channel], g);
@@ -84,12 +101,17 @@ impl Lafortune {
         Lafortune {
             rho_d,
             lobes: Vec::new(),
+            ggx: None,
         }
     }
 
     /// All parameters finite.
     pub fn is_finite(&self) -> bool {
         self.rho_d.iter().all(|v| v.is_finite())
+            && self
+                .ggx
+                .iter()
+                .all(|l| l.f0.iter().chain(l.alpha.iter()).all(|v| v.is_finite()))
             && self.lobes.iter().all(|l| {
                 l.cxy
                     .iter()
@@ -121,11 +143,67 @@ pub struct MaterialsFile {
     pub clusters: Vec<Lafortune>,
 }
 
+/// `materials.json`'s model name of a basis: `ggx` when its BRDFs carry GGX lobes, else
+/// `lafortune`.
+pub fn model_name(clusters: &[Lafortune]) -> &'static str {
+    if clusters.iter().any(|c| c.ggx.is_some()) {
+        BasisModel::Ggx.name()
+    } else {
+        BasisModel::Lafortune.name()
+    }
+}
+
 impl MaterialsFile {
     pub fn new(clusters: Vec<Lafortune>) -> Self {
         MaterialsFile {
-            model: "lafortune".to_string(),
+            model: model_name(&clusters).to_string(),
             clusters,
+        }
+    }
+
+    /// The model key and the clusters agree: `lafortune` clusters have no `ggx` lobe,
+    /// `ggx` clusters one and no Lafortune lobes; and there is at least one cluster.
+    pub fn check_model(&self) -> Result<(), String> {
+        let ggx = match self.model.as_str() {
+            "lafortune" => false,
+            "ggx" => true,
+            other => {
+                return Err(format!(
+                    "model {other:?} is neither \"lafortune\" nor \"ggx\""
+                ))
+            }
+        };
+        if self.clusters.is_empty() {
+            return Err("has no clusters".into());
+        }
+        for (k, c) in self.clusters.iter().enumerate() {
+            if c.ggx.is_some() != ggx || (ggx && !c.lobes.is_empty()) {
+                return Err(format!(
+                    "cluster {k} does not have the form of model {:?}",
+                    self.model
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The form of a fit's basis BRDFs (`fit --model`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BasisModel {
+    /// Diffuse plus 1–3 Lafortune lobes (SPEC section 2).
+    #[default]
+    Lafortune,
+    /// Diffuse under one GGX lobe with Schlick Fresnel ([`crate::model::ggx`]).
+    Ggx,
+}
+
+impl BasisModel {
+    pub fn name(self) -> &'static str {
+        match self {
+            BasisModel::Lafortune => "lafortune",
+            BasisModel::Ggx => "ggx",
         }
     }
 }
@@ -152,23 +230,67 @@ pub const EXPONENT_RANGE: (f64, f64) = (1.0, 10000.0);
 /// 1.6·10³, so 10⁶ bounds only what no material does.
 pub const MAX_LOBE_PEAK: f64 = 1e6;
 
-/// One channel's parameters: `[rho_d, cxy_1, cz_1, n_1, cxy_2, ...]`.
+/// One channel's parameters: `[rho_d, cxy_1, cz_1, n_1, cxy_2, ...]`, or with `ggx`
+/// (then `lobes` is 0) `[rho_d, f0, α]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ChannelParams {
     pub lobes: usize,
     pub p: [f64; MAX_PARAMS],
+    pub ggx: bool,
 }
 
 impl ChannelParams {
+    /// A Lafortune channel.
+    pub fn lafortune(lobes: usize, p: [f64; MAX_PARAMS]) -> Self {
+        ChannelParams {
+            lobes,
+            p,
+            ggx: false,
+        }
+    }
+
+    /// A GGX channel `[rho_d, f0, α]`.
+    pub fn ggx(rho_d: f64, f0: f64, alpha: f64) -> Self {
+        let mut p = [0.0; MAX_PARAMS];
+        p[..3].copy_from_slice(&[rho_d, f0, alpha]);
+        ChannelParams {
+            lobes: 0,
+            p,
+            ggx: true,
+        }
+    }
+
     pub fn count(&self) -> usize {
-        1 + 3 * self.lobes
+        if self.ggx {
+            3
+        } else {
+            1 + 3 * self.lobes
+        }
+    }
+
+    /// The shader variant that evaluates this channel: the lobe count, or
+    /// `MAX_LOBES + 1` for the GGX model.
+    pub fn variant(&self) -> usize {
+        if self.ggx {
+            MAX_LOBES + 1
+        } else {
+            self.lobes
+        }
     }
 
     /// Lower and upper bound of parameter `i` (box constraints, as in Gpufit). `cz ≥ 0`:
     /// every lobe form of Lafortune et al. (1997) — forward, off-specular, retro-reflective,
     /// non-Lambertian diffuse — has a non-negative `Cz`; a negative one points the lobe
     /// below the horizon, where it can only grow at grazing angles no photograph sees.
-    pub fn bounds(i: usize) -> (f64, f64) {
+    pub fn bounds(&self, i: usize) -> (f64, f64) {
+        if self.ggx {
+            // f0 ≤ 1: a Fresnel reflectance; rho_d's upper limit is the energy constraint.
+            return match i {
+                0 => (0.0, f64::INFINITY),
+                1 => (0.0, 1.0),
+                _ => ggx::ALPHA_RANGE,
+            };
+        }
         match i {
             0 => (0.0, f64::INFINITY),
             i if i % 3 == 0 => EXPONENT_RANGE,
@@ -180,7 +302,7 @@ impl ChannelParams {
     /// Project onto the box.
     pub fn clamp(&mut self) {
         for i in 0..self.count() {
-            let (lo, hi) = Self::bounds(i);
+            let (lo, hi) = self.bounds(i);
             self.p[i] = self.p[i].clamp(lo, hi);
         }
     }
@@ -210,6 +332,9 @@ impl ChannelParams {
 
     /// The largest directional albedo of this channel over all incident directions.
     pub fn max_albedo(&self) -> f64 {
+        if self.ggx {
+            return ggx::ggx_max_albedo(self.p[0], self.p[1], self.p[2]);
+        }
         let (lobes, k) = self.lobe_triples();
         energy::max_channel_albedo(self.p[0], &lobes[..k]).0
     }
@@ -222,6 +347,9 @@ impl ChannelParams {
 
     /// Directional albedo at most [`energy::MAX_ALBEDO`] for every incident direction.
     pub fn conserves_energy(&self) -> bool {
+        if self.ggx {
+            return self.p[0] <= ggx::max_rho_d(self.p[1], self.p[2], energy::MAX_ALBEDO);
+        }
         let (lobes, k) = self.lobe_triples();
         energy::conserves_energy(self.p[0], &lobes[..k])
     }
@@ -230,6 +358,14 @@ impl ChannelParams {
     /// [`energy::conserve_energy`] (the lobes' shapes and exponents kept). Returns whether
     /// the channel conserves energy now.
     pub fn make_admissible(&mut self) -> bool {
+        if self.ggx {
+            // The albedo is linear in rho_d and the lobe alone conserves energy.
+            let limit = ggx::max_rho_d(self.p[1], self.p[2], energy::ALBEDO_TARGET);
+            if self.p[0] > limit {
+                self.p[0] = limit;
+            }
+            return self.p.iter().all(|v| v.is_finite());
+        }
         let (mut lobes, k) = self.lobe_triples();
         let mut rho_d = self.p[0];
         match energy::conserve_energy(&mut rho_d, &mut lobes[..k]) {
@@ -249,7 +385,7 @@ impl ChannelParams {
 
     fn in_box(&self) -> bool {
         (0..self.count()).all(|i| {
-            let (lo, hi) = Self::bounds(i);
+            let (lo, hi) = self.bounds(i);
             self.p[i] >= lo && self.p[i] <= hi
         })
     }
@@ -267,6 +403,18 @@ impl Lafortune {
         if let Some(v) = self.rho_d.iter().find(|v| **v < 0.0) {
             return Err(format!("has a negative rho_d ({v})"));
         }
+        if let Some(lobe) = &self.ggx {
+            if !self.lobes.is_empty() {
+                return Err("has both Lafortune lobes and a GGX lobe".into());
+            }
+            if let Some(f0) = lobe.f0.iter().find(|v| !(0.0..=1.0).contains(*v)) {
+                return Err(format!("has a GGX f0 = {f0:?} outside [0, 1]"));
+            }
+            let (lo, hi) = ggx::ALPHA_RANGE;
+            if let Some(a) = lobe.alpha.iter().find(|a| !(lo..=hi).contains(*a)) {
+                return Err(format!("has a GGX alpha = {a:?} outside [{lo}, {hi}]"));
+            }
+        }
         let (lo, hi) = EXPONENT_RANGE;
         for lobe in &self.lobes {
             if let Some(n) = lobe.n.iter().find(|n| !(lo..=hi).contains(*n)) {
@@ -280,6 +428,9 @@ impl Lafortune {
 
     /// Channel `c` as fit parameters.
     pub fn channel(&self, c: usize) -> ChannelParams {
+        if let Some(lobe) = &self.ggx {
+            return ChannelParams::ggx(self.rho_d[c], lobe.f0[c], lobe.alpha[c]);
+        }
         let mut p = [0.0; MAX_PARAMS];
         p[0] = self.rho_d[c];
         for (k, lobe) in self.lobes.iter().enumerate().take(MAX_LOBES) {
@@ -287,10 +438,7 @@ impl Lafortune {
             p[2 + 3 * k] = lobe.cz[c];
             p[3 + 3 * k] = lobe.n[c];
         }
-        ChannelParams {
-            lobes: self.lobes.len().min(MAX_LOBES),
-            p,
-        }
+        ChannelParams::lafortune(self.lobes.len().min(MAX_LOBES), p)
     }
 
     /// Per channel, the largest directional albedo over all incident directions.
@@ -300,11 +448,23 @@ impl Lafortune {
 
     /// Every channel physically plausible ([`ChannelParams::is_admissible`]).
     pub fn is_admissible(&self) -> bool {
-        self.lobes.len() <= MAX_LOBES && (0..3).all(|c| self.channel(c).is_admissible())
+        self.lobes.len() <= MAX_LOBES
+            && (self.ggx.is_none() || self.lobes.is_empty())
+            && (0..3).all(|c| self.channel(c).is_admissible())
     }
 
-    /// Assemble from three channels with the same lobe count.
+    /// Assemble from three channels of the same model and lobe count.
     pub fn from_channels(ch: &[ChannelParams; 3]) -> Lafortune {
+        if ch[0].ggx {
+            return Lafortune {
+                rho_d: [ch[0].p[0], ch[1].p[0], ch[2].p[0]],
+                lobes: Vec::new(),
+                ggx: Some(GgxLobe {
+                    f0: [0, 1, 2].map(|c| ch[c].p[1]),
+                    alpha: [0, 1, 2].map(|c| ch[c].p[2]),
+                }),
+            };
+        }
         let lobes = ch[0].lobes;
         Lafortune {
             rho_d: [ch[0].p[0], ch[1].p[0], ch[2].p[0]],
@@ -315,6 +475,7 @@ impl Lafortune {
                     n: [0, 1, 2].map(|c| ch[c].p[3 + 3 * k]),
                 })
                 .collect(),
+            ggx: None,
         }
     }
 }
@@ -330,6 +491,13 @@ pub fn model_and_gradient(
     g: &SampleGeometry,
     grad: &mut [f64; MAX_PARAMS],
 ) -> f64 {
+    if params.ggx {
+        let mut three = [0.0; 3];
+        let p = &params.p;
+        let f = ggx::ggx_model_and_gradient(p[0], p[1], p[2], g, &mut three);
+        grad[..3].copy_from_slice(&three);
+        return f;
+    }
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let normal = g.cos_i * g.cos_o;
     let p = &params.p;
@@ -360,6 +528,10 @@ pub fn model_and_gradient(
 /// `f_r cos_i` of one channel (no gradient).
 #[inline]
 pub fn model(params: &ChannelParams, g: &SampleGeometry) -> f64 {
+    if params.ggx {
+        let p = &params.p;
+        return g.cos_i * ggx::ggx_value(p[0], p[1], p[2], g);
+    }
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let normal = g.cos_i * g.cos_o;
     let p = &params.p;
@@ -387,7 +559,7 @@ impl LmParameters for ChannelParams {
         &mut self.p
     }
     fn bounds(&self, i: usize) -> (f64, f64) {
-        ChannelParams::bounds(i)
+        ChannelParams::bounds(self, i)
     }
     fn is_admissible(&self) -> bool {
         ChannelParams::is_admissible(self)
@@ -413,6 +585,7 @@ mod tests {
                 cz: [1.1; 3],
                 n: [10.0; 3],
             }],
+            ggx: None,
         };
         // Mirror configuration: w_o = reflect(w_i), the base is C (sin^2 + cos^2) = C.
         let (s, c) = (0.6f64, 0.8f64);
@@ -447,7 +620,7 @@ mod tests {
             p[2 + 3 * k] = c * rng.random_range(0.8..1.2);
             p[3 + 3 * k] = rng.random_range(1.5..80.0);
         }
-        ChannelParams { lobes, p }
+        ChannelParams::lafortune(lobes, p)
     }
 
     /// The analytic gradient against central differences, relative 1e-5, for 1–3 lobes.

@@ -4,6 +4,7 @@
 pub mod atlas;
 pub mod camera;
 pub mod energy;
+pub mod ggx;
 pub mod lafortune;
 pub mod lumitexels;
 pub mod mask;

@@ -16,8 +16,12 @@
 use crate::backend::{Backend, ClusterJob};
 use crate::math::lm::cholesky_solve;
 use crate::math::lm::{LmOptions, NormalEquations, Summary};
-use crate::model::lafortune::{ChannelParams, ClusterParams, MAX_PARAMS};
+use crate::model::lafortune::{BasisModel, ChannelParams, ClusterParams, MAX_PARAMS};
 use crate::model::lumitexels::Lumitexels;
+
+/// The GGX model's starts `(f0, α)`: a rough plastic, a glossy metal-like lobe, a sharp
+/// plastic (LM moves f0 freely; α's basins are what several starts cover).
+const GGX_STARTS: [(f64, f64); 3] = [(0.04, 0.3), (0.3, 0.12), (0.04, 0.05)];
 
 /// Exponent starts per lobe count (lobe k of start s gets `STARTS[lobes-1][s][k]`).
 const EXPONENT_STARTS: [[[f64; 3]; 3]; 3] = [
@@ -74,6 +78,7 @@ pub fn fit_clusters(
                 let mut cp = [params[3 * v], params[3 * v + 1], params[3 * v + 2]];
                 for ch in &mut cp {
                     ch.lobes = params[3 * v].lobes;
+                    ch.ggx = params[3 * v].ggx;
                 }
                 job_params.push(cp);
                 let m = &members[owner[v]];
@@ -103,6 +108,7 @@ pub fn fit_clusters(
     let clusters = members.len();
     let mut params = vec![
         [ChannelParams {
+            ggx: false,
             lobes: 0,
             p: [0.0; MAX_PARAMS]
         }; 3];
@@ -134,15 +140,18 @@ pub fn fit_clusters(
 
 /// Starting values for a cluster: the diffuse albedo of a diffuse-only linear fit (one
 /// backend pass), and lobes aimed at the mirror direction (`cxy = -1, cz = 1`, peak 1)
-/// with the exponents of [`EXPONENT_STARTS`]. `count` starts (1–3).
+/// with the exponents of [`EXPONENT_STARTS`], or for the GGX model the `(f0, α)` of
+/// [`GGX_STARTS`]. `count` starts (1–3).
 pub fn initial_guesses(
     backend: &dyn Backend,
     data: &Lumitexels,
     members: &[Vec<u32>],
+    model: BasisModel,
     lobes: usize,
     count: usize,
 ) -> Vec<Vec<ClusterParams>> {
     let zero = [ChannelParams {
+        ggx: false,
         lobes: 0,
         p: [0.0; MAX_PARAMS],
     }; 3];
@@ -175,6 +184,10 @@ pub fn initial_guesses(
             (0..count.clamp(1, 3))
                 .map(|s| {
                     [0, 1, 2].map(|c| {
+                        if model == BasisModel::Ggx {
+                            let (f0, alpha) = GGX_STARTS[s];
+                            return ChannelParams::ggx(0.8 * rho[c], f0, alpha);
+                        }
                         let mut p = [0.0; MAX_PARAMS];
                         p[0] = if lobes > 0 { 0.8 * rho[c] } else { rho[c] };
                         for k in 0..lobes {
@@ -182,7 +195,7 @@ pub fn initial_guesses(
                             p[2 + 3 * k] = 1.0;
                             p[3 + 3 * k] = EXPONENT_STARTS[lobes - 1][s][k];
                         }
-                        ChannelParams { lobes, p }
+                        ChannelParams::lafortune(lobes, p)
                     })
                 })
                 .collect()
@@ -193,7 +206,9 @@ pub fn initial_guesses(
 /// Options of split–recluster–fit.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct ClusterOptions {
-    /// Lobes per basis BRDF (1–3). Default 1.
+    /// The basis BRDFs' form. Default Lafortune.
+    pub model: BasisModel,
+    /// Lafortune lobes per basis BRDF (1–3; the GGX model has one lobe). Default 1.
     pub lobes: usize,
     /// Fixed number of clusters, or None to choose it (see `min_split_gain`).
     pub clusters: Option<usize>,
@@ -225,6 +240,7 @@ pub struct ClusterOptions {
 impl Default for ClusterOptions {
     fn default() -> Self {
         ClusterOptions {
+            model: BasisModel::Lafortune,
             lobes: 1,
             clusters: None,
             max_clusters: 8,
@@ -440,7 +456,7 @@ pub fn split_recluster_fit(
 
     progress("fitting the average BRDF");
     let all = vec![texels.clone()];
-    let starts = initial_guesses(backend, data, &all, lobes, options.starts);
+    let starts = initial_guesses(backend, data, &all, options.model, lobes, options.starts);
     evaluations += 1;
     let first = fit_clusters(backend, data, &all, &starts, &options.lm);
     evaluations += first.evaluations;
@@ -504,7 +520,8 @@ pub fn split_recluster_fit(
             // The first refit also tries the generic starts: a perturbed start can sit in
             // another basin of a channel's exponent.
             let starts: Vec<Vec<ClusterParams>> = if round == 0 {
-                let generic = initial_guesses(backend, data, &m, lobes, options.starts);
+                let generic =
+                    initial_guesses(backend, data, &m, options.model, lobes, options.starts);
                 evaluations += 1;
                 pair.iter()
                     .zip(generic)

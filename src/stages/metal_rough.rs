@@ -436,6 +436,7 @@ mod tests {
 
     fn shiny() -> Lafortune {
         Lafortune {
+            ggx: None,
             rho_d: [0.10, 0.18, 0.45],
             lobes: vec![Lobe {
                 cxy: [-1.02; 3],

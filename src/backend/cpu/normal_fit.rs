@@ -9,7 +9,7 @@ use crate::backend::normal_problems::{
     stop_code, NormalFitOptions, NormalProblems, NormalResult, NormalSample,
 };
 use crate::math::lm::StopReason;
-use crate::model::lafortune::{ChannelParams, ClusterParams};
+use crate::model::lafortune::{ChannelParams, ClusterParams, SampleGeometry};
 
 /// `w_o.z` from the packed sample: the positive root (see [`NormalSample`]).
 #[inline]
@@ -27,6 +27,14 @@ pub fn brdf_and_geometry_gradient(
     cos_o: f64,
     cos_io: f64,
 ) -> [f64; 3] {
+    if p.ggx {
+        let g = SampleGeometry {
+            cos_i,
+            cos_o,
+            cos_io,
+        };
+        return crate::model::ggx::ggx_geometry_gradient(p.p[0], p.p[1], p.p[2], &g);
+    }
     let mut f = p.p[0] / PI;
     let (mut d_cos_i, mut d_cos_o) = (0.0, 0.0);
     for k in 0..p.lobes {
@@ -47,6 +55,14 @@ pub fn brdf_and_geometry_gradient(
 /// coarse search (`brdf_value` in shaders/normal_fit.wgsl).
 #[inline]
 pub fn brdf_value(p: &ChannelParams, cos_i: f64, cos_o: f64, cos_io: f64) -> f64 {
+    if p.ggx {
+        let g = SampleGeometry {
+            cos_i,
+            cos_o,
+            cos_io,
+        };
+        return crate::model::ggx::ggx_value(p.p[0], p.p[1], p.p[2], &g);
+    }
     let mut f = p.p[0] / PI;
     for k in 0..p.lobes {
         let (cxy, cz, n) = (p.p[1 + 3 * k], p.p[2 + 3 * k], p.p[3 + 3 * k]);

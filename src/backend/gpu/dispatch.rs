@@ -34,8 +34,11 @@ pub(crate) fn kernel(
     module: &wgpu::ShaderModule,
     entry: &str,
     slots: &[(u32, Slot)],
-    lobes: usize,
+    variant: usize,
 ) -> Kernel {
+    // Variant MAX_LOBES + 1 is the GGX model (ChannelParams::variant).
+    let ggx = variant == crate::model::lafortune::MAX_LOBES + 1;
+    let lobes = if ggx { 1 } else { variant };
     let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
         .iter()
         .map(|&(binding, slot)| wgpu::BindGroupLayoutEntry {
@@ -79,7 +82,10 @@ pub(crate) fn kernel(
         module,
         entry_point: Some(entry),
         compilation_options: wgpu::PipelineCompilationOptions {
-            constants: &[("LOBES", lobes as f64)],
+            constants: &[
+                ("LOBES", lobes as f64),
+                ("GGX", if ggx { 1.0 } else { 0.0 }),
+            ],
             zero_initialize_workgroup_memory: true,
         },
         cache: None,

@@ -32,7 +32,7 @@ pub(crate) fn lm_normal_equations(
     job: &ClusterJob,
 ) -> Vec<[NormalEquations; 3]> {
     let clusters = job.params.len();
-    let lobes = job.params.first().map_or(0, |p| p[0].lobes);
+    let lobes = job.params.first().map_or(0, |p| p[0].variant());
     // Each cluster's member list, in job order; clusters with the same list (the
     // starts of one cluster) share one upload.
     let mut lists: Vec<Vec<u32>> = vec![Vec::new(); clusters];

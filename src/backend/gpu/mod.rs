@@ -91,7 +91,7 @@ impl GpuBackend {
         let projection = module("projection");
         use dispatch::Slot::*;
         let per_item = [(0, Uniform), (1, Samples), (2, Read), (3, Read), (4, Write)];
-        let kernels = (0..=crate::model::lafortune::MAX_LOBES)
+        let kernels = (0..=crate::model::lafortune::MAX_LOBES + 1)
             .map(|lobes| Kernels {
                 tile_sums: kernel(device, &lm, "tile_sums", &per_item, lobes),
                 reduce_tiles: kernel(

@@ -71,7 +71,7 @@ impl NormalFitKernels {
             (5, Write),
         ];
         NormalFitKernels {
-            kernels: (0..=crate::model::lafortune::MAX_LOBES)
+            kernels: (0..=crate::model::lafortune::MAX_LOBES + 1)
                 .map(|lobes| kernel(device, &module, "normal_fit", &slots, lobes))
                 .collect(),
         }
@@ -99,7 +99,7 @@ pub fn normal_fit(
         return (results, info);
     }
     let k = problems.k;
-    let lobes = basis.first().map_or(0, |p| p[0].lobes);
+    let lobes = basis.first().map_or(0, |p| p[0].variant());
     // The search's costs, the sums at its best, then one pass per iteration.
     let passes = options.lm.max_iterations + 2 + 8 * options.search_rings;
     let max_samples = LOOP_LIMIT / 2 / (passes * k.max(1));

@@ -40,7 +40,7 @@ pub(crate) fn projection(
     if k == 0 || texels.is_empty() {
         return sys;
     }
-    let lobes = basis[0][0].lobes;
+    let lobes = basis[0][0].variant();
     let guard = gpu.ensure_uploaded(data);
     let up: &DeviceSamples = &guard;
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(basis)));
@@ -95,7 +95,7 @@ pub(crate) fn projection_weights(
             nearest,
         );
     }
-    let lobes = basis[0][0].lobes;
+    let lobes = basis[0][0].variant();
     let guard = gpu.ensure_uploaded(data);
     let up: &DeviceSamples = &guard;
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(basis)));

@@ -20,7 +20,7 @@ pub(crate) fn texel_errors(
     if k == 0 || texels.is_empty() {
         return out;
     }
-    let lobes = candidates[0][0].lobes;
+    let lobes = candidates[0][0].variant();
     let guard = gpu.ensure_uploaded(data);
     let up: &DeviceSamples = &guard;
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(candidates)));

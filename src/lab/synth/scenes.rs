@@ -202,6 +202,7 @@ pub fn basis_materials() -> Vec<Lafortune> {
     vec![
         // Diffuse-dominant, one broad lobe.
         Lafortune {
+            ggx: None,
             rho_d: [0.70, 0.52, 0.36],
             lobes: vec![Lobe {
                 cxy: [-0.58, -0.56, -0.54],
@@ -211,6 +212,7 @@ pub fn basis_materials() -> Vec<Lafortune> {
         },
         // Shiny blue plastic: exponent 60.
         Lafortune {
+            ggx: None,
             rho_d: [0.10, 0.18, 0.45],
             lobes: vec![Lobe {
                 cxy: [-1.02, -1.02, -1.02],
@@ -220,6 +222,7 @@ pub fn basis_materials() -> Vec<Lafortune> {
         },
         // Metal-like (gold): weak diffuse, coloured off-specular lobe.
         Lafortune {
+            ggx: None,
             rho_d: [0.06, 0.05, 0.035],
             lobes: vec![Lobe {
                 cxy: [-1.04, -1.03, -1.012],
