@@ -7,7 +7,7 @@ use common::write_scan;
 use lumifit::backend::cpu::CpuBackend;
 use lumifit::fit::outputs::write_fit;
 use lumifit::fit::render::render_fit;
-use lumifit::fit::samples::{cost_of, fit_samples};
+use lumifit::fit::samples::{cost_of, fit_samples, fit_samples_model};
 use lumifit::fit::{fit_scan, FitOptions};
 use lumifit::io::samples_csv::{read_samples_csv, write_samples_csv, SampleSet, SamplesError};
 use lumifit::io::scan::{Scan, ScanLoadOptions};
@@ -15,7 +15,7 @@ use lumifit::lab::evaluate::{against_ground_truth, brdf_distance};
 use lumifit::lab::synth::check::GroundTruth;
 use lumifit::lab::synth::samples::synthetic_samples;
 use lumifit::lab::synth::{SceneKind, SynthOptions};
-use lumifit::model::lafortune::Lafortune;
+use lumifit::model::lafortune::{BasisModel, GgxLobe, Lafortune};
 
 fn one_lobe() -> Lafortune {
     lumifit::lab::synth::samples::peers_material(1)
@@ -41,6 +41,51 @@ fn fit_samples_recovers_known_one_and_two_lobe_materials() {
             "{lobes} lobes: relative RMS {d:e}\n{:?}",
             fit.material
         );
+    }
+}
+
+/// A gold-like metal and a glossy plastic in the GGX model: `fit-samples --model ggx`
+/// recovers them, the fits conserve energy, and the best Lafortune lobe cannot follow
+/// them (the reason the GGX model exists).
+#[test]
+fn fit_samples_recovers_known_ggx_materials() {
+    let metal = Lafortune {
+        rho_d: [0.0; 3],
+        lobes: vec![],
+        ggx: Some(GgxLobe {
+            f0: [0.95, 0.78, 0.35],
+            alpha: [0.12; 3],
+        }),
+    };
+    let plastic = Lafortune {
+        rho_d: [0.06, 0.3, 0.1],
+        lobes: vec![],
+        ggx: Some(GgxLobe {
+            f0: [0.04; 3],
+            alpha: [0.07, 0.08, 0.09],
+        }),
+    };
+    for (name, truth) in [("metal", metal), ("plastic", plastic)] {
+        assert!(truth.is_admissible(), "{name}: the truth conserves energy");
+        let set = SampleSet::from_rows(&synthetic_samples(&truth, 60_000, 0.0, 9));
+        let fit = fit_samples_model(
+            &CpuBackend,
+            &set,
+            BasisModel::Ggx,
+            1,
+            3,
+            &Default::default(),
+        );
+        let d = brdf_distance(&fit.material, &truth);
+        let lafortune = fit_samples(&CpuBackend, &set, 1, 3, &Default::default());
+        let d_lafortune = brdf_distance(&lafortune.material, &truth);
+        println!(
+            "{name}: GGX fit {d:.3e} ({:?}), one Lafortune lobe {d_lafortune:.3e}",
+            fit.material.ggx
+        );
+        assert!(d <= 1e-3, "{name}: relative RMS {d:e}\n{:?}", fit.material);
+        assert!(fit.material.is_admissible(), "{name}: {:?}", fit.material);
+        assert!(d_lafortune > 20.0 * d, "{name}: {d_lafortune} vs {d}");
     }
 }
 

@@ -677,15 +677,20 @@ impl FitOutcome {
                 .iter()
                 .map(|c| {
                     format!(
-                        "{}, {} clusters: {:.2}%",
+                        "{}{}, {} clusters: {:.2}%",
                         model_label(c.model, c.lobes),
+                        if c.normal_fit {
+                            ""
+                        } else {
+                            " on the mesh's normals"
+                        },
                         c.clusters,
                         100.0 * c.rel_rmse
                     )
                 })
                 .collect();
             text += &format!(
-                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {} [{}]\n",
+                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {}{} [{}]\n",
                 v.images,
                 if v.cameras.is_empty() {
                     "single photographs".to_string()
@@ -694,6 +699,7 @@ impl FitOutcome {
                 },
                 100.0 * v.rel_rmse,
                 model_label(v.chosen_model, v.chosen_lobes),
+                if v.chosen_normal_fit { ", normals fitted" } else { " on the mesh's normals" },
                 tried.join("; ")
             );
         }

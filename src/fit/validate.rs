@@ -59,6 +59,8 @@ pub struct Candidate {
     pub model: BasisModel,
     /// Lafortune lobes (1 for the GGX model).
     pub lobes: usize,
+    /// Whether per-texel normals were fitted (else the mesh's are kept).
+    pub normal_fit: bool,
     pub clusters: usize,
     /// `f64::MAX` when its rendering was not finite.
     pub rel_rmse: f64,
@@ -78,6 +80,10 @@ pub struct ValidationReport {
     pub rel_rmse: f64,
     pub chosen_model: BasisModel,
     pub chosen_lobes: usize,
+    /// Whether the chosen model fits per-texel normals: normal fitting is a candidate too,
+    /// since where the mesh's normals are right it can only follow noise and the model's
+    /// misfit (a GGX scan's novel-view error was 18.9% with it and 13.5% without).
+    pub chosen_normal_fit: bool,
     pub candidates: Vec<Candidate>,
 }
 
@@ -200,11 +206,12 @@ pub fn fit_validated(
                 tried.push((BasisModel::Lafortune, lobes));
             }
         }
-        for (model, lobes) in tried {
+        let score = |model: BasisModel, lobes: usize, normal_fit: bool| {
             let t = Instant::now();
             let mut candidate_options = *options;
             candidate_options.cluster.model = model;
             candidate_options.cluster.lobes = lobes;
+            candidate_options.normal_fit = normal_fit;
             let outcome = fit_prepared(
                 &kept,
                 &prepared,
@@ -221,26 +228,39 @@ pub fn fit_validated(
             } else {
                 f64::MAX
             };
-            candidates.push(Candidate {
+            Ok::<Candidate, FitError>(Candidate {
                 model,
                 lobes,
+                normal_fit,
                 clusters: outcome.materials.len(),
                 rel_rmse,
                 seconds: t.elapsed().as_secs_f64(),
-            });
+            })
+        };
+        for (model, lobes) in tried {
+            candidates.push(score(model, lobes, options.normal_fit)?);
         }
         // The fewest parameters within 1% of the best: more must earn their keep.
         let best = candidates
             .iter()
             .map(|c| c.rel_rmse)
             .fold(f64::INFINITY, f64::min);
-        let chosen = candidates
+        let mut chosen = candidates
             .iter()
             .find(|c| c.rel_rmse <= best * 1.01)
             .expect("at least one candidate")
             .clone();
+        // The chosen model with the mesh's normals: kept when no worse (fewer unknowns).
+        if options.normal_fit {
+            let plain = score(chosen.model, chosen.lobes, false)?;
+            candidates.push(plain.clone());
+            if plain.rel_rmse <= chosen.rel_rmse {
+                chosen = plain;
+            }
+        }
         chosen_options.cluster.model = chosen.model;
         chosen_options.cluster.lobes = chosen.lobes;
+        chosen_options.normal_fit = chosen.normal_fit;
         report = Some(ValidationReport {
             fraction: validation.fraction,
             images: held.images.len(),
@@ -248,6 +268,7 @@ pub fn fit_validated(
             rel_rmse: chosen.rel_rmse,
             chosen_model: chosen.model,
             chosen_lobes: chosen.lobes,
+            chosen_normal_fit: chosen.normal_fit,
             candidates,
         });
     }

@@ -682,6 +682,41 @@ mod tests {
         assert_eq!(Lafortune::from_channels(&ch), m);
     }
 
+    /// `materials.json` round-trips in both models, and a model key that does not match
+    /// its clusters is refused with the cluster named.
+    #[test]
+    fn materials_files_of_both_models_round_trip_and_mismatches_are_named() {
+        let ggx = Lafortune {
+            rho_d: [0.1, 0.2, 0.3],
+            lobes: vec![],
+            ggx: Some(GgxLobe {
+                f0: [0.04; 3],
+                alpha: [0.2; 3],
+            }),
+        };
+        let laf = crate::lab::synth::scenes::basis_materials()[1].clone();
+        for clusters in [vec![ggx.clone()], vec![laf.clone()]] {
+            let file = MaterialsFile::new(clusters.clone());
+            assert_eq!(file.model, model_name(&clusters));
+            let text = serde_json::to_string(&file).unwrap();
+            let back: MaterialsFile = serde_json::from_str(&text).unwrap();
+            assert_eq!(back.clusters, clusters);
+            back.check_model().unwrap();
+        }
+        assert!(serde_json::to_string(&laf).unwrap().find("ggx").is_none());
+        let mixed = MaterialsFile {
+            model: "ggx".into(),
+            clusters: vec![ggx, laf],
+        };
+        let e = mixed.check_model().unwrap_err();
+        assert!(e.contains("cluster 1"), "{e}");
+        let other = MaterialsFile {
+            model: "phong".into(),
+            clusters: mixed.clusters.clone(),
+        };
+        assert!(other.check_model().unwrap_err().contains("phong"));
+    }
+
     #[test]
     fn diffuse_term_is_albedo_over_pi() {
         let m = Lafortune::lambertian([0.5, 0.25, 1.0]);
