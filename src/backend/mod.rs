@@ -63,10 +63,18 @@ pub const PROJECTION_SUM_TO_ONE: f64 = 1e-2;
 /// One texel's regularised projection NNLS from its normal equations (`m` equations, a
 /// tie going to basis BRDF `nearest`): the weights and the data term `|A w - b|²`. The
 /// CPU reference of `projection_nnls`.
-pub fn solve_projection(
+pub fn solve_projection(system: (&[f64], &[f64], f64), m: f64, nearest: usize) -> (Vec<f64>, f64) {
+    solve_projection_sparse(system, m, nearest, 0.0)
+}
+
+/// [`solve_projection`] with the sparsity prior of [`crate::stages::projection::project`]:
+/// `sparsity · bᵀb/m` times every weight but `nearest`'s added to the objective (on
+/// `w ≥ 0` the L1 norm is linear, so it lowers those weights' right-hand sides).
+pub fn solve_projection_sparse(
     (gram, atb, btb): (&[f64], &[f64], f64),
     m: f64,
     nearest: usize,
+    sparsity: f64,
 ) -> (Vec<f64>, f64) {
     let k = atb.len();
     let lambda = PROJECTION_RIDGE * btb / m;
@@ -79,6 +87,13 @@ pub fn solve_projection(
             g[a * k + b] = g[a * k + b] / m + lambda_sum;
         }
         g[a * k + a] += lambda;
+    }
+    // The objective is wᵀGw − 2hᵀw: a penalty s·w_c lowers h_c by s/2.
+    let penalty = 0.5 * sparsity * btb / m;
+    for (a, h) in h.iter_mut().enumerate() {
+        if a != nearest {
+            *h -= penalty;
+        }
     }
     if k > 0 {
         h[nearest] += lambda;
@@ -93,6 +108,32 @@ pub fn solve_projection(
         }
     }
     (w, sq.max(0.0))
+}
+
+/// Every texel's [`solve_projection_sparse`] from its normal equations (the texels of
+/// `systems`, in order).
+pub fn solve_projection_systems(
+    data: &Lumitexels,
+    texels: &[u32],
+    systems: &ProjectionSystems,
+    nearest: &[u32],
+    sparsity: f64,
+) -> ProjectionWeights {
+    use rayon::prelude::*;
+    let k = systems.k;
+    let solved: Vec<(Vec<f64>, f64)> = (0..texels.len())
+        .into_par_iter()
+        .map(|i| {
+            let m = 3.0 * data.samples_of(texels[i] as usize) as f64;
+            let tie = if k > 0 { nearest[i] as usize } else { 0 };
+            solve_projection_sparse(systems.texel(i), m, tie, sparsity)
+        })
+        .collect();
+    ProjectionWeights {
+        k,
+        weights: solved.iter().flat_map(|s| s.0.iter().copied()).collect(),
+        squared_residual: solved.iter().map(|s| s.1).collect(),
+    }
 }
 
 /// Per texel, the projection's weights (`k` each, row-major) and squared residual

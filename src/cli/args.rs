@@ -42,6 +42,11 @@ pub struct FitArgs {
     /// it re-renders them, and to report that error; 0 turns validation off.
     #[arg(long, default_value_t = 0.1)]
     pub validate: f64,
+    /// The final projection's sparsity prior (an L1 penalty on every weight but the
+    /// nearest cluster's, relative to the texel's mean squared sample; 0 to 1); by default
+    /// validation tries 0 and 0.1 (0 without validation).
+    #[arg(long)]
+    pub projection_sparsity: Option<f64>,
 }
 
 impl FitArgs {
@@ -55,6 +60,12 @@ impl FitArgs {
         options.relief.passes = self.relief_passes;
         if self.model == ModelChoice::Ggx {
             options.cluster.model = BasisModel::Ggx;
+        }
+        if let Some(s) = self.projection_sparsity {
+            if !(0.0..=1.0).contains(&s) {
+                anyhow::bail!("--projection-sparsity is {s}; it must be from 0 to 1");
+            }
+            options.projection_sparsity = s;
         }
         options.validate().map_err(anyhow::Error::msg)?;
         Ok(options)
@@ -71,6 +82,7 @@ impl FitArgs {
             lobes: self.lobes.map_or(defaults.lobes, |l| (l, l)),
             lafortune: self.model != ModelChoice::Ggx,
             ggx: self.model != ModelChoice::Lafortune,
+            try_sparsity: self.projection_sparsity.is_none(),
             ..defaults
         })
     }

@@ -48,6 +48,10 @@ pub struct FitOptions {
     pub normal_fit: bool,
     pub normals: crate::backend::normal_problems::NormalFitOptions,
     pub relief: ReliefOptions,
+    /// The final projection's sparsity prior: an L1 penalty `s bᵀb/m` on every weight but
+    /// the texel's nearest cluster's ([`crate::stages::projection::project`]). Clustering
+    /// never uses it. Default 0; validation tries [`crate::fit::validate::SPARSITY`].
+    pub projection_sparsity: f64,
 }
 
 /// The relief passes of a fit (with normal fitting on): integrate the fitted normals to a
@@ -75,6 +79,7 @@ impl Default for FitOptions {
             normal_fit: true,
             normals: crate::backend::normal_problems::NormalFitOptions::default(),
             relief: ReliefOptions::default(),
+            projection_sparsity: 0.0,
         }
     }
 }
@@ -456,6 +461,7 @@ pub fn fit_prepared(
         lt,
         &clustering.params,
         options.min_projection_samples,
+        options.projection_sparsity,
     );
     let projection_seconds = t.elapsed().as_secs_f64();
 
@@ -485,7 +491,14 @@ pub fn fit_prepared(
                     ..options.normals
                 },
                 |data, basis| {
-                    project_and_fill(backend, atlas, data, basis, options.min_projection_samples)
+                    project_and_fill(
+                        backend,
+                        atlas,
+                        data,
+                        basis,
+                        options.min_projection_samples,
+                        options.projection_sparsity,
+                    )
                 },
                 |m| spinner.set_message(m.to_string()),
             )
@@ -510,6 +523,7 @@ pub fn fit_prepared(
                 &refined.lumitexels,
                 &clustering.params,
                 options.min_projection_samples,
+                options.projection_sparsity,
             );
             let earlier = refined.report.rounds.clone();
             refined = refine(lt, &clustering.params, &projection, refined.tilts, 1);
@@ -616,8 +630,9 @@ pub fn project_and_fill(
     lt: &crate::model::lumitexels::Lumitexels,
     basis: &[ClusterParams],
     min_projection_samples: usize,
+    sparsity: f64,
 ) -> Projection {
-    let mut projection = project(backend, lt, basis, min_projection_samples);
+    let mut projection = project(backend, lt, basis, min_projection_samples, sparsity);
     fill_sparse(&mut projection, backend, lt, basis, |t| {
         atlas.surface_window(t, 2)
     });
@@ -690,7 +705,7 @@ impl FitOutcome {
                 })
                 .collect();
             text += &format!(
-                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {}{} [{}]\n",
+                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {}{}{} [{}]\n",
                 v.images,
                 if v.cameras.is_empty() {
                     "single photographs".to_string()
@@ -700,6 +715,7 @@ impl FitOutcome {
                 100.0 * v.rel_rmse,
                 model_label(v.chosen_model, v.chosen_lobes),
                 if v.chosen_normal_fit { ", normals fitted" } else { " on the mesh's normals" },
+                if v.chosen_projection_sparsity > 0.0 { format!(", projection sparsity {}", v.chosen_projection_sparsity) } else { String::new() },
                 tried.join("; ")
             );
         }

@@ -31,6 +31,9 @@ pub struct ValidationOptions {
     /// and the GGX model. Default both.
     pub lafortune: bool,
     pub ggx: bool,
+    /// Whether the projection's sparsity prior ([`SPARSITY`]) is a candidate for the
+    /// chosen model. Default true (`fit --projection-sparsity` fixes it instead).
+    pub try_sparsity: bool,
     /// Samples per pixel of the held-out renderings. Default 4.
     pub spp: usize,
 }
@@ -42,10 +45,15 @@ impl Default for ValidationOptions {
             lobes: (1, crate::model::lafortune::MAX_LOBES),
             lafortune: true,
             ggx: true,
+            try_sparsity: true,
             spp: 4,
         }
     }
 }
+
+/// The projection sparsity validation tries on the chosen model
+/// ([`crate::fit::FitOptions::projection_sparsity`]).
+pub const SPARSITY: f64 = 0.1;
 
 /// Fewest cameras for holding out whole cameras.
 pub const MIN_CAMERAS_TO_HOLD_OUT: usize = 5;
@@ -61,6 +69,8 @@ pub struct Candidate {
     pub lobes: usize,
     /// Whether per-texel normals were fitted (else the mesh's are kept).
     pub normal_fit: bool,
+    /// The final projection's sparsity prior.
+    pub projection_sparsity: f64,
     pub clusters: usize,
     /// `f64::MAX` when its rendering was not finite.
     pub rel_rmse: f64,
@@ -80,10 +90,13 @@ pub struct ValidationReport {
     pub rel_rmse: f64,
     pub chosen_model: BasisModel,
     pub chosen_lobes: usize,
-    /// Whether the chosen model fits per-texel normals: normal fitting is a candidate too,
-    /// since where the mesh's normals are right it can only follow noise and the model's
-    /// misfit (a GGX scan's novel-view error was 18.9% with it and 13.5% without).
+    /// Whether the chosen model fits per-texel normals: the mesh's normals are a candidate
+    /// too, since where they are right normal fitting can only follow noise and the
+    /// model's misfit (a GGX scan's novel-view error was 18.9% with it and 13.5% without).
     pub chosen_normal_fit: bool,
+    /// The chosen projection sparsity: [`SPARSITY`] when it re-rendered the held-out
+    /// photographs better than none.
+    pub chosen_projection_sparsity: f64,
     pub candidates: Vec<Candidate>,
 }
 
@@ -206,12 +219,13 @@ pub fn fit_validated(
                 tried.push((BasisModel::Lafortune, lobes));
             }
         }
-        let score = |model: BasisModel, lobes: usize, normal_fit: bool| {
+        let score = |model: BasisModel, lobes: usize, normal_fit: bool, sparsity: f64| {
             let t = Instant::now();
             let mut candidate_options = *options;
             candidate_options.cluster.model = model;
             candidate_options.cluster.lobes = lobes;
             candidate_options.normal_fit = normal_fit;
+            candidate_options.projection_sparsity = sparsity;
             let outcome = fit_prepared(
                 &kept,
                 &prepared,
@@ -232,13 +246,19 @@ pub fn fit_validated(
                 model,
                 lobes,
                 normal_fit,
+                projection_sparsity: sparsity,
                 clusters: outcome.materials.len(),
                 rel_rmse,
                 seconds: t.elapsed().as_secs_f64(),
             })
         };
         for (model, lobes) in tried {
-            candidates.push(score(model, lobes, options.normal_fit)?);
+            candidates.push(score(
+                model,
+                lobes,
+                options.normal_fit,
+                options.projection_sparsity,
+            )?);
         }
         // The fewest parameters within 1% of the best: more must earn their keep.
         let best = candidates
@@ -250,17 +270,34 @@ pub fn fit_validated(
             .find(|c| c.rel_rmse <= best * 1.01)
             .expect("at least one candidate")
             .clone();
-        // The chosen model with the mesh's normals: kept when no worse (fewer unknowns).
+        // The chosen model with the mesh's normals: kept when clearly better (by more
+        // than 1%); a tie goes to normal fitting, the product's default (on the demo
+        // scan 1.27% against 1.28%, where fitted normals give the better BRDFs).
         if options.normal_fit {
-            let plain = score(chosen.model, chosen.lobes, false)?;
+            let plain = score(
+                chosen.model,
+                chosen.lobes,
+                false,
+                options.projection_sparsity,
+            )?;
             candidates.push(plain.clone());
-            if plain.rel_rmse <= chosen.rel_rmse {
+            if plain.rel_rmse < chosen.rel_rmse / 1.01 {
                 chosen = plain;
+            }
+        }
+        // And with the sparsity prior: kept only when better (it is a prior, not fewer
+        // unknowns; genuine blends lose by it).
+        if validation.try_sparsity {
+            let sparse = score(chosen.model, chosen.lobes, chosen.normal_fit, SPARSITY)?;
+            candidates.push(sparse.clone());
+            if sparse.rel_rmse < chosen.rel_rmse {
+                chosen = sparse;
             }
         }
         chosen_options.cluster.model = chosen.model;
         chosen_options.cluster.lobes = chosen.lobes;
         chosen_options.normal_fit = chosen.normal_fit;
+        chosen_options.projection_sparsity = chosen.projection_sparsity;
         report = Some(ValidationReport {
             fraction: validation.fraction,
             images: held.images.len(),
@@ -269,6 +306,7 @@ pub fn fit_validated(
             chosen_model: chosen.model,
             chosen_lobes: chosen.lobes,
             chosen_normal_fit: chosen.normal_fit,
+            chosen_projection_sparsity: chosen.projection_sparsity,
             candidates,
         });
     }

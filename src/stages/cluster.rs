@@ -467,7 +467,8 @@ pub fn split_recluster_fit(
     reassignments += 1;
     let total = |e: &[f64]| e.iter().sum::<f64>();
     let projected = |params: &[ClusterParams]| {
-        crate::stages::projection::project(backend, data, params, min_samples).error_of(&texels)
+        crate::stages::projection::project(backend, data, params, min_samples, 0.0)
+            .error_of(&texels)
     };
     let single_projected = projected(&params);
     let mut last_projected = single_projected;
@@ -629,7 +630,7 @@ fn purify(
     const ROUNDS: usize = 5;
     let k = params.len();
     let mut evaluations = 0;
-    let mut pr = crate::stages::projection::project(backend, data, &params, min_samples);
+    let mut pr = crate::stages::projection::project(backend, data, &params, min_samples, 0.0);
     if k < 2 || options.purity >= 1.0 {
         return (params, summaries, pr.error_of(texels), evaluations);
     }
@@ -674,7 +675,7 @@ fn purify(
         evaluations += fit.evaluations;
         params = fit.params;
         summaries = fit.summaries;
-        pr = crate::stages::projection::project(backend, data, &params, min_samples);
+        pr = crate::stages::projection::project(backend, data, &params, min_samples, 0.0);
         previous = members;
     }
     (params, summaries, pr.error_of(texels), evaluations)

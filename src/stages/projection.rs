@@ -53,11 +53,19 @@ impl Projection {
 
 /// Project all lumitexels onto `basis`. Texels with fewer than `min_samples` samples take
 /// weight 1 on their nearest basis BRDF (by the seed's error).
+///
+/// `sparsity > 0` adds an L1 penalty `sparsity · bᵀb/m` on every weight but the nearest
+/// cluster's: a weight the samples support only a little goes to 0. A texel whose samples
+/// miss a sharp, bright basis's highlight can otherwise take a little of it for a small
+/// misfit of its own material, and shows that highlight from every other view (gold on
+/// plastic in the GGX Mitsuba scene; docs/measurements.md). Genuine blends survive only
+/// where their samples carry them, so it is a validated choice, not a default.
 pub fn project(
     backend: &dyn Backend,
     data: &Lumitexels,
     basis: &[ClusterParams],
     min_samples: usize,
+    sparsity: f64,
 ) -> Projection {
     let k = basis.len();
     let n = data.texel_count();
@@ -75,7 +83,13 @@ pub fn project(
                 .unwrap_or(0) as u32
         })
         .collect();
-    let solved = backend.projection_weights(data, &full, basis, &nearest);
+    let solved = if sparsity > 0.0 {
+        // The backend's normal equations, solved here with the prior.
+        let systems = backend.projection(data, &full, basis);
+        crate::backend::solve_projection_systems(data, &full, &systems, &nearest, sparsity)
+    } else {
+        backend.projection_weights(data, &full, basis, &nearest)
+    };
     for (i, &t) in full.iter().enumerate() {
         let t = t as usize;
         for a in 0..k {
@@ -274,6 +288,51 @@ mod tests {
         );
     }
 
+    /// The sparsity prior removes a small weight that a misfit asks of a bright basis, and
+    /// keeps a blend the samples carry.
+    #[test]
+    fn sparsity_drops_weakly_supported_weights_and_keeps_supported_blends() {
+        // Basis columns at 8 samples of one channel: a diffuse material (0.2 everywhere)
+        // and a sharp, bright one seen at one sample only (value 1 there).
+        let m = 8.0;
+        let diffuse = [0.2; 8];
+        let mut sharp = [0.0; 8];
+        sharp[3] = 1.0;
+        let gram_of = |b: &[f64; 8]| {
+            let g = |x: &[f64; 8], y: &[f64; 8]| x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+            (
+                vec![
+                    g(&diffuse, &diffuse),
+                    g(&diffuse, &sharp),
+                    g(&sharp, &diffuse),
+                    g(&sharp, &sharp),
+                ],
+                vec![g(&diffuse, b), g(&sharp, b)],
+                g(b, b),
+            )
+        };
+        // A diffuse texel whose sample 3 is 5% high (the material's own misfit there).
+        let mut misfit = diffuse;
+        misfit[3] *= 1.05;
+        let (g, h, btb) = gram_of(&misfit);
+        let (w0, _) = crate::backend::solve_projection_sparse((&g, &h, btb), m, 0, 0.0);
+        let (w1, _) = crate::backend::solve_projection_sparse((&g, &h, btb), m, 0, 0.1);
+        assert!(
+            w0[1] > 1e-3,
+            "without the prior the sharp basis takes {}",
+            w0[1]
+        );
+        assert_eq!(w1[1], 0.0, "with it: {w1:?}");
+        // A genuine half-and-half blend keeps both weights within 5%.
+        let blend: [f64; 8] = std::array::from_fn(|i| 0.5 * diffuse[i] + 0.5 * sharp[i]);
+        let (g, h, btb) = gram_of(&blend);
+        let (w, _) = crate::backend::solve_projection_sparse((&g, &h, btb), m, 0, 0.1);
+        assert!(
+            (w[0] - 0.5).abs() < 0.05 && (w[1] - 0.5).abs() < 0.05,
+            "{w:?}"
+        );
+    }
+
     #[test]
     fn a_sparse_texel_takes_the_neighbour_blend_its_samples_support() {
         use crate::backend::cpu::CpuBackend;
@@ -313,7 +372,7 @@ mod tests {
             [l.channel(0), l.channel(1), l.channel(2)]
         };
         let basis = [as_params(orange), as_params(green)];
-        let mut projection = super::project(&CpuBackend, &lt, &basis, 3);
+        let mut projection = super::project(&CpuBackend, &lt, &basis, 3, 0.0);
         assert_eq!(projection.sparse, vec![3]);
         let filled = super::fill_sparse(&mut projection, &CpuBackend, &lt, &basis, |t| {
             if t == 3 {

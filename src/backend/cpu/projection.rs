@@ -16,7 +16,7 @@
 use rayon::prelude::*;
 
 use crate::backend::cpu::{geometry, CHUNK};
-use crate::backend::{solve_projection, ProjectionSystems, ProjectionWeights};
+use crate::backend::{ProjectionSystems, ProjectionWeights};
 use crate::model::lafortune::{model, ClusterParams};
 use crate::model::lumitexels::Lumitexels;
 
@@ -75,18 +75,5 @@ pub fn projection_weights(
     systems: &ProjectionSystems,
     nearest: &[u32],
 ) -> ProjectionWeights {
-    let k = systems.k;
-    let solved: Vec<(Vec<f64>, f64)> = (0..texels.len())
-        .into_par_iter()
-        .map(|i| {
-            let m = 3.0 * data.samples_of(texels[i] as usize) as f64;
-            let tie = if k > 0 { nearest[i] as usize } else { 0 };
-            solve_projection(systems.texel(i), m, tie)
-        })
-        .collect();
-    ProjectionWeights {
-        k,
-        weights: solved.iter().flat_map(|s| s.0.iter().copied()).collect(),
-        squared_residual: solved.iter().map(|s| s.1).collect(),
-    }
+    crate::backend::solve_projection_systems(data, texels, systems, nearest, 0.0)
 }
