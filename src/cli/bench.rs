@@ -117,6 +117,19 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1e-3, value_parser = noise_f32)]
         floor: f32,
     },
+    /// Input reading speed: a samples CSV (rows, seconds, MB/s) and a scan's photographs
+    /// (headers, then every photograph decoded).
+    Inputs {
+        /// A samples CSV (SPEC section 4) to read.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// A scan (folder or scan.json) whose photographs to decode.
+        #[arg(long)]
+        scan: Option<PathBuf>,
+        /// Runs of each (the best is reported).
+        #[arg(long, default_value_t = 3, value_parser = at_least_one)]
+        repeat: usize,
+    },
     /// fit-samples on generated samples of the peers' two-lobe material.
     FitSamples {
         #[arg(long, default_value_t = 1_000_000, value_parser = at_least_one)]
@@ -181,6 +194,18 @@ impl BenchCommand {
                 floor,
             } => crate::lab::bench::truth::image_difference(&reference, &other, floor, out)
                 .map(|_| ()),
+            BenchCommand::Inputs { csv, scan, repeat } => {
+                if csv.is_none() && scan.is_none() {
+                    anyhow::bail!("bench inputs needs --csv FILE and/or --scan DIR");
+                }
+                if let Some(csv) = csv {
+                    crate::lab::bench::inputs::read_samples(&csv, repeat, out)?;
+                }
+                if let Some(scan) = scan {
+                    crate::lab::bench::inputs::load_scan(&scan, repeat, out)?;
+                }
+                Ok(())
+            }
             BenchCommand::FitSamples {
                 n,
                 lobes,

@@ -3,6 +3,7 @@
 
 pub mod calibration;
 pub mod commands;
+pub mod inputs;
 pub mod normals;
 pub mod truth;
 
