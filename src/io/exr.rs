@@ -94,12 +94,21 @@ pub fn read_exr_channels(
             });
         }
     }
-    let image = read()
+    let reader = read()
         .no_deep_data()
         .largest_resolution_level()
         .all_channels()
         .first_valid_layer()
-        .all_attributes()
+        .all_attributes();
+    // On a rayon worker (photographs decoded in parallel, `Scan::load_photos`) this
+    // file's blocks are decoded on this thread: the exr crate would otherwise build a
+    // thread pool of its own for every file.
+    let reader = if rayon::current_thread_index().is_some() {
+        reader.non_parallel()
+    } else {
+        reader
+    };
+    let image = reader
         .from_file(path)
         .map_err(|source| crate::io::error::ScanError::Exr {
             path: path.to_path_buf(),

@@ -291,6 +291,17 @@ impl Scan {
         })
     }
 
+    /// Read photographs `range` (and their masks) in parallel, each as
+    /// [`Scan::load_photo`] reads it: its header checked before it is decoded, so memory
+    /// is bounded by the headers times the range's length, which the caller chooses. The
+    /// first failing photograph in order is the error.
+    pub fn load_photos(&self, range: std::ops::Range<usize>) -> Result<Vec<Photo>, ScanError> {
+        use rayon::prelude::*;
+        let loaded: Vec<Result<Photo, ScanError>> =
+            range.into_par_iter().map(|k| self.load_photo(k)).collect();
+        loaded.into_iter().collect()
+    }
+
     /// Read photograph `index` (and its mask), marking unusable pixels.
     pub fn load_photo(&self, index: usize) -> Result<Photo, ScanError> {
         let entry = &self.images[index];

@@ -73,8 +73,17 @@ pub fn resample(
         texels: atlas.texels.len(),
         ..Default::default()
     };
+    // Photographs decoded in parallel, as many at a time as there are threads (each
+    // header-checked first); then resampled one by one, each in parallel over texels.
+    let batch = rayon::current_num_threads().max(1);
+    let mut photos = Vec::new().into_iter();
     for (k, entry) in scan.images.iter().enumerate() {
-        let photo = scan.load_photo(k)?;
+        if k % batch == 0 {
+            photos = scan
+                .load_photos(k..(k + batch).min(scan.images.len()))?
+                .into_iter();
+        }
+        let photo = photos.next().expect("a photograph per image of the batch");
         let camera = &scan.cameras[entry.camera];
         let light = &scan.lights[entry.light];
         let (samples, rejected) = resample_image(atlas, bvh, visibility, camera, light, &photo);

@@ -1,6 +1,7 @@
 //! `bench inputs`: how fast the inputs are read. A samples CSV (`fit-samples`' reader,
 //! best of `repeat`) and a scan's photographs (scan.json and headers, then every
-//! photograph decoded: one at a time as before, and in parallel batches).
+//! photograph decoded: one at a time, and in parallel batches as the CPU resampler
+//! decodes them).
 
 use std::io::Write;
 use std::path::Path;
@@ -54,13 +55,26 @@ pub fn load_scan(scan: &Path, repeat: usize, out: &mut dyn Write) -> Result<()> 
         }
         Ok(pixels)
     })?;
+    // As the CPU resampler decodes them: as many at a time as there are threads.
+    let batch = rayon::current_num_threads().max(1);
+    let (parallel, pixels_parallel) = best_of(repeat, || {
+        let mut pixels = 0usize;
+        for start in (0..n).step_by(batch) {
+            let photos = scan.load_photos(start..(start + batch).min(n))?;
+            pixels += photos.iter().map(|p| p.rgb.len()).sum::<usize>();
+        }
+        Ok(pixels)
+    })?;
+    anyhow::ensure!(pixels == pixels_parallel, "the two reads differ");
     writeln!(
         out,
-        "scan {}: {n} photographs ({:.1} Mpixel): scan.json and headers {:.3} s; decoded one at a time {:.3} s (best of {repeat})",
+        "scan {}: {n} photographs ({:.1} Mpixel): scan.json and headers {:.3} s; decoded one at a time {:.3} s, {batch} at a time in parallel {:.3} s ({:.2}x) (best of {repeat})",
         scan.dir.display(),
         pixels as f64 / 1e6,
         load,
-        serial
+        serial,
+        parallel,
+        serial / parallel
     )?;
     Ok(())
 }
