@@ -10,7 +10,9 @@ use clap::Subcommand;
 use crate::backend::gpu::device::GpuContext;
 use crate::backend::Backend;
 use crate::cli::args::{at_least_one, parse_pair, SynthArgs};
-use crate::cli::device::{choose, kernels, BackendChoice, Global, Kernels, VisibilityChoice};
+use crate::cli::device::{
+    choose, kernels, synth_work, BackendChoice, Global, Kernels, VisibilityChoice, Work,
+};
 use crate::cli::progress::Bars;
 use crate::lab::bench::commands;
 
@@ -164,7 +166,7 @@ impl BenchCommand {
                 options,
                 backend: choice,
             } => {
-                let chosen = choose(choice, None, global)?;
+                let chosen = choose(choice, None, synth_work(&options.options()), global)?;
                 let gpu = chosen.kernels.gpu();
                 commands::fit(&options.options(), chosen.device(), gpu, &bars, out)
             }
@@ -174,7 +176,7 @@ impl BenchCommand {
                 out: fit_dir,
                 backend: choice,
             } => {
-                let chosen = choose(choice, None, global)?;
+                let chosen = choose(choice, None, Work::Unknown, global)?;
                 let tmp = tempfile::tempdir()?;
                 let fit_dir = fit_dir.unwrap_or_else(|| tmp.path().join("fit"));
                 let truth = truth.unwrap_or_else(|| scan.join("ground_truth"));
@@ -211,7 +213,13 @@ impl BenchCommand {
                 lobes,
                 noise,
                 backend: choice,
-            } => commands::fit_samples(n, lobes, noise, kernels(choice, global)?.backend(), out),
+            } => commands::fit_samples(
+                n,
+                lobes,
+                noise,
+                kernels(choice, Work::Samples { samples: n }, global)?.backend(),
+                out,
+            ),
             BenchCommand::Kernels {
                 samples,
                 lobes,
@@ -222,7 +230,7 @@ impl BenchCommand {
             } => {
                 let chosen = backends
                     .iter()
-                    .map(|&c| kernels(c, global))
+                    .map(|&c| kernels(c, Work::Unknown, global))
                     .collect::<Result<Vec<_>>>()?;
                 let list: Vec<&dyn Backend> = chosen.iter().map(Kernels::backend).collect();
                 let gpu = chosen.iter().find_map(Kernels::gpu);
@@ -241,10 +249,10 @@ impl BenchCommand {
                 }
                 // The fits run on the first choice (with its resampler); the kernel is
                 // timed on all.
-                let chosen = choose(backends[0], None, global)?;
+                let chosen = choose(backends[0], None, synth_work(&options.options()), global)?;
                 let others = backends[1..]
                     .iter()
-                    .map(|&c| kernels(c, global))
+                    .map(|&c| kernels(c, Work::Unknown, global))
                     .collect::<Result<Vec<_>>>()?;
                 let mut list = vec![chosen.backend()];
                 list.extend(others.iter().map(Kernels::backend));
@@ -268,7 +276,7 @@ impl BenchCommand {
                 no_lights,
                 backend: choice,
             } => {
-                let chosen = choose(choice, None, global)?;
+                let chosen = choose(choice, None, synth_work(&options.options()), global)?;
                 // Silhouettes on the kernels' GPU context, if any: one adapter opened, one
                 // warning when there is none.
                 let ctx = chosen.kernels.gpu().map(|g| g.ctx.clone());

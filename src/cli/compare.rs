@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use crate::cli::args::{fit_options, LoadArgs, VisibilityArgs};
-use crate::cli::device::{choose, BackendChoice, Global, VisibilityChoice};
+use crate::cli::device::{choose, BackendChoice, Global, VisibilityChoice, Work};
 use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 
@@ -33,7 +33,12 @@ impl CompareCommand {
         let options = fit_options(self.clusters, self.lobes, true, &self.visibility)?;
         // Each fit resamples on its own backend's path; both paths are compared below.
         let cpu = crate::cli::device::cpu();
-        let gpu = choose(BackendChoice::Gpu, Some(VisibilityChoice::Gpu), global)?;
+        let gpu = choose(
+            BackendChoice::Gpu,
+            Some(VisibilityChoice::Gpu),
+            Work::Unknown,
+            global,
+        )?;
         let gpu_backend = gpu.kernels.gpu().expect("chosen as the GPU");
         let scan = Scan::load(&self.scan, self.load.options()).context("loading the scan")?;
         let rows = crate::lab::compare::compare(

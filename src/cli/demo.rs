@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
-use crate::cli::device::{choose, BackendChoice, Global};
+use crate::cli::device::{choose, synth_work, BackendChoice, Global};
 use crate::cli::progress::Bars;
 use crate::io::atomic::write_set;
 use crate::io::scan::{Scan, ScanLoadOptions};
@@ -36,9 +36,9 @@ fn demo(out: &Path, choice: BackendChoice, global: &Global) -> Result<()> {
     let bars = Bars::new(global.quiet);
     let progress: &dyn Progress = &bars;
     let total = Instant::now();
-    let chosen = choose(choice, None, global)?;
-    let backend = chosen.backend();
     let options = SynthOptions::default();
+    let chosen = choose(choice, None, synth_work(&options), global)?;
+    let backend = chosen.backend();
     let scan_dir = out.join("scan");
     println!(
         "1. synthesising the default scan ({} scene, {} views x {} lights) into {}",

@@ -7,7 +7,7 @@ use anyhow::Result;
 
 use crate::backend::cpu::resample_image::CpuResampler;
 use crate::backend::cpu::CpuBackend;
-use crate::backend::gpu::device::{GpuContext, GpuOptions};
+use crate::backend::gpu::device::{probe_adapter, GpuContext, GpuOptions};
 use crate::backend::gpu::resample_image::{GpuResampler, GpuVisibilityOptions};
 use crate::backend::gpu::GpuBackend;
 use crate::backend::{Backend, Device, Resampler};
@@ -80,6 +80,8 @@ enum Resamplers {
 pub struct Chosen {
     pub kernels: Kernels,
     resampler: Resamplers,
+    /// What `--backend auto` chose and why; None for `cpu` and `gpu`.
+    pub auto: Option<AutoChoice>,
 }
 
 impl Chosen {
@@ -107,24 +109,249 @@ pub fn cpu() -> Chosen {
     Chosen {
         kernels: Kernels::Cpu(CpuBackend),
         resampler: Resamplers::Cpu(CpuResampler),
+        auto: None,
+    }
+}
+
+/// The kind of adapter `--backend auto` is offered, as far as its choice depends on it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdapterKind {
+    /// A GPU: discrete, integrated, virtual or unknown hardware.
+    Hardware,
+    /// A driver that runs the kernels on the host's cores (lavapipe/llvmpipe,
+    /// SwiftShader): the same cores the CPU backend uses.
+    Software,
+}
+
+/// What `--backend auto` knows of the adapter it would open.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterFacts {
+    pub name: String,
+    /// As wgpu reports it (`DiscreteGpu`, `Cpu`, ...), for the report.
+    pub device_type: String,
+    pub kind: AdapterKind,
+}
+
+impl AdapterFacts {
+    pub fn from_info(info: &wgpu::AdapterInfo) -> AdapterFacts {
+        AdapterFacts::new(&info.name, info.device_type)
+    }
+
+    /// Software: a CPU device type, or the name of a known software driver (some report
+    /// another type).
+    pub fn new(name: &str, device_type: wgpu::DeviceType) -> AdapterFacts {
+        let lower = name.to_lowercase();
+        let software = device_type == wgpu::DeviceType::Cpu
+            || ["llvmpipe", "lavapipe", "swiftshader", "softpipe"]
+                .iter()
+                .any(|s| lower.contains(s));
+        AdapterFacts {
+            name: name.to_string(),
+            device_type: format!("{device_type:?}"),
+            kind: if software {
+                AdapterKind::Software
+            } else {
+                AdapterKind::Hardware
+            },
+        }
+    }
+}
+
+/// The work a run is about to do, as far as `--backend auto`'s choice depends on it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Work {
+    /// A scan's fit: photographs and atlas texels.
+    Scan { photographs: usize, texels: u64 },
+    /// `fit-samples`: rows of the samples CSV.
+    Samples { samples: usize },
+    /// Not known when the backend is chosen (benchmarks, the demo before synthesis):
+    /// decided as a scan.
+    Unknown,
+}
+
+/// A software adapter fits samples faster than the CPU backend once there are this many:
+/// on this repository's 2-core machine, lavapipe costs about 0.75 s to open and compile
+/// its kernels and then fits about 2.5 times faster (1M two-lobe samples: 0.34–0.49 s
+/// against 1.14–1.23 s, whole processes even; docs/measurements.md, issue 20). Twice
+/// the break-even: a default must never be the slower one.
+pub const SOFTWARE_GPU_MIN_SAMPLES: usize = 2_000_000;
+/// Below this many samples even a hardware GPU is not worth opening: the CPU backend fits
+/// 100,000 two-lobe samples in about 0.65 s on 2 cores, less on more, and opening a
+/// device and compiling its kernels costs a few tenths of a second on any driver (not
+/// measured on a hardware GPU here).
+pub const HARDWARE_GPU_MIN_SAMPLES: usize = 100_000;
+
+/// What `--backend auto` chose, and why (printed on standard error, kept in reports).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AutoChoice {
+    /// `Cpu` or `Gpu`.
+    pub backend: BackendChoice,
+    pub reason: String,
+    /// The adapter it was offered, if any.
+    pub adapter: Option<AdapterFacts>,
+}
+
+/// `--backend auto`: a pure function of the adapter on offer, the host's cores and the
+/// work. A hardware GPU takes every scan and all but small sample sets. A software
+/// adapter computes on the same cores as the CPU backend: measured on 2 cores it was
+/// slower on every scan fit (the small scan 7.05 s against 2.47 s, the default scan even,
+/// issue 20), so scans go to the CPU; sample fits go to it from
+/// [`SOFTWARE_GPU_MIN_SAMPLES`] on, where its vectorised kernels win.
+pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> AutoChoice {
+    let choice = |backend, reason: String| AutoChoice {
+        backend,
+        reason,
+        adapter: adapter.cloned(),
+    };
+    let Some(facts) = adapter else {
+        return choice(BackendChoice::Cpu, "no GPU adapter".into());
+    };
+    let name = &facts.name;
+    match (facts.kind, work) {
+        (AdapterKind::Hardware, Work::Samples { samples }) if samples < HARDWARE_GPU_MIN_SAMPLES => {
+            choice(
+                BackendChoice::Cpu,
+                format!("{samples} samples are too few to pay for opening the GPU {name} (below {HARDWARE_GPU_MIN_SAMPLES})"),
+            )
+        }
+        (AdapterKind::Hardware, _) => {
+            choice(BackendChoice::Gpu, format!("hardware GPU {name} ({})", facts.device_type))
+        }
+        (AdapterKind::Software, Work::Samples { samples }) if samples >= SOFTWARE_GPU_MIN_SAMPLES => {
+            choice(
+                BackendChoice::Gpu,
+                format!("software adapter {name} on {cores} cores, {samples} samples: its vectorised kernels fit samples faster than the CPU backend from {SOFTWARE_GPU_MIN_SAMPLES} on"),
+            )
+        }
+        (AdapterKind::Software, Work::Samples { samples }) => choice(
+            BackendChoice::Cpu,
+            format!("software adapter {name} on {cores} cores, {samples} samples: the CPU backend is faster below {SOFTWARE_GPU_MIN_SAMPLES} samples"),
+        ),
+        (AdapterKind::Software, _) => choice(
+            BackendChoice::Cpu,
+            format!("software adapter {name} computes on the same {cores} cores as the CPU backend and is slower on scan fits"),
+        ),
+    }
+}
+
+/// What auto chose, for a run's report: `backend` with the reason appended, and the
+/// adapter object with the reason (the adapter on offer, `"used": false`, when the CPU
+/// was chosen over it).
+pub fn explain_in_report(
+    auto: &AutoChoice,
+    backend: &mut String,
+    adapter: &mut Option<serde_json::Value>,
+) {
+    backend.push_str(&format!(" (auto: {})", auto.reason));
+    match (adapter.as_mut(), &auto.adapter) {
+        (Some(serde_json::Value::Object(map)), _) => {
+            map.insert("auto".into(), auto.reason.clone().into());
+        }
+        (None, Some(facts)) => {
+            *adapter = Some(serde_json::json!({
+                "name": facts.name,
+                "device_type": facts.device_type,
+                "used": false,
+                "auto": auto.reason,
+            }));
+        }
+        _ => {}
+    }
+}
+
+/// The adapter probe of `--backend auto`, started early on its own thread: loading the
+/// Vulkan drivers to enumerate adapters takes about 0.1 s here, which then overlaps the
+/// reading of the inputs instead of adding to it.
+pub struct Probe(Option<std::thread::JoinHandle<Option<AdapterFacts>>>);
+
+impl Probe {
+    /// Start probing when `choice` is `auto` (nothing otherwise).
+    pub fn start(choice: BackendChoice, global: &Global) -> Probe {
+        if choice != BackendChoice::Auto {
+            return Probe(None);
+        }
+        let filter = global.adapter.clone();
+        Probe(Some(std::thread::spawn(move || {
+            probe_adapter(filter.as_deref()).map(|info| AdapterFacts::from_info(&info))
+        })))
+    }
+
+    fn facts(self, global: &Global) -> Option<AdapterFacts> {
+        match self.0 {
+            Some(handle) => handle.join().unwrap_or(None),
+            None => probe_adapter(global.adapter.as_deref()).map(|i| AdapterFacts::from_info(&i)),
+        }
     }
 }
 
 /// The backend asked for. `gpu` needs an adapter (lavapipe counts) and fails without
-/// one; `auto` takes a GPU adapter when one exists and otherwise the CPU, with a
-/// one-line warning.
-pub fn kernels(choice: BackendChoice, global: &Global) -> Result<Kernels> {
+/// one; `auto` decides by [`auto_choice`], says so in one line on standard error, and
+/// falls back to the CPU (with a warning) when the adapter it chose does not open.
+pub fn kernels(choice: BackendChoice, work: Work, global: &Global) -> Result<Kernels> {
+    Ok(kernels_explained(choice, work, global)?.0)
+}
+
+/// [`kernels`], with auto's choice when it chose.
+pub fn kernels_explained(
+    choice: BackendChoice,
+    work: Work,
+    global: &Global,
+) -> Result<(Kernels, Option<AutoChoice>)> {
+    kernels_probed(choice, work, Probe(None), global)
+}
+
+/// [`kernels_explained`] with the adapter probe already started ([`Probe::start`]).
+pub fn kernels_probed(
+    choice: BackendChoice,
+    work: Work,
+    probe: Probe,
+    global: &Global,
+) -> Result<(Kernels, Option<AutoChoice>)> {
     let gpu = |ctx: GpuContext| Kernels::Gpu(Box::new(GpuBackend::with_options(ctx, global.gpu)));
+    let filter = global.adapter.as_deref();
     match choice {
-        BackendChoice::Cpu => Ok(Kernels::Cpu(CpuBackend)),
-        BackendChoice::Gpu => Ok(gpu(GpuContext::new(global.adapter.as_deref())?)),
-        BackendChoice::Auto => match GpuContext::new(global.adapter.as_deref()) {
-            Ok(ctx) => Ok(gpu(ctx)),
-            Err(e) => {
-                eprintln!("warning: {e}; using the CPU backend");
-                Ok(Kernels::Cpu(CpuBackend))
-            }
-        },
+        BackendChoice::Cpu => Ok((Kernels::Cpu(CpuBackend), None)),
+        BackendChoice::Gpu => Ok((gpu(GpuContext::new(filter)?), None)),
+        BackendChoice::Auto => {
+            let facts = probe.facts(global);
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let mut auto = auto_choice(facts.as_ref(), cores, work);
+            let kernels = if auto.backend == BackendChoice::Gpu {
+                match GpuContext::new(filter) {
+                    Ok(ctx) => gpu(ctx),
+                    Err(e) => {
+                        auto.backend = BackendChoice::Cpu;
+                        auto.reason = format!("{e}");
+                        Kernels::Cpu(CpuBackend)
+                    }
+                }
+            } else {
+                Kernels::Cpu(CpuBackend)
+            };
+            let name = if auto.backend == BackendChoice::Gpu {
+                "gpu"
+            } else {
+                "cpu"
+            };
+            eprintln!("backend auto: {name}: {}", auto.reason);
+            Ok((kernels, Some(auto)))
+        }
+    }
+}
+
+/// The work of fitting a synthetic scan made with `options`.
+pub fn synth_work(options: &crate::lab::synth::SynthOptions) -> Work {
+    Work::Scan {
+        photographs: options.views * options.lights_per_view,
+        texels: options.atlas as u64 * options.atlas as u64,
+    }
+}
+
+/// The work of fitting `scan`.
+pub fn scan_work(scan: &crate::io::scan::Scan) -> Work {
+    Work::Scan {
+        photographs: scan.images.len(),
+        texels: scan.texture_size[0] as u64 * scan.texture_size[1] as u64,
     }
 }
 
@@ -135,9 +362,21 @@ pub fn kernels(choice: BackendChoice, global: &Global) -> Result<Kernels> {
 pub fn choose(
     choice: BackendChoice,
     visibility: Option<VisibilityChoice>,
+    work: Work,
     global: &Global,
 ) -> Result<Chosen> {
-    let kernels = kernels(choice, global)?;
+    choose_probed(choice, visibility, work, Probe(None), global)
+}
+
+/// [`choose`] with the adapter probe already started ([`Probe::start`]).
+pub fn choose_probed(
+    choice: BackendChoice,
+    visibility: Option<VisibilityChoice>,
+    work: Work,
+    probe: Probe,
+    global: &Global,
+) -> Result<Chosen> {
+    let (kernels, auto) = kernels_probed(choice, work, probe, global)?;
     let on_gpu = visibility.map_or(kernels.gpu().is_some(), |v| v == VisibilityChoice::Gpu);
     let resampler = if on_gpu {
         let ctx: Arc<GpuContext> = match kernels.gpu() {
@@ -154,7 +393,11 @@ pub fn choose(
     } else {
         Resamplers::Cpu(CpuResampler)
     };
-    Ok(Chosen { kernels, resampler })
+    Ok(Chosen {
+        kernels,
+        resampler,
+        auto,
+    })
 }
 
 /// A GPU context for silhouette rendering (`register`): none on the CPU; with `auto`, none

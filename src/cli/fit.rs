@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use crate::cli::args::{FitArgs, LoadArgs, VisibilityArgs};
-use crate::cli::device::{choose, Global};
+use crate::cli::device::{choose_probed, explain_in_report, scan_work, Global, Probe};
 use crate::cli::progress::Bars;
 use crate::fit::outputs::write_fit_set;
 use crate::fit::validate::fit_validated;
@@ -37,10 +37,18 @@ impl FitCommand {
             visibility,
         } = self;
         let options = fit.options(&visibility)?;
-        let chosen = choose(fit.backend, visibility.visibility, global)?;
+        let probe = Probe::start(fit.backend, global);
         let t = Instant::now();
         let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
         let load_seconds = t.elapsed().as_secs_f64();
+        // After loading: `auto` decides by the scan's size.
+        let chosen = choose_probed(
+            fit.backend,
+            visibility.visibility,
+            scan_work(&scan),
+            probe,
+            global,
+        )?;
         // Before the work: --out must be writable and must not hold any input.
         let set = OutputSet::begin(&out, "fit", &scan.input_paths())?;
         let validation = fit.validation()?;
@@ -53,6 +61,13 @@ impl FitCommand {
             &Bars::new(global.quiet),
         )
         .context("fitting")?;
+        if let Some(auto) = &chosen.auto {
+            explain_in_report(
+                auto,
+                &mut outcome.report.backend,
+                &mut outcome.report.adapter,
+            );
+        }
         let written = write_fit_set(
             set,
             &scan,

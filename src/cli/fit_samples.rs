@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
-use crate::cli::device::{kernels, BackendChoice, Global};
+use crate::cli::device::{explain_in_report, kernels_probed, BackendChoice, Global, Probe, Work};
 use crate::fit::samples::fit_samples;
 use crate::io::atomic::OutputSet;
 use crate::io::samples_csv::read_samples_csv;
@@ -41,9 +41,14 @@ impl FitSamplesCommand {
         }
         // Before the work: --out writable and not the CSV.
         let output = OutputSet::begin(&out, "fit-samples", std::slice::from_ref(&csv))?;
-        let kernels = kernels(choice, global)?;
-        let backend = kernels.backend();
+        let probe = Probe::start(choice, global);
+        let t = std::time::Instant::now();
         let set = read_samples_csv(&csv)?;
+        let read_seconds = t.elapsed().as_secs_f64();
+        // After reading: `auto` decides by the number of samples.
+        let (kernels, auto) =
+            kernels_probed(choice, Work::Samples { samples: set.rows }, probe, global)?;
+        let backend = kernels.backend();
         if set.skipped_non_finite + set.skipped_below_horizon + set.skipped_degenerate > 0 {
             eprintln!(
                 "warning: {}: skipped {} rows with NaN/inf values, {} with a direction at or below the horizon and {} degenerate (cos_i·cos_o < {}, or r < 0 or > {:e})",
@@ -56,6 +61,10 @@ impl FitSamplesCommand {
             );
         }
         let fit = fit_samples(backend, &set, lobes, starts, &Default::default());
+        let (mut backend_name, mut adapter) = (backend.name(), backend.adapter());
+        if let Some(auto) = &auto {
+            explain_in_report(auto, &mut backend_name, &mut adapter);
+        }
         let dir = output.dir();
         crate::io::atomic::write_json(
             &dir.join("materials.json"),
@@ -70,7 +79,8 @@ impl FitSamplesCommand {
                 "skipped_below_horizon": set.skipped_below_horizon,
                 "skipped_degenerate": set.skipped_degenerate,
                 "renormalised_directions": set.renormalised,
-                "backend": backend.name(),
+                "backend": backend_name,
+                "adapter": adapter,
                 "lobes": lobes,
                 "final_error": fit.cost,
                 "iterations": fit.lm.map(|s| s.iterations),
@@ -79,6 +89,7 @@ impl FitSamplesCommand {
                 "start_samples": fit.start_samples,
                 "start_evaluations": fit.start_evaluations,
                 "seconds": fit.seconds,
+                "read_seconds": read_seconds,
             }),
         )?;
         output.commit()?;

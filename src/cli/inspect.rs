@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use crate::cli::args::{LoadArgs, VisibilityArgs};
-use crate::cli::device::{choose, BackendChoice, Global};
+use crate::cli::device::{choose, BackendChoice, Global, Work};
 use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 
@@ -29,7 +29,12 @@ pub struct InspectCommand {
 impl InspectCommand {
     pub fn run(self, global: &Global) -> Result<()> {
         // Resampling on the CPU unless --visibility gpu asks otherwise.
-        let chosen = choose(BackendChoice::Cpu, self.visibility.visibility, global)?;
+        let chosen = choose(
+            BackendChoice::Cpu,
+            self.visibility.visibility,
+            Work::Unknown,
+            global,
+        )?;
         self.visibility
             .options()
             .visibility

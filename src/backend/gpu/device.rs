@@ -49,28 +49,7 @@ impl GpuContext {
     /// Open the first adapter whose name contains `filter` (case-insensitive), preferring
     /// real GPUs over software ones.
     pub fn new(filter: Option<&str>) -> Result<GpuContext, GpuError> {
-        let filter = filter.map(str::to_string).filter(|f| !f.is_empty());
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
-            backends: wgpu::Backends::VULKAN,
-            ..wgpu::InstanceDescriptor::new_without_display_handle()
-        });
-        let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
-        if let Some(f) = &filter {
-            let f = f.to_lowercase();
-            adapters.retain(|a| a.get_info().name.to_lowercase().contains(&f));
-        }
-        // Discrete, integrated, virtual, then CPU (lavapipe).
-        adapters.sort_by_key(|a| match a.get_info().device_type {
-            wgpu::DeviceType::DiscreteGpu => 0,
-            wgpu::DeviceType::IntegratedGpu => 1,
-            wgpu::DeviceType::VirtualGpu => 2,
-            wgpu::DeviceType::Other => 3,
-            wgpu::DeviceType::Cpu => 4,
-        });
-        let adapter = adapters
-            .into_iter()
-            .next()
-            .ok_or(GpuError::NoAdapter(filter))?;
+        let adapter = pick_adapter(filter)?;
         let info = adapter.get_info();
         let limits = adapter.limits();
         let needed = 2 * SAMPLES_PER_ROW as u32;
@@ -112,6 +91,39 @@ impl GpuContext {
             limits,
         })
     }
+}
+
+/// The adapter [`GpuContext::new`] opens for `filter`: the first whose name contains it
+/// (case-insensitive), real GPUs before software ones.
+fn pick_adapter(filter: Option<&str>) -> Result<wgpu::Adapter, GpuError> {
+    let filter = filter.map(str::to_string).filter(|f| !f.is_empty());
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends: wgpu::Backends::VULKAN,
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    });
+    let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
+    if let Some(f) = &filter {
+        let f = f.to_lowercase();
+        adapters.retain(|a| a.get_info().name.to_lowercase().contains(&f));
+    }
+    // Discrete, integrated, virtual, then CPU (lavapipe).
+    adapters.sort_by_key(|a| match a.get_info().device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    });
+    adapters
+        .into_iter()
+        .next()
+        .ok_or(GpuError::NoAdapter(filter))
+}
+
+/// What is known of the adapter [`GpuContext::new`] would open, without opening a
+/// device on it (`--backend auto` decides by it): None when there is none.
+pub fn probe_adapter(filter: Option<&str>) -> Option<wgpu::AdapterInfo> {
+    pick_adapter(filter).ok().map(|a| a.get_info())
 }
 
 /// How the GPU backend runs; the defaults are what a fit uses (the command line's

@@ -1,0 +1,195 @@
+//! `--backend auto` (issue 20): the choice is a pure function of the adapter on offer,
+//! the host's cores and the work; the command line says what it chose and why, on
+//! standard error and in report.json.
+
+use std::process::Command;
+
+use lumifit::cli::device::{
+    auto_choice, explain_in_report, AdapterFacts, AdapterKind, BackendChoice, Work,
+    HARDWARE_GPU_MIN_SAMPLES, SOFTWARE_GPU_MIN_SAMPLES,
+};
+
+fn lavapipe() -> AdapterFacts {
+    AdapterFacts {
+        name: "llvmpipe (LLVM 15.0.6, 256 bits)".into(),
+        device_type: "Cpu".into(),
+        kind: AdapterKind::Software,
+    }
+}
+
+fn h100() -> AdapterFacts {
+    AdapterFacts {
+        name: "NVIDIA H100 80GB HBM3".into(),
+        device_type: "DiscreteGpu".into(),
+        kind: AdapterKind::Hardware,
+    }
+}
+
+const SMALL_SCAN: Work = Work::Scan {
+    photographs: 48,
+    texels: 64 * 64,
+};
+const BIG_SCAN: Work = Work::Scan {
+    photographs: 150,
+    texels: 1024 * 1024,
+};
+
+#[test]
+fn software_adapters_leave_scans_to_the_cpu() {
+    for work in [SMALL_SCAN, BIG_SCAN, Work::Unknown] {
+        for cores in [1, 2, 16, 128] {
+            let c = auto_choice(Some(&lavapipe()), cores, work);
+            assert_eq!(
+                c.backend,
+                BackendChoice::Cpu,
+                "{work:?} {cores}: {}",
+                c.reason
+            );
+            assert!(
+                c.reason.contains("llvmpipe") && c.reason.contains(&format!("{cores} cores")),
+                "{}",
+                c.reason
+            );
+        }
+    }
+}
+
+#[test]
+fn software_adapters_take_only_large_sample_fits() {
+    let at = |samples| auto_choice(Some(&lavapipe()), 2, Work::Samples { samples }).backend;
+    assert_eq!(at(10_000), BackendChoice::Cpu);
+    assert_eq!(at(1_000_000), BackendChoice::Cpu);
+    assert_eq!(at(SOFTWARE_GPU_MIN_SAMPLES - 1), BackendChoice::Cpu);
+    assert_eq!(at(SOFTWARE_GPU_MIN_SAMPLES), BackendChoice::Gpu);
+    assert_eq!(at(20_000_000), BackendChoice::Gpu);
+}
+
+#[test]
+fn hardware_gpus_take_scans_and_all_but_small_sample_fits() {
+    for work in [SMALL_SCAN, BIG_SCAN, Work::Unknown] {
+        let c = auto_choice(Some(&h100()), 2, work);
+        assert_eq!(c.backend, BackendChoice::Gpu, "{work:?}");
+        assert!(
+            c.reason.contains("H100") && c.reason.contains("DiscreteGpu"),
+            "{}",
+            c.reason
+        );
+    }
+    let at = |samples| auto_choice(Some(&h100()), 16, Work::Samples { samples }).backend;
+    assert_eq!(at(HARDWARE_GPU_MIN_SAMPLES - 1), BackendChoice::Cpu);
+    assert_eq!(at(HARDWARE_GPU_MIN_SAMPLES), BackendChoice::Gpu);
+    assert_eq!(at(1_000_000), BackendChoice::Gpu);
+}
+
+#[test]
+fn no_adapter_means_the_cpu() {
+    for work in [SMALL_SCAN, Work::Samples { samples: 5_000_000 }] {
+        let c = auto_choice(None, 8, work);
+        assert_eq!(c.backend, BackendChoice::Cpu);
+        assert_eq!(c.reason, "no GPU adapter");
+        assert!(c.adapter.is_none());
+    }
+}
+
+#[test]
+fn adapters_are_classed_by_type_and_by_software_driver_names() {
+    let kind = |name, t| AdapterFacts::new(name, t).kind;
+    assert_eq!(
+        kind("llvmpipe (LLVM 15.0.6, 256 bits)", wgpu::DeviceType::Cpu),
+        AdapterKind::Software
+    );
+    // Some software drivers report another type: their names give them away.
+    assert_eq!(
+        kind("SwiftShader Device (LLVM 10.0.0)", wgpu::DeviceType::Other),
+        AdapterKind::Software
+    );
+    assert_eq!(
+        kind("lavapipe", wgpu::DeviceType::VirtualGpu),
+        AdapterKind::Software
+    );
+    assert_eq!(
+        kind("NVIDIA H100 80GB HBM3", wgpu::DeviceType::DiscreteGpu),
+        AdapterKind::Hardware
+    );
+    assert_eq!(
+        kind("Intel(R) UHD Graphics 630", wgpu::DeviceType::IntegratedGpu),
+        AdapterKind::Hardware
+    );
+    assert_eq!(
+        AdapterFacts::new("x", wgpu::DeviceType::DiscreteGpu).device_type,
+        "DiscreteGpu"
+    );
+}
+
+#[test]
+fn the_report_says_what_auto_chose_and_why() {
+    // The CPU chosen over a software adapter: the adapter is named, unused.
+    let c = auto_choice(Some(&lavapipe()), 2, SMALL_SCAN);
+    let (mut backend, mut adapter) = ("cpu (2 threads)".to_string(), None);
+    explain_in_report(&c, &mut backend, &mut adapter);
+    assert!(
+        backend.starts_with("cpu (2 threads) (auto: software adapter llvmpipe"),
+        "{backend}"
+    );
+    let a = adapter.unwrap();
+    assert_eq!(a["used"], false);
+    assert_eq!(a["name"], "llvmpipe (LLVM 15.0.6, 256 bits)");
+    assert_eq!(a["auto"], c.reason.as_str());
+    // The GPU chosen: its adapter report gets the reason.
+    let c = auto_choice(Some(&h100()), 2, SMALL_SCAN);
+    let (mut backend, mut adapter) = (
+        "gpu (H100)".to_string(),
+        Some(serde_json::json!({"name": "H100"})),
+    );
+    explain_in_report(&c, &mut backend, &mut adapter);
+    assert!(backend.contains("(auto: hardware GPU"), "{backend}");
+    assert_eq!(adapter.unwrap()["auto"], c.reason.as_str());
+    // No adapter: nothing to name.
+    let c = auto_choice(None, 2, SMALL_SCAN);
+    let (mut backend, mut adapter) = ("cpu (2 threads)".to_string(), None);
+    explain_in_report(&c, &mut backend, &mut adapter);
+    assert_eq!(backend, "cpu (2 threads) (auto: no GPU adapter)");
+    assert!(adapter.is_none());
+}
+
+#[test]
+fn fit_samples_says_on_stderr_and_in_its_report_what_auto_chose() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("s.csv");
+    let truth = lumifit::lab::synth::samples::peers_material(1);
+    let rows = lumifit::lab::synth::samples::synthetic_samples(&truth, 2000, 0.0, 3);
+    lumifit::io::samples_csv::write_samples_csv(&csv, &rows).unwrap();
+    let out = dir.path().join("fit");
+    let o = Command::new(env!("CARGO_BIN_EXE_lumifit"))
+        .args([
+            "--quiet",
+            "fit-samples",
+            csv.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("XDG_RUNTIME_DIR", "/tmp")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let line: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("backend auto: "))
+        .collect();
+    assert_eq!(line.len(), 1, "{stderr}");
+    // 2000 samples go to the CPU on any adapter.
+    assert!(line[0].starts_with("backend auto: cpu: "), "{stderr}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let backend = report["backend"].as_str().unwrap();
+    assert!(
+        backend.starts_with("cpu (") && backend.contains("(auto: "),
+        "{backend}"
+    );
+    assert!(report["read_seconds"].as_f64().unwrap() >= 0.0);
+    // With an adapter on offer, report.json names it as unused.
+    if !report["adapter"].is_null() {
+        assert_eq!(report["adapter"]["used"], false);
+    }
+}
