@@ -25,17 +25,29 @@ fn h100() -> AdapterFacts {
     }
 }
 
+/// One fit of one lobe.
 const SMALL_SCAN: Work = Work::Scan {
     photographs: 48,
     texels: 64 * 64,
+    fits: 1,
+    max_lobes: 1,
 };
 const BIG_SCAN: Work = Work::Scan {
     photographs: 150,
     texels: 1024 * 1024,
+    fits: 1,
+    max_lobes: 3,
+};
+/// `fit`'s default: validation's candidates (1, 2 and 3 lobes), then the refit.
+const VALIDATED: Work = Work::Scan {
+    photographs: 48,
+    texels: 64 * 64,
+    fits: 4,
+    max_lobes: 3,
 };
 
 #[test]
-fn software_adapters_leave_scans_to_the_cpu() {
+fn software_adapters_leave_single_fits_to_the_cpu() {
     for work in [SMALL_SCAN, BIG_SCAN, Work::Unknown] {
         for cores in [1, 2, 16, 128] {
             let c = auto_choice(Some(&lavapipe()), cores, work);
@@ -55,6 +67,61 @@ fn software_adapters_leave_scans_to_the_cpu() {
 }
 
 #[test]
+fn software_adapters_take_validated_multi_lobe_fits() {
+    for cores in [2, 64] {
+        let c = auto_choice(Some(&lavapipe()), cores, VALIDATED);
+        assert_eq!(c.backend, BackendChoice::Gpu, "{}", c.reason);
+        assert!(c.reason.contains("4 fits of up to 3 lobes"), "{}", c.reason);
+    }
+    // Several fits of one lobe, or one fit of three: the CPU.
+    for (fits, max_lobes) in [(2, 1), (1, 3)] {
+        let work = Work::Scan {
+            photographs: 48,
+            texels: 4096,
+            fits,
+            max_lobes,
+        };
+        assert_eq!(
+            auto_choice(Some(&lavapipe()), 2, work).backend,
+            BackendChoice::Cpu
+        );
+    }
+}
+
+#[test]
+fn fit_counts_follow_validation() {
+    use lumifit::fit::validate::ValidationOptions;
+    let dir = tempfile::tempdir().unwrap();
+    let synth = lumifit::lab::synth::SynthOptions {
+        views: 4,
+        width: 64,
+        height: 48,
+        atlas: 16,
+        ..Default::default()
+    };
+    lumifit::lab::synth::synthesise(&synth, dir.path(), &lumifit::progress::Quiet).unwrap();
+    let scan = lumifit::io::scan::Scan::load(dir.path(), Default::default()).unwrap();
+    let work = |fraction, lobes: (usize, usize), fixed| {
+        let v = ValidationOptions {
+            fraction,
+            lobes,
+            ..Default::default()
+        };
+        lumifit::cli::device::scan_work(&scan, &v, fixed)
+    };
+    let photographs = scan.images.len();
+    let scan_of = |fits, max_lobes| Work::Scan {
+        photographs,
+        texels: 256,
+        fits,
+        max_lobes,
+    };
+    assert_eq!(work(0.1, (1, 3), 1), scan_of(4, 3));
+    assert_eq!(work(0.1, (2, 2), 2), scan_of(2, 2));
+    assert_eq!(work(0.0, (1, 3), 2), scan_of(1, 2));
+}
+
+#[test]
 fn software_adapters_take_only_large_sample_fits() {
     let at = |samples| auto_choice(Some(&lavapipe()), 2, Work::Samples { samples }).backend;
     assert_eq!(at(10_000), BackendChoice::Cpu);
@@ -66,7 +133,7 @@ fn software_adapters_take_only_large_sample_fits() {
 
 #[test]
 fn hardware_gpus_take_scans_and_all_but_small_sample_fits() {
-    for work in [SMALL_SCAN, BIG_SCAN, Work::Unknown] {
+    for work in [SMALL_SCAN, BIG_SCAN, VALIDATED, Work::Unknown] {
         let c = auto_choice(Some(&h100()), 2, work);
         assert_eq!(c.backend, BackendChoice::Gpu, "{work:?}");
         assert!(

@@ -160,8 +160,14 @@ impl AdapterFacts {
 /// The work a run is about to do, as far as `--backend auto`'s choice depends on it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Work {
-    /// A scan's fit: photographs and atlas texels.
-    Scan { photographs: usize, texels: u64 },
+    /// A scan's fit: photographs, atlas texels, the fits the run makes (validation's
+    /// candidates and the refit on all photographs, or one) and their most lobes.
+    Scan {
+        photographs: usize,
+        texels: u64,
+        fits: usize,
+        max_lobes: usize,
+    },
     /// `fit-samples`: rows of the samples CSV.
     Samples { samples: usize },
     /// Not known when the backend is chosen (benchmarks, the demo before synthesis):
@@ -193,9 +199,12 @@ pub struct AutoChoice {
 
 /// `--backend auto`: a pure function of the adapter on offer, the host's cores and the
 /// work. A hardware GPU takes every scan and all but small sample sets. A software
-/// adapter computes on the same cores as the CPU backend: measured on 2 cores it was
-/// slower on every scan fit (the small scan 7.05 s against 2.47 s, the default scan even,
-/// issue 20), so scans go to the CPU; sample fits go to it from
+/// adapter computes on the same cores as the CPU backend; measured on 2 cores
+/// (docs/measurements.md, issue 20, 48 photographs, 64² atlas) it is slower on one fit
+/// (1 lobe 5.74 s against 2.86 s; 2 lobes 7.75 against 8.13; 3 lobes 7.80 against 7.41:
+/// its resampling costs more than its clustering saves) and faster on a validated fit,
+/// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1 s against 26.1 s).
+/// So scans go to it only for several fits with two lobes or more; sample fits from
 /// [`SOFTWARE_GPU_MIN_SAMPLES`] on, where its vectorised kernels win.
 pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> AutoChoice {
     let choice = |backend, reason: String| AutoChoice {
@@ -227,9 +236,18 @@ pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> 
             BackendChoice::Cpu,
             format!("software adapter {name} on {cores} cores, {samples} samples: the CPU backend is faster below {SOFTWARE_GPU_MIN_SAMPLES} samples"),
         ),
+        (
+            AdapterKind::Software,
+            Work::Scan {
+                fits, max_lobes, ..
+            },
+        ) if fits > 1 && max_lobes >= 2 => choice(
+            BackendChoice::Gpu,
+            format!("software adapter {name} on {cores} cores, {fits} fits of up to {max_lobes} lobes: it clusters multi-lobe fits faster than the CPU backend"),
+        ),
         (AdapterKind::Software, _) => choice(
             BackendChoice::Cpu,
-            format!("software adapter {name} computes on the same {cores} cores as the CPU backend and is slower on scan fits"),
+            format!("software adapter {name} computes on the same {cores} cores as the CPU backend and is slower on a single fit"),
         ),
     }
 }
@@ -339,19 +357,35 @@ pub fn kernels_probed(
     }
 }
 
-/// The work of fitting a synthetic scan made with `options`.
+/// The work of one fit (default options) of a synthetic scan made with `options`: what
+/// the demo and the benchmarks run.
 pub fn synth_work(options: &crate::lab::synth::SynthOptions) -> Work {
     Work::Scan {
         photographs: options.views * options.lights_per_view,
         texels: options.atlas as u64 * options.atlas as u64,
+        fits: 1,
+        max_lobes: crate::fit::FitOptions::default().cluster.lobes,
     }
 }
 
-/// The work of fitting `scan`.
-pub fn scan_work(scan: &crate::io::scan::Scan) -> Work {
+/// The work of `lumifit fit` on `scan`: with validation, a fit per candidate lobe count
+/// and the refit; without, one fit of `lobes`.
+pub fn scan_work(
+    scan: &crate::io::scan::Scan,
+    validation: &crate::fit::validate::ValidationOptions,
+    lobes: usize,
+) -> Work {
+    let (fits, max_lobes) = if validation.fraction > 0.0 {
+        let (lo, hi) = validation.lobes;
+        (hi.saturating_sub(lo) + 2, hi)
+    } else {
+        (1, lobes)
+    };
     Work::Scan {
         photographs: scan.images.len(),
         texels: scan.texture_size[0] as u64 * scan.texture_size[1] as u64,
+        fits,
+        max_lobes,
     }
 }
 

@@ -41,17 +41,17 @@ impl FitCommand {
         let t = Instant::now();
         let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
         let load_seconds = t.elapsed().as_secs_f64();
-        // After loading: `auto` decides by the scan's size.
+        let validation = fit.validation()?;
+        // After loading: `auto` decides by the scan's size and the fits to make.
         let chosen = choose_probed(
             fit.backend,
             visibility.visibility,
-            scan_work(&scan),
+            scan_work(&scan, &validation, options.cluster.lobes),
             probe,
             global,
         )?;
         // Before the work: --out must be writable and must not hold any input.
         let set = OutputSet::begin(&out, "fit", &scan.input_paths())?;
-        let validation = fit.validation()?;
         let (mut outcome, prepared) = fit_validated(
             &scan,
             chosen.device(),
