@@ -73,6 +73,31 @@ fn software_adapters_take_validated_multi_lobe_fits() {
         assert_eq!(c.backend, BackendChoice::Gpu, "{}", c.reason);
         assert!(c.reason.contains("4 fits of up to 3 lobes"), "{}", c.reason);
     }
+    // The same on a scan too small to win back the adapter's fixed costs: the CPU.
+    let tiny = Work::Scan {
+        photographs: 16,
+        texels: 64 * 64,
+        fits: 4,
+        max_lobes: 3,
+    };
+    let c = auto_choice(Some(&lavapipe()), 2, tiny);
+    assert_eq!(c.backend, BackendChoice::Cpu, "{}", c.reason);
+    assert!(c.reason.contains("too small"), "{}", c.reason);
+    let at_limit = |photographs: usize, texels: u64| Work::Scan {
+        photographs,
+        texels,
+        fits: 4,
+        max_lobes: 3,
+    };
+    let limit = lumifit::cli::device::SOFTWARE_GPU_MIN_PAIRS;
+    assert_eq!(
+        auto_choice(Some(&lavapipe()), 2, at_limit(1, limit)).backend,
+        BackendChoice::Gpu
+    );
+    assert_eq!(
+        auto_choice(Some(&lavapipe()), 2, at_limit(1, limit - 1)).backend,
+        BackendChoice::Cpu
+    );
     // Several fits of one lobe, or one fit of three: the CPU.
     for (fits, max_lobes) in [(2, 1), (1, 3)] {
         let work = Work::Scan {

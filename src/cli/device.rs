@@ -187,6 +187,13 @@ pub const SOFTWARE_GPU_MIN_SAMPLES: usize = 2_000_000;
 /// measured on a hardware GPU here).
 pub const HARDWARE_GPU_MIN_SAMPLES: usize = 100_000;
 
+/// A software adapter takes a validated multi-lobe fit from this many photograph–texel
+/// pairs on: below, its fixed costs (about 0.6 s to open and compile its kernels here)
+/// are not won back. Measured on 2 cores: 16 photographs × 64² (65,536 pairs) even
+/// within the noise (4.08–4.48 s on the CPU, 3.59–4.94 s on lavapipe), 48 × 64²
+/// (196,608) 1.37 times faster on lavapipe.
+pub const SOFTWARE_GPU_MIN_PAIRS: u64 = 150_000;
+
 /// What `--backend auto` chose, and why (printed on standard error, kept in reports).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct AutoChoice {
@@ -204,7 +211,8 @@ pub struct AutoChoice {
 /// (1 lobe 5.74 s against 2.86 s; 2 lobes 7.75 against 8.13; 3 lobes 7.80 against 7.41:
 /// its resampling costs more than its clustering saves) and faster on a validated fit,
 /// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1 s against 26.1 s).
-/// So scans go to it only for several fits with two lobes or more; sample fits from
+/// So scans go to it only for several fits with two lobes or more, and from
+/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on; sample fits from
 /// [`SOFTWARE_GPU_MIN_SAMPLES`] on, where its vectorised kernels win.
 pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> AutoChoice {
     let choice = |backend, reason: String| AutoChoice {
@@ -239,12 +247,25 @@ pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> 
         (
             AdapterKind::Software,
             Work::Scan {
-                fits, max_lobes, ..
+                photographs,
+                texels,
+                fits,
+                max_lobes,
             },
-        ) if fits > 1 && max_lobes >= 2 => choice(
-            BackendChoice::Gpu,
-            format!("software adapter {name} on {cores} cores, {fits} fits of up to {max_lobes} lobes: it clusters multi-lobe fits faster than the CPU backend"),
-        ),
+        ) if fits > 1 && max_lobes >= 2 => {
+            let pairs = photographs as u64 * texels;
+            if pairs >= SOFTWARE_GPU_MIN_PAIRS {
+                choice(
+                    BackendChoice::Gpu,
+                    format!("software adapter {name} on {cores} cores, {fits} fits of up to {max_lobes} lobes on {photographs} photographs x {texels} texels: it clusters multi-lobe fits faster than the CPU backend"),
+                )
+            } else {
+                choice(
+                    BackendChoice::Cpu,
+                    format!("software adapter {name} on {cores} cores, {photographs} photographs x {texels} texels: too small a scan to win back its fixed costs (below {SOFTWARE_GPU_MIN_PAIRS} pairs)"),
+                )
+            }
+        }
         (AdapterKind::Software, _) => choice(
             BackendChoice::Cpu,
             format!("software adapter {name} computes on the same {cores} cores as the CPU backend and is slower on a single fit"),
@@ -294,10 +315,20 @@ impl Probe {
         })))
     }
 
-    fn facts(self, global: &Global) -> Option<AdapterFacts> {
-        match self.0 {
+    fn facts(mut self, global: &Global) -> Option<AdapterFacts> {
+        match self.0.take() {
             Some(handle) => handle.join().unwrap_or(None),
             None => probe_adapter(global.adapter.as_deref()).map(|i| AdapterFacts::from_info(&i)),
+        }
+    }
+}
+
+/// A probe not asked for (the command failed first) is waited for: the process must not
+/// exit while a thread is inside the Vulkan loader.
+impl Drop for Probe {
+    fn drop(&mut self) {
+        if let Some(handle) = self.0.take() {
+            let _ = handle.join();
         }
     }
 }
