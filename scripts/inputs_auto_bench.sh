@@ -8,7 +8,8 @@
 #   scripts/inputs_auto_bench.sh            (REPEAT=2 runs each, the best kept)
 # BASE=/path/to/an/older/lumifit adds its `bench inputs` line beside ours (any build that
 # has `bench inputs`, e.g. commit 1a76a58, the reader before issue 20's).
-# ONLY=fits runs section 2b alone (ONLY=inputs, ONLY=samples the others).
+# ONLY=fits runs section 2b alone (ONLY=inputs, ONLY=samples the others); NO_CERES=1
+# skips Ceres.
 # Needs numpy for the samples (PYTHON=..., default python3) and GNU time (/usr/bin/time).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -69,7 +70,9 @@ for n in 10000 1000000 3000000; do
   awk -v a="$t_auto" -v c="$t_cpu" -v g="$t_gpu" 'BEGIN{f=(c<g)?c:g; printf "     auto / faster = %.3f\n", a/f}'
   grep -h "^backend auto" "$WORK/stderr" | sed 's/^/     /' || true
 done
-if pkg-config --exists eigen3 2>/dev/null && [ -f /usr/include/ceres/ceres.h ]; then
+if [ -n "${NO_CERES:-}" ]; then
+  echo "   Ceres: skipped (NO_CERES)"
+elif pkg-config --exists eigen3 2>/dev/null && [ -f /usr/include/ceres/ceres.h ]; then
   [ -x "$WORK/ceres_fit" ] || g++ -O3 -march=native -o "$WORK/ceres_fit" "$PEERS/ceres_fit.cc" $(pkg-config --cflags eigen3) -lceres -lglog -lgflags -lpthread
   t=$(best "$WORK/ceres_fit" "$WORK/s1000000.csv" 2)
   echo "   Ceres, 1000000 samples: ${t% *} s ${t#* } MiB; $("$WORK/ceres_fit" "$WORK/s1000000.csv" 2 | tail -1)"

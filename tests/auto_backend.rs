@@ -6,7 +6,7 @@ use std::process::Command;
 
 use lumifit::cli::device::{
     auto_choice, explain_in_report, AdapterFacts, AdapterKind, BackendChoice, Work,
-    HARDWARE_GPU_MIN_SAMPLES, SOFTWARE_GPU_MIN_SAMPLES,
+    HARDWARE_GPU_MIN_SAMPLES,
 };
 
 fn lavapipe() -> AdapterFacts {
@@ -147,13 +147,16 @@ fn fit_counts_follow_validation() {
 }
 
 #[test]
-fn software_adapters_take_only_large_sample_fits() {
-    let at = |samples| auto_choice(Some(&lavapipe()), 2, Work::Samples { samples }).backend;
-    assert_eq!(at(10_000), BackendChoice::Cpu);
-    assert_eq!(at(1_000_000), BackendChoice::Cpu);
-    assert_eq!(at(SOFTWARE_GPU_MIN_SAMPLES - 1), BackendChoice::Cpu);
-    assert_eq!(at(SOFTWARE_GPU_MIN_SAMPLES), BackendChoice::Gpu);
-    assert_eq!(at(20_000_000), BackendChoice::Gpu);
+fn software_adapters_leave_sample_fits_to_the_cpu() {
+    for samples in [10_000, 1_000_000, 3_000_000, 20_000_000] {
+        let c = auto_choice(Some(&lavapipe()), 2, Work::Samples { samples });
+        assert_eq!(c.backend, BackendChoice::Cpu, "{samples}");
+        assert!(
+            c.reason.contains(&format!("{samples} samples")),
+            "{}",
+            c.reason
+        );
+    }
 }
 
 #[test]

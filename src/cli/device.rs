@@ -175,12 +175,6 @@ pub enum Work {
     Unknown,
 }
 
-/// A software adapter fits samples faster than the CPU backend once there are this many:
-/// on this repository's 2-core machine, lavapipe costs about 0.75 s to open and compile
-/// its kernels and then fits about 2.5 times faster (1M two-lobe samples: 0.34–0.49 s
-/// against 1.14–1.23 s, whole processes even; docs/measurements.md, issue 20). Twice
-/// the break-even: a default must never be the slower one.
-pub const SOFTWARE_GPU_MIN_SAMPLES: usize = 2_000_000;
 /// Below this many samples even a hardware GPU is not worth opening: the CPU backend fits
 /// 100,000 two-lobe samples in about 0.65 s on 2 cores, less on more, and opening a
 /// device and compiling its kernels costs a few tenths of a second on any driver (not
@@ -212,8 +206,10 @@ pub struct AutoChoice {
 /// its resampling costs more than its clustering saves) and faster on a validated fit,
 /// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1 s against 26.1 s).
 /// So scans go to it only for several fits with two lobes or more, and from
-/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on; sample fits from
-/// [`SOFTWARE_GPU_MIN_SAMPLES`] on, where its vectorised kernels win.
+/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on. Sample fits stay on the CPU:
+/// lavapipe fits 1M two-lobe samples in 0.34–0.59 s against the CPU's 0.5–1.2 s, but
+/// costs about 0.6 s to open and compile its kernels and 3.7 times the memory; best of
+/// three whole processes, the CPU was as fast or faster at 10k, 1M and 3M samples.
 pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> AutoChoice {
     let choice = |backend, reason: String| AutoChoice {
         backend,
@@ -234,15 +230,9 @@ pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> 
         (AdapterKind::Hardware, _) => {
             choice(BackendChoice::Gpu, format!("hardware GPU {name} ({})", facts.device_type))
         }
-        (AdapterKind::Software, Work::Samples { samples }) if samples >= SOFTWARE_GPU_MIN_SAMPLES => {
-            choice(
-                BackendChoice::Gpu,
-                format!("software adapter {name} on {cores} cores, {samples} samples: its vectorised kernels fit samples faster than the CPU backend from {SOFTWARE_GPU_MIN_SAMPLES} on"),
-            )
-        }
         (AdapterKind::Software, Work::Samples { samples }) => choice(
             BackendChoice::Cpu,
-            format!("software adapter {name} on {cores} cores, {samples} samples: the CPU backend is faster below {SOFTWARE_GPU_MIN_SAMPLES} samples"),
+            format!("software adapter {name} on {cores} cores, {samples} samples: its fixed costs outweigh its faster fit, and it needs 3.7 times the memory"),
         ),
         (
             AdapterKind::Software,
