@@ -6,7 +6,7 @@ use std::process::Command;
 
 use lumifit::cli::device::{
     auto_choice, explain_in_report, AdapterFacts, AdapterKind, BackendChoice, Work,
-    HARDWARE_GPU_MIN_SAMPLES,
+    HARDWARE_GPU_MIN_SAMPLES, SOFTWARE_GPU_MIN_SAMPLES,
 };
 
 fn lavapipe() -> AdapterFacts {
@@ -147,9 +147,10 @@ fn fit_counts_follow_validation() {
 }
 
 #[test]
-fn software_adapters_leave_sample_fits_to_the_cpu() {
-    for samples in [10_000, 1_000_000, 3_000_000, 20_000_000] {
-        let c = auto_choice(Some(&lavapipe()), 2, Work::Samples { samples });
+fn software_adapters_take_only_large_sample_fits() {
+    let at = |samples| auto_choice(Some(&lavapipe()), 2, Work::Samples { samples });
+    for samples in [10_000, 1_000_000, 3_000_000, SOFTWARE_GPU_MIN_SAMPLES - 1] {
+        let c = at(samples);
         assert_eq!(c.backend, BackendChoice::Cpu, "{samples}");
         assert!(
             c.reason.contains(&format!("{samples} samples")),
@@ -157,6 +158,8 @@ fn software_adapters_leave_sample_fits_to_the_cpu() {
             c.reason
         );
     }
+    assert_eq!(at(SOFTWARE_GPU_MIN_SAMPLES).backend, BackendChoice::Gpu);
+    assert_eq!(at(20_000_000).backend, BackendChoice::Gpu);
 }
 
 #[test]

@@ -181,6 +181,14 @@ pub enum Work {
 /// measured on a hardware GPU here).
 pub const HARDWARE_GPU_MIN_SAMPLES: usize = 100_000;
 
+/// A software adapter takes sample fits from this many samples on. lavapipe fits 1M
+/// two-lobe samples in 0.35–0.6 s against the CPU backend's 0.5–1.2 s (the CPU's time
+/// is the one that suffers when another process shares the cores), but costs about
+/// 0.6 s to open and compile its kernels: the break-even is 0.6 / (0.5 − 0.35) = 4M
+/// samples on an idle machine, under 1M on a busy one. Whole processes, 3M samples:
+/// CPU 1.96–3.60 s, lavapipe 2.16–2.33 s.
+pub const SOFTWARE_GPU_MIN_SAMPLES: usize = 4_000_000;
+
 /// A software adapter takes a validated multi-lobe fit from this many photograph–texel
 /// pairs on: below, its fixed costs (about 0.6 s to open and compile its kernels here)
 /// are not won back. Measured on 2 cores: 16 photographs × 64² (65,536 pairs) even
@@ -206,10 +214,8 @@ pub struct AutoChoice {
 /// its resampling costs more than its clustering saves) and faster on a validated fit,
 /// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1 s against 26.1 s).
 /// So scans go to it only for several fits with two lobes or more, and from
-/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on. Sample fits stay on the CPU:
-/// lavapipe fits 1M two-lobe samples in 0.34–0.59 s against the CPU's 0.5–1.2 s, but
-/// costs about 0.6 s to open and compile its kernels and 3.7 times the memory; best of
-/// three whole processes, the CPU was as fast or faster at 10k, 1M and 3M samples.
+/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on; sample fits from
+/// [`SOFTWARE_GPU_MIN_SAMPLES`] on.
 pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> AutoChoice {
     let choice = |backend, reason: String| AutoChoice {
         backend,
@@ -230,9 +236,15 @@ pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> 
         (AdapterKind::Hardware, _) => {
             choice(BackendChoice::Gpu, format!("hardware GPU {name} ({})", facts.device_type))
         }
+        (AdapterKind::Software, Work::Samples { samples }) if samples >= SOFTWARE_GPU_MIN_SAMPLES => {
+            choice(
+                BackendChoice::Gpu,
+                format!("software adapter {name} on {cores} cores, {samples} samples: from {SOFTWARE_GPU_MIN_SAMPLES} on its faster fit outweighs its fixed costs"),
+            )
+        }
         (AdapterKind::Software, Work::Samples { samples }) => choice(
             BackendChoice::Cpu,
-            format!("software adapter {name} on {cores} cores, {samples} samples: its fixed costs outweigh its faster fit, and it needs 3.7 times the memory"),
+            format!("software adapter {name} on {cores} cores, {samples} samples: below {SOFTWARE_GPU_MIN_SAMPLES} its fixed costs outweigh its faster fit"),
         ),
         (
             AdapterKind::Software,
