@@ -191,9 +191,9 @@ pub const SOFTWARE_GPU_MIN_SAMPLES: usize = 4_000_000;
 
 /// A software adapter takes a validated multi-lobe fit from this many photograph–texel
 /// pairs on: below, its fixed costs (about 0.6 s to open and compile its kernels here)
-/// are not won back. Measured on 2 cores: 16 photographs × 64² (65,536 pairs) even
-/// within the noise (4.08–4.48 s on the CPU, 3.59–4.94 s on lavapipe), 48 × 64²
-/// (196,608) 1.37 times faster on lavapipe.
+/// are not won back. Measured on 2 cores: 16 photographs × 64² (65,536 pairs) within
+/// the noise (4.08–4.52 s on the CPU, 3.51–4.94 s on lavapipe, which fits a different
+/// model there), 48 × 64² (196,608) 1.2–1.37 times faster on lavapipe.
 pub const SOFTWARE_GPU_MIN_PAIRS: u64 = 150_000;
 
 /// What `--backend auto` chose, and why (printed on standard error, kept in reports).
@@ -212,7 +212,8 @@ pub struct AutoChoice {
 /// (docs/measurements.md, issue 20, 48 photographs, 64² atlas) it is slower on one fit
 /// (1 lobe 5.74 s against 2.86 s; 2 lobes 7.75 against 8.13; 3 lobes 7.80 against 7.41:
 /// its resampling costs more than its clustering saves) and faster on a validated fit,
-/// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1 s against 26.1 s).
+/// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1–21.4 s against
+/// 25.6–26.1 s).
 /// So scans go to it only for several fits with two lobes or more, and from
 /// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on; sample fits from
 /// [`SOFTWARE_GPU_MIN_SAMPLES`] on.
