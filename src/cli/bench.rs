@@ -10,7 +10,9 @@ use clap::Subcommand;
 use crate::backend::gpu::device::GpuContext;
 use crate::backend::Backend;
 use crate::cli::args::{at_least_one, parse_pair, SynthArgs};
-use crate::cli::device::{choose, kernels, BackendChoice, Global, Kernels, VisibilityChoice};
+use crate::cli::device::{
+    choose, kernels, synth_work, BackendChoice, Global, Kernels, VisibilityChoice, Work,
+};
 use crate::cli::progress::Bars;
 use crate::lab::bench::commands;
 
@@ -117,6 +119,19 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1e-3, value_parser = noise_f32)]
         floor: f32,
     },
+    /// Input reading speed: a samples CSV (rows, seconds, MB/s) and a scan's photographs
+    /// (headers, then every photograph decoded).
+    Inputs {
+        /// A samples CSV (SPEC section 4) to read.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// A scan (folder or scan.json) whose photographs to decode.
+        #[arg(long)]
+        scan: Option<PathBuf>,
+        /// Runs of each (the best is reported).
+        #[arg(long, default_value_t = 3, value_parser = at_least_one)]
+        repeat: usize,
+    },
     /// fit-samples on generated samples of the peers' two-lobe material.
     FitSamples {
         #[arg(long, default_value_t = 1_000_000, value_parser = at_least_one)]
@@ -151,7 +166,7 @@ impl BenchCommand {
                 options,
                 backend: choice,
             } => {
-                let chosen = choose(choice, None, global)?;
+                let chosen = choose(choice, None, synth_work(&options.options()), global)?;
                 let gpu = chosen.kernels.gpu();
                 commands::fit(&options.options(), chosen.device(), gpu, &bars, out)
             }
@@ -161,7 +176,7 @@ impl BenchCommand {
                 out: fit_dir,
                 backend: choice,
             } => {
-                let chosen = choose(choice, None, global)?;
+                let chosen = choose(choice, None, Work::Unknown, global)?;
                 let tmp = tempfile::tempdir()?;
                 let fit_dir = fit_dir.unwrap_or_else(|| tmp.path().join("fit"));
                 let truth = truth.unwrap_or_else(|| scan.join("ground_truth"));
@@ -181,12 +196,30 @@ impl BenchCommand {
                 floor,
             } => crate::lab::bench::truth::image_difference(&reference, &other, floor, out)
                 .map(|_| ()),
+            BenchCommand::Inputs { csv, scan, repeat } => {
+                if csv.is_none() && scan.is_none() {
+                    anyhow::bail!("bench inputs needs --csv FILE and/or --scan DIR");
+                }
+                if let Some(csv) = csv {
+                    crate::lab::bench::inputs::read_samples(&csv, repeat, out)?;
+                }
+                if let Some(scan) = scan {
+                    crate::lab::bench::inputs::load_scan(&scan, repeat, out)?;
+                }
+                Ok(())
+            }
             BenchCommand::FitSamples {
                 n,
                 lobes,
                 noise,
                 backend: choice,
-            } => commands::fit_samples(n, lobes, noise, kernels(choice, global)?.backend(), out),
+            } => commands::fit_samples(
+                n,
+                lobes,
+                noise,
+                kernels(choice, Work::Samples { samples: n }, global)?.backend(),
+                out,
+            ),
             BenchCommand::Kernels {
                 samples,
                 lobes,
@@ -197,7 +230,7 @@ impl BenchCommand {
             } => {
                 let chosen = backends
                     .iter()
-                    .map(|&c| kernels(c, global))
+                    .map(|&c| kernels(c, Work::Unknown, global))
                     .collect::<Result<Vec<_>>>()?;
                 let list: Vec<&dyn Backend> = chosen.iter().map(Kernels::backend).collect();
                 let gpu = chosen.iter().find_map(Kernels::gpu);
@@ -216,10 +249,10 @@ impl BenchCommand {
                 }
                 // The fits run on the first choice (with its resampler); the kernel is
                 // timed on all.
-                let chosen = choose(backends[0], None, global)?;
+                let chosen = choose(backends[0], None, synth_work(&options.options()), global)?;
                 let others = backends[1..]
                     .iter()
-                    .map(|&c| kernels(c, global))
+                    .map(|&c| kernels(c, Work::Unknown, global))
                     .collect::<Result<Vec<_>>>()?;
                 let mut list = vec![chosen.backend()];
                 list.extend(others.iter().map(Kernels::backend));
@@ -243,7 +276,7 @@ impl BenchCommand {
                 no_lights,
                 backend: choice,
             } => {
-                let chosen = choose(choice, None, global)?;
+                let chosen = choose(choice, None, synth_work(&options.options()), global)?;
                 // Silhouettes on the kernels' GPU context, if any: one adapter opened, one
                 // warning when there is none.
                 let ctx = chosen.kernels.gpu().map(|g| g.ctx.clone());
