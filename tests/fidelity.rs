@@ -119,8 +119,24 @@ fn fit_holds_out_cameras_chooses_the_lobe_count_and_reports_the_error() {
     assert_eq!(v["fraction"].as_f64(), Some(0.1), "{report}");
     assert_eq!(v["images"].as_u64(), Some(2), "{v}");
     assert_eq!(v["cameras"].as_array().unwrap().len(), 1, "{v}");
+    // The GGX model, Lafortune with 1–3 lobes, then the chosen one on the mesh's normals
+    // and with the sparsity prior.
     let candidates = v["candidates"].as_array().unwrap();
-    assert_eq!(candidates.len(), 3, "{v}");
+    assert_eq!(candidates.len(), 6, "{v}");
+    let models: Vec<&str> = candidates
+        .iter()
+        .map(|c| c["model"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        &models[..4],
+        &["ggx", "lafortune", "lafortune", "lafortune"],
+        "{v}"
+    );
+    assert_eq!(candidates[4]["normal_fit"].as_bool(), Some(false), "{v}");
+    assert!(
+        candidates[5]["projection_sparsity"].as_f64().unwrap() > 0.0,
+        "{v}"
+    );
     let chosen = v["chosen_lobes"].as_u64().unwrap();
     let rel = v["rel_rmse"].as_f64().unwrap();
     // This tiny scan (32² atlas, 96x72 pictures) re-renders poorly; the figure must be
@@ -134,10 +150,15 @@ fn fit_holds_out_cameras_chooses_the_lobe_count_and_reports_the_error() {
     // The final fit is on every photograph, with the chosen lobe count.
     assert_eq!(report["counts"]["images"].as_u64(), Some(20), "{report}");
     let materials = json(&fit.join("materials.json"));
-    assert_eq!(
-        materials["clusters"][0]["lobes"].as_array().unwrap().len() as u64,
-        chosen
-    );
+    if v["chosen_model"] == "ggx" {
+        assert_eq!(materials["model"], "ggx", "{materials}");
+        assert!(materials["clusters"][0]["ggx"].is_object(), "{materials}");
+    } else {
+        assert_eq!(
+            materials["clusters"][0]["lobes"].as_array().unwrap().len() as u64,
+            chosen
+        );
+    }
 
     // --validate 0 turns it off; --lobes fixes the candidates to one.
     let off = dir.path().join("off");

@@ -19,7 +19,7 @@
 use std::f64::consts::PI;
 use std::sync::OnceLock;
 
-use crate::model::lafortune::SampleGeometry;
+use crate::model::geometry::SampleGeometry;
 
 /// The range of `α = roughness²` the fit keeps: below 0.02 the lobe is a mirror no
 /// photograph resolves (about a Lafortune exponent of 5000); 1 is glTF's roughest.
@@ -261,7 +261,6 @@ pub fn ggx_max_albedo(rho_d: f64, f0: f64, alpha: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::metal_rough::{Brdf, MetalRough};
 
     fn geometry(theta_i: f64, theta_o: f64, phi: f64) -> SampleGeometry {
         let wi = [theta_i.sin(), 0.0, theta_i.cos()];
@@ -271,30 +270,6 @@ mod tests {
             theta_o.cos(),
         ];
         SampleGeometry::from_local(wi, wo)
-    }
-
-    /// The model is glTF's dielectric with a grey KHR_materials_specular F0: the same
-    /// numbers as the independent transcription in `metal_rough`.
-    #[test]
-    fn the_value_is_gltf_dielectric() {
-        for &(theta_i, theta_o, phi) in &[(0.3, 0.5, 3.0), (1.2, 0.2, 0.4), (0.1, 1.4, 2.0)] {
-            let g = geometry(theta_i, theta_o, phi);
-            for &(rho, f0, alpha) in &[(0.5, 0.04, 0.3f64), (0.0, 0.9, 0.1), (0.2, 0.5, 0.8)] {
-                let m = MetalRough {
-                    base_color: [rho; 3],
-                    metallic: 0.0,
-                    roughness: alpha.sqrt(),
-                    dielectric_f0: f0,
-                    specular_weight: 1.0,
-                };
-                let want = m.eval(&g)[0];
-                let got = ggx_value(rho, f0, alpha, &g);
-                assert!(
-                    (got - want).abs() <= 1e-12 * want.abs().max(1.0),
-                    "{got} {want}"
-                );
-            }
-        }
     }
 
     fn random_geometry(rng: &mut impl rand::Rng) -> SampleGeometry {

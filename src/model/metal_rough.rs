@@ -167,4 +167,28 @@ mod tests {
         let a = albedo(&white, 0.3);
         assert!(a > 0.9 && a <= 1.02, "white dielectric albedo {a}");
     }
+
+    /// The GGX basis model (`model/ggx.rs`) is glTF's dielectric with a grey KHR_materials_specular F0: the same
+    /// numbers as the independent transcription in `metal_rough`.
+    #[test]
+    fn the_value_is_gltf_dielectric() {
+        for &(theta_i, theta_o, phi) in &[(0.3, 0.5, 3.0), (1.2, 0.2, 0.4), (0.1, 1.4, 2.0)] {
+            let g = geometry(theta_i, theta_o, phi);
+            for &(rho, f0, alpha) in &[(0.5, 0.04, 0.3f64), (0.0, 0.9, 0.1), (0.2, 0.5, 0.8)] {
+                let m = MetalRough {
+                    base_color: [rho; 3],
+                    metallic: 0.0,
+                    roughness: alpha.sqrt(),
+                    dielectric_f0: f0,
+                    specular_weight: 1.0,
+                };
+                let want = m.eval(&g)[0];
+                let got = crate::model::ggx::ggx_value(rho, f0, alpha, &g);
+                assert!(
+                    (got - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "{got} {want}"
+                );
+            }
+        }
+    }
 }
