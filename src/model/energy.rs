@@ -28,30 +28,8 @@ const LOW_EXPONENT: f64 = 30.0;
 fn gauss_legendre() -> &'static [(f64, f64); NODES] {
     static TABLE: OnceLock<[(f64, f64); NODES]> = OnceLock::new();
     TABLE.get_or_init(|| {
-        let n = NODES;
-        let mut out = [(0.0, 0.0); NODES];
-        for (i, slot) in out.iter_mut().enumerate() {
-            // Newton on P_n from the Chebyshev-like guess.
-            let mut x = (PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
-            let mut dp = 1.0;
-            for _ in 0..100 {
-                let (mut p0, mut p1) = (1.0, x);
-                for k in 2..=n {
-                    let p2 = ((2 * k - 1) as f64 * x * p1 - (k - 1) as f64 * p0) / k as f64;
-                    p0 = p1;
-                    p1 = p2;
-                }
-                dp = n as f64 * (x * p1 - p0) / (x * x - 1.0);
-                let dx = p1 / dp;
-                x -= dx;
-                if dx.abs() < 1e-16 {
-                    break;
-                }
-            }
-            let w = 2.0 / ((1.0 - x * x) * dp * dp);
-            *slot = (0.5 * (1.0 - x), 0.5 * w);
-        }
-        out
+        let nodes = crate::math::quadrature::gauss_legendre_unit(NODES);
+        std::array::from_fn(|i| nodes[i])
     })
 }
 

@@ -26,3 +26,35 @@ impl SampleGeometry {
         Self::from_directions([0.0, 0.0, 1.0], w_i, w_o)
     }
 }
+
+impl SampleGeometry {
+    /// Light at `theta_i` from the normal in the x–z plane, view at `theta_o` and azimuth
+    /// `phi` from it (radians): the parametrisation of BRDF plots and tests.
+    pub fn from_angles(theta_i: f64, theta_o: f64, phi: f64) -> Self {
+        let wi = [theta_i.sin(), 0.0, theta_i.cos()];
+        let wo = [
+            theta_o.sin() * phi.cos(),
+            theta_o.sin() * phi.sin(),
+            theta_o.cos(),
+        ];
+        Self::from_local(wi, wo)
+    }
+}
+
+/// A random pair of directions above the horizon (`z ≥ 0.05` before normalising), for
+/// the models' gradient tests.
+#[cfg(test)]
+pub(crate) fn random_geometry(rng: &mut impl rand::Rng) -> SampleGeometry {
+    let mut dir = || loop {
+        let v = [
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(0.05..1.0f64),
+        ];
+        let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if len > 0.1 && len <= 1.0 {
+            break v.map(|x| x / len);
+        }
+    };
+    SampleGeometry::from_local(dir(), dir())
+}

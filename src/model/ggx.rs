@@ -155,31 +155,12 @@ const AZIMUTHS: usize = 48;
 /// Incidence angles of the search for the largest albedo (uniform in θ).
 const INCIDENCES: usize = 16;
 
+/// Nodes and weights on [0, 1].
 fn gauss_legendre() -> &'static [(f64, f64); NODES] {
     static TABLE: OnceLock<[(f64, f64); NODES]> = OnceLock::new();
     TABLE.get_or_init(|| {
-        let n = NODES;
-        let mut out = [(0.0, 0.0); NODES];
-        for (i, slot) in out.iter_mut().enumerate() {
-            let mut x = (PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
-            let mut dp = 1.0;
-            for _ in 0..100 {
-                let (mut p0, mut p1) = (1.0, x);
-                for k in 2..=n {
-                    let p2 = ((2 * k - 1) as f64 * x * p1 - (k - 1) as f64 * p0) / k as f64;
-                    p0 = p1;
-                    p1 = p2;
-                }
-                dp = n as f64 * (x * p1 - p0) / (x * x - 1.0);
-                let dx = p1 / dp;
-                x -= dx;
-                if dx.abs() < 1e-16 {
-                    break;
-                }
-            }
-            *slot = (0.5 * (1.0 - x), 1.0 / ((1.0 - x * x) * dp * dp));
-        }
-        out
+        let nodes = crate::math::quadrature::gauss_legendre_unit(NODES);
+        std::array::from_fn(|i| nodes[i])
     })
 }
 
@@ -261,30 +242,10 @@ pub fn ggx_max_albedo(rho_d: f64, f0: f64, alpha: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::geometry::random_geometry;
 
     fn geometry(theta_i: f64, theta_o: f64, phi: f64) -> SampleGeometry {
-        let wi = [theta_i.sin(), 0.0, theta_i.cos()];
-        let wo = [
-            theta_o.sin() * phi.cos(),
-            theta_o.sin() * phi.sin(),
-            theta_o.cos(),
-        ];
-        SampleGeometry::from_local(wi, wo)
-    }
-
-    fn random_geometry(rng: &mut impl rand::Rng) -> SampleGeometry {
-        let mut dir = || loop {
-            let v = [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(0.05..1.0f64),
-            ];
-            let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-            if len > 0.1 && len <= 1.0 {
-                break v.map(|x| x / len);
-            }
-        };
-        SampleGeometry::from_local(dir(), dir())
+        SampleGeometry::from_angles(theta_i, theta_o, phi)
     }
 
     /// Both gradients against central differences.

@@ -551,6 +551,7 @@ impl LmParameters for ChannelParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::geometry::random_geometry;
 
     #[test]
     fn clamp_zeroes_negative_base_and_mirror_peak_is_c_pow_n() {
@@ -570,21 +571,6 @@ mod tests {
         // Retro configuration: w_o = w_i, base = -1.1 s^2 + 1.1 c^2 > 0 here; flip to make it negative.
         let g = SampleGeometry::from_local([c, 0.0, s], [c, 0.0, s]);
         assert_eq!(m.eval_channel(0, &g), 0.0);
-    }
-
-    fn random_geometry(rng: &mut impl rand::Rng) -> SampleGeometry {
-        let mut dir = || loop {
-            let v = [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(0.05..1.0f64),
-            ];
-            let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-            if len > 0.1 && len <= 1.0 {
-                break v.map(|x| x / len);
-            }
-        };
-        SampleGeometry::from_local(dir(), dir())
     }
 
     fn random_params(rng: &mut impl rand::Rng, lobes: usize) -> ChannelParams {

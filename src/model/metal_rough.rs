@@ -110,13 +110,7 @@ mod tests {
     use super::*;
 
     fn geometry(theta_i: f64, theta_o: f64, phi: f64) -> SampleGeometry {
-        let wi = [theta_i.sin(), 0.0, theta_i.cos()];
-        let wo = [
-            theta_o.sin() * phi.cos(),
-            theta_o.sin() * phi.sin(),
-            theta_o.cos(),
-        ];
-        SampleGeometry::from_local(wi, wo)
+        SampleGeometry::from_angles(theta_i, theta_o, phi)
     }
 
     /// The GGX D integrates to 1 over the projected half-vector hemisphere:
