@@ -410,15 +410,7 @@ pub fn refine_with_photometry(
     let (uncertainty, weakest) = pose_uncertainty(&values, &vectors, 1.0);
     let pose = pose(&x);
     let final_mismatch = weighted_mismatch(&renderer.coverage(k, &pose, ss), mask, known);
-    let mask_area = match known {
-        Some(w) => mask
-            .values
-            .iter()
-            .zip(&w.values)
-            .map(|(m, k)| (m * k) as f64)
-            .sum(),
-        None => mask.area(),
-    };
+    let mask_area = crate::stages::register::silhouette::known_area(mask, known);
     SilhouetteFit {
         pose,
         initial_mismatch: fit.initial_mismatch,

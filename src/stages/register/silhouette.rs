@@ -206,15 +206,7 @@ pub fn register_silhouette(
     }
     let pose = pose_at(start, k, centre, depth, radius, &x);
     let final_mismatch = weighted_mismatch(&renderer.coverage(k, &pose, ss), mask, known);
-    let mask_area = match known {
-        Some(w) => mask
-            .values
-            .iter()
-            .zip(&w.values)
-            .map(|(m, k)| (m * k) as f64)
-            .sum(),
-        None => mask.area(),
-    };
+    let mask_area = known_area(mask, known);
     // The objective's curvature at the end: central differences of one pixel.
     let f = |p: &[f64]| {
         weighted_mismatch(
@@ -350,6 +342,20 @@ pub fn object_mask(
             images.len()
         ),
     ))
+}
+
+/// The mask's area counted only where `known` (weights 0 to 1) says so; its plain area
+/// without it.
+pub fn known_area(mask: &Coverage, known: Option<&Coverage>) -> f64 {
+    match known {
+        Some(w) => mask
+            .values
+            .iter()
+            .zip(&w.values)
+            .map(|(m, k)| (m * k) as f64)
+            .sum(),
+        None => mask.area(),
+    }
 }
 
 /// The silhouette mismatch counted only where `known` (weights 0 to 1) says so; the
