@@ -102,7 +102,7 @@ pub(crate) fn lm_normal_equations(
     }
     let mut totals = vec![[NormalEquations::default(); 3]; clusters];
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(job.params)));
-    let kernels = &gpu.kernels[lobes];
+    let kernels = gpu.kernels(lobes);
     let words = clusters * 3 * SUMS;
     // A batch where no cluster has more than one tile (per-texel jobs) needs no second
     // pass: its tile partials are the sums. Each batch's results get an aligned region

@@ -12,7 +12,7 @@
 //! within the adapter's texture limits, dispatches use a second grid dimension beyond 65535
 //! workgroups, and only the small per-cluster sums come back from `lm_normal_equations`.
 
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 
 use crate::backend::gpu::device::{GpuContext, GpuOptions};
 use crate::backend::gpu::dispatch::{kernel, shader_module, Kernel};
@@ -36,7 +36,15 @@ pub mod shaders;
 pub mod silhouette;
 pub mod texel_errors;
 
-/// The kernels for one lobe count (the `LOBES` override of the shaders).
+/// The shader modules the per-variant [`Kernels`] are compiled from.
+pub(crate) struct KernelModules {
+    lm: wgpu::ShaderModule,
+    errors: wgpu::ShaderModule,
+    projection: wgpu::ShaderModule,
+}
+
+/// The kernels for one shader variant (the `LOBES` and `GGX` overrides of the shaders:
+/// [`crate::model::lafortune::ChannelParams::variant`]).
 pub(crate) struct Kernels {
     pub(crate) tile_sums: Kernel,
     pub(crate) reduce_tiles: Kernel,
@@ -49,8 +57,9 @@ pub(crate) struct Kernels {
 /// The GPU backend.
 pub struct GpuBackend {
     pub ctx: std::sync::Arc<GpuContext>,
-    /// Index = lobes (0..=MAX_LOBES).
-    pub(crate) kernels: Vec<Kernels>,
+    /// Index = variant (0..=MAX_LOBES + 1), each compiled on first use ([`GpuBackend::kernels`]).
+    kernels: Vec<OnceLock<Kernels>>,
+    kernel_modules: KernelModules,
     pub(crate) members: Mutex<MemberCache>,
     /// Where `projection_weights` solves the NNLS (see [`GpuOptions::solve_projection_on_gpu`]).
     pub solve_projection_on_gpu: bool,
@@ -72,7 +81,47 @@ pub struct GpuBackend {
     pub(crate) member_upload_samples: std::sync::atomic::AtomicU64,
 }
 
+impl Kernels {
+    fn new(device: &wgpu::Device, m: &KernelModules, variant: usize) -> Kernels {
+        use dispatch::Slot::*;
+        let per_item = [(0, Uniform), (1, Samples), (2, Read), (3, Read), (4, Write)];
+        Kernels {
+            tile_sums: kernel(device, &m.lm, "tile_sums", &per_item, variant),
+            reduce_tiles: kernel(
+                device,
+                &m.lm,
+                "reduce_tiles",
+                &[(0, Uniform), (4, Write), (5, Read), (6, Write)],
+                variant,
+            ),
+            texel_errors: kernel(device, &m.errors, "texel_errors", &per_item, variant),
+            projection: kernel(device, &m.projection, "projection", &per_item, variant),
+            projection_wide: kernel(device, &m.projection, "projection_wide", &per_item, variant),
+            projection_nnls: kernel(
+                device,
+                &m.projection,
+                "projection_nnls",
+                &[
+                    (0, Uniform),
+                    (1, Samples),
+                    (2, Read),
+                    (3, Read),
+                    (4, Write),
+                    (5, Read),
+                ],
+                variant,
+            ),
+        }
+    }
+}
+
 impl GpuBackend {
+    /// The kernels of one shader variant, compiled the first time they are asked for.
+    pub(crate) fn kernels(&self, variant: usize) -> &Kernels {
+        self.kernels[variant]
+            .get_or_init(|| Kernels::new(&self.ctx.device, &self.kernel_modules, variant))
+    }
+
     /// The backend on `ctx` with the default [`GpuOptions`].
     pub fn new(ctx: impl Into<std::sync::Arc<GpuContext>>) -> GpuBackend {
         GpuBackend::with_options(ctx, GpuOptions::default())
@@ -86,39 +135,16 @@ impl GpuBackend {
         let device = &ctx.device;
         let stages = shaders::stages();
         let module = |name: &str| shader_module(device, &stages, name);
-        let lm = module("lm_normal_equations");
-        let errors = module("texel_errors");
-        let projection = module("projection");
+        let kernel_modules = KernelModules {
+            lm: module("lm_normal_equations"),
+            errors: module("texel_errors"),
+            projection: module("projection"),
+        };
         use dispatch::Slot::*;
-        let per_item = [(0, Uniform), (1, Samples), (2, Read), (3, Read), (4, Write)];
+        // Compiled on first use: a fit needs one or two of the variants, and each costs
+        // start-up time (on lavapipe about 0.06 s a variant for the six pipelines).
         let kernels = (0..=crate::model::lafortune::MAX_LOBES + 1)
-            .map(|lobes| Kernels {
-                tile_sums: kernel(device, &lm, "tile_sums", &per_item, lobes),
-                reduce_tiles: kernel(
-                    device,
-                    &lm,
-                    "reduce_tiles",
-                    &[(0, Uniform), (4, Write), (5, Read), (6, Write)],
-                    lobes,
-                ),
-                texel_errors: kernel(device, &errors, "texel_errors", &per_item, lobes),
-                projection: kernel(device, &projection, "projection", &per_item, lobes),
-                projection_wide: kernel(device, &projection, "projection_wide", &per_item, lobes),
-                projection_nnls: kernel(
-                    device,
-                    &projection,
-                    "projection_nnls",
-                    &[
-                        (0, Uniform),
-                        (1, Samples),
-                        (2, Read),
-                        (3, Read),
-                        (4, Write),
-                        (5, Read),
-                    ],
-                    lobes,
-                ),
-            })
+            .map(|_| OnceLock::new())
             .collect();
         let gather = kernel(
             device,
@@ -167,6 +193,7 @@ impl GpuBackend {
             max_chunk_rows: 8192,
             max_gather_piece_rows: usize::MAX,
             kernels,
+            kernel_modules,
             members: Mutex::new(MemberCache::default()),
             solve_projection_on_gpu: options.solve_projection_on_gpu,
             ctx,

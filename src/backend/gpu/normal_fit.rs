@@ -49,9 +49,11 @@ pub struct NormalFitUniforms {
     pub pad3: [u32; 3],
 }
 
-/// One pipeline per lobe count (the `LOBES` override).
+/// One pipeline per shader variant (the `LOBES` and `GGX` overrides), compiled on
+/// first use like the backend's other kernels.
 pub struct NormalFitKernels {
-    kernels: Vec<Kernel>,
+    module: wgpu::ShaderModule,
+    kernels: Vec<std::sync::OnceLock<Kernel>>,
 }
 
 impl NormalFitKernels {
@@ -61,20 +63,27 @@ impl NormalFitKernels {
             &super::shaders::stages(),
             "normal_fit",
         );
-        use Slot::*;
-        let slots = [
-            (0, Uniform),
-            (1, Samples),
-            (2, Uniform),
-            (3, Read),
-            (4, Read),
-            (5, Write),
-        ];
         NormalFitKernels {
+            module,
             kernels: (0..=crate::model::lafortune::MAX_LOBES + 1)
-                .map(|lobes| kernel(device, &module, "normal_fit", &slots, lobes))
+                .map(|_| std::sync::OnceLock::new())
                 .collect(),
         }
+    }
+
+    fn get(&self, device: &wgpu::Device, variant: usize) -> &Kernel {
+        self.kernels[variant].get_or_init(|| {
+            use Slot::*;
+            let slots = [
+                (0, Uniform),
+                (1, Samples),
+                (2, Uniform),
+                (3, Read),
+                (4, Read),
+                (5, Write),
+            ];
+            kernel(device, &self.module, "normal_fit", &slots, variant)
+        })
     }
 }
 
@@ -221,7 +230,7 @@ pub fn normal_fit(
         let out = gpu.output("normal results", words);
         let mut encoder = gpu.encoder();
         gpu.dispatch(
-            &gpu.normal_fit.kernels[lobes],
+            gpu.normal_fit.get(&gpu.ctx.device, lobes),
             &[
                 uniforms.as_entire_binding(),
                 wgpu::BindingResource::TextureView(&texture.view),

@@ -46,10 +46,10 @@ pub(crate) fn projection(
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(basis)));
     // Loop iterations per sample in the kernel: pieces stay under LOOP_LIMIT.
     let (kernel, per_sample) = if k <= VECTOR_BASIS {
-        (&gpu.kernels[lobes].projection, 1)
+        (&gpu.kernels(lobes).projection, 1)
     } else {
         (
-            &gpu.kernels[lobes].projection_wide,
+            &gpu.kernels(lobes).projection_wide,
             1 + 3 * (1 + 2 * k + k * (k + 1) / 2),
         )
     };
@@ -115,7 +115,7 @@ pub(crate) fn projection_weights(
         squared_residual: vec![0.0; texels.len()],
     };
     gpu.run_pieces(
-        &gpu.kernels[lobes].projection_nnls,
+        &gpu.kernels(lobes).projection_nnls,
         up,
         &per_chunk,
         lobes,

@@ -26,7 +26,7 @@ pub(crate) fn texel_errors(
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(candidates)));
     let per_chunk = GpuBackend::pieces(up, data, texels, SEGMENT_SAMPLES as usize);
     gpu.run_pieces(
-        &gpu.kernels[lobes].texel_errors,
+        &gpu.kernels(lobes).texel_errors,
         up,
         &per_chunk,
         lobes,
