@@ -271,8 +271,7 @@ pub fn fit_validated(
             .expect("at least one candidate")
             .clone();
         // The chosen model with the mesh's normals: kept when clearly better (by more
-        // than 1%); a tie goes to normal fitting, the product's default (on the demo
-        // scan 1.27% against 1.28%, where fitted normals give the better BRDFs).
+        // than 1%); a tie goes to normal fitting, the product's default.
         if options.normal_fit {
             let plain = score(
                 chosen.model,
