@@ -113,10 +113,10 @@ fn gather_normal_samples(@builtin(global_invocation_id) id: vec3<u32>) {
         let w_o = textureLoad(extras, vec2<u32>(x + 1u, y), 0).xyz;
         let tangent = frames[3u * segment.frame].xyz;
         let bitangent = frames[3u * segment.frame + 1u].xyz;
-        let normal = frames[3u * segment.frame + 2u].xyz;
         let destination = segment.destination + offset;
-        // NormalSample: w_i in the frame, w_o's tangent-plane part (its z follows), the value.
-        gathered[2u * destination] = vec4<f32>(dot(w_i, tangent), dot(w_i, bitangent), dot(w_i, normal), dot(w_o, tangent));
-        gathered[2u * destination + 1u] = vec4<f32>(dot(w_o, bitangent), value.x, value.y, value.z);
+        // NormalSample: the tangent-plane parts of w_i and w_o in the frame (their z
+        // follow), the value and the footprint's spread.
+        gathered[2u * destination] = vec4<f32>(dot(w_i, tangent), dot(w_i, bitangent), dot(w_o, tangent), dot(w_o, bitangent));
+        gathered[2u * destination + 1u] = value;
     }
 }

@@ -65,7 +65,7 @@ struct NormalResult {
 }
 
 @group(0) @binding(0) var<uniform> u: Uniforms;
-// Per sample two texels: (w_i.x, w_i.y, w_i.z, w_o.x), (w_o.y, r, g, b) in the mesh frame.
+// Per sample two texels: (w_i.x, w_i.y, w_o.x, w_o.y) in the mesh frame, (r, g, b, spread).
 @group(0) @binding(1) var samples: texture_2d<f32>;
 // The basis BRDFs, three vectors per (BRDF, channel) in Params' packing, in a uniform
 // buffer: llvmpipe loads a uniform buffer at a thread-independent index once per SIMD
@@ -91,6 +91,7 @@ struct NormalSample {
     wi: vec3<f32>,
     wo: vec3<f32>,
     r: vec3<f32>,
+    spread: f32,
 }
 
 fn fetch_normal_sample(s: u32) -> NormalSample {
@@ -98,56 +99,71 @@ fn fetch_normal_sample(s: u32) -> NormalSample {
     let y = s / SAMPLES_PER_ROW;
     let a = textureLoad(samples, vec2<u32>(x, y), 0);
     let b = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
-    // w_o.z = cos_o on the mesh normal is positive (see NormalSample in src/backend/normal_problems.rs).
-    let wo_z = sqrt(max(0.0, 1.0 - a.w * a.w - b.x * b.x));
-    return NormalSample(a.xyz, vec3<f32>(a.w, b.x, wo_z), b.yzw);
+    // w_i.z = cos_i and w_o.z = cos_o on the mesh normal are positive (see NormalSample in
+    // src/backend/normal_problems.rs): unit_z.
+    let wi_z = sqrt(max(0.0, 1.0 - a.x * a.x - a.y * a.y));
+    let wo_z = sqrt(max(0.0, 1.0 - a.z * a.z - a.w * a.w));
+    return NormalSample(vec3<f32>(a.xy, wi_z), vec3<f32>(a.zw, wo_z), b.xyz, b.w);
 }
 
-// One lobe's value and its derivatives by cos_i and cos_o.
-fn lobe_geometry(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32) -> vec3<f32> {
+// One lobe's value and its derivatives by cos_i and cos_o (through the footprint's
+// spread: lafortune.wgsl's blurred_lobe, src/model/lafortune.rs
+// blurred_lobe_geometry_gradient).
+fn lobe_geometry(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32, spread: f32) -> vec3<f32> {
     let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
     let positive = base > 0.0;
     let safe_base = select(1.0, base, positive);
+    if (spread > 0.0) {
+        let b = blurred_lobe(cxy, cz, n, safe_base, log(safe_base), cos_i, spread);
+        let v = select(0.0, b.value, positive);
+        let db_dci = (cz - cxy) * cos_o;
+        let db_dco = (cz - cxy) * cos_i;
+        let dlr_dci = (cz * cz - cxy * cxy) * cos_i / b.rho2;
+        let dk_dci = -n * b.k * b.k * 4.0 * spread * cos_i;
+        let dln_dci = dk_dci / b.k + n * b.one_minus_k * dlr_dci + n * dk_dci * (b.ln_base - b.ln_rho)
+            + n * b.k * db_dci / safe_base;
+        return vec3<f32>(v, v * dln_dci, v * n * b.k * db_dco / safe_base);
+    }
     let lobe = select(0.0, exp(n * log(safe_base)), positive);
     let dlobe_dbase = n * lobe / safe_base;
     return vec3<f32>(lobe, dlobe_dbase * (cz - cxy) * cos_o, dlobe_dbase * (cz - cxy) * cos_i);
 }
 
 // [f, df/dcos_i, df/dcos_o] of one channel.
-fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> vec3<f32> {
+fn brdf_and_geometry_gradient(p: Params, cos_i: f32, cos_o: f32, cos_io: f32, spread: f32) -> vec3<f32> {
     if (GGX) {
-        return ggx_geometry_gradient(p, SampleGeometry(cos_i, cos_o, cos_io));
+        return ggx_geometry_gradient(p, SampleGeometry(cos_i, cos_o, cos_io, spread));
     }
     var v = vec3<f32>(p.a.x * INV_PI, 0.0, 0.0);
     if (LOBES >= 1u) {
-        v += lobe_geometry(p.a.y, p.a.z, p.a.w, cos_i, cos_o, cos_io);
+        v += lobe_geometry(p.a.y, p.a.z, p.a.w, cos_i, cos_o, cos_io, spread);
     }
     if (LOBES >= 2u) {
-        v += lobe_geometry(p.b.x, p.b.y, p.b.z, cos_i, cos_o, cos_io);
+        v += lobe_geometry(p.b.x, p.b.y, p.b.z, cos_i, cos_o, cos_io, spread);
     }
     if (LOBES >= 3u) {
-        v += lobe_geometry(p.b.w, p.c.x, p.c.y, cos_i, cos_o, cos_io);
+        v += lobe_geometry(p.b.w, p.c.x, p.c.y, cos_i, cos_o, cos_io, spread);
     }
     return v;
 }
 
 // f of one channel: the value of brdf_and_geometry_gradient (the search needs no
 // derivatives), from lafortune.wgsl's lobe_value.
-fn brdf_value(p: Params, cos_i: f32, cos_o: f32, cos_io: f32) -> f32 {
+fn brdf_value(p: Params, cos_i: f32, cos_o: f32, cos_io: f32, spread: f32) -> f32 {
     if (GGX) {
-        return ggx_value(p, SampleGeometry(cos_i, cos_o, cos_io));
+        return ggx_value(p, SampleGeometry(cos_i, cos_o, cos_io, spread));
     }
     let tangential = cos_io - cos_i * cos_o;
     let normal = cos_i * cos_o;
     var f = p.a.x * INV_PI;
     if (LOBES >= 1u) {
-        f += lobe_value(p.a.y, p.a.z, p.a.w, tangential, normal);
+        f += lobe_value(p.a.y, p.a.z, p.a.w, tangential, normal, cos_i, spread);
     }
     if (LOBES >= 2u) {
-        f += lobe_value(p.b.x, p.b.y, p.b.z, tangential, normal);
+        f += lobe_value(p.b.x, p.b.y, p.b.z, tangential, normal, cos_i, spread);
     }
     if (LOBES >= 3u) {
-        f += lobe_value(p.b.w, p.c.x, p.c.y, tangential, normal);
+        f += lobe_value(p.b.w, p.c.x, p.c.y, tangential, normal, cos_i, spread);
     }
     return f;
 }
@@ -185,9 +201,9 @@ fn texel_sums(x: vec2<f32>, texel: NormalTexel, weights: ptr<function, Weights>)
             for (var m = 0u; m < u.basis; m++) {
                 let wm = (*weights)[m];
                 if (wm != 0.0) {
-                    let vr = brdf_and_geometry_gradient(load_basis(m * 3u), cos_i, cos_o, cos_io);
-                    let vg = brdf_and_geometry_gradient(load_basis(m * 3u + 1u), cos_i, cos_o, cos_io);
-                    let vb = brdf_and_geometry_gradient(load_basis(m * 3u + 2u), cos_i, cos_o, cos_io);
+                    let vr = brdf_and_geometry_gradient(load_basis(m * 3u), cos_i, cos_o, cos_io, smp.spread);
+                    let vg = brdf_and_geometry_gradient(load_basis(m * 3u + 1u), cos_i, cos_o, cos_io, smp.spread);
+                    let vb = brdf_and_geometry_gradient(load_basis(m * 3u + 2u), cos_i, cos_o, cos_io, smp.spread);
                     f += wm * vec3<f32>(vr.x, vg.x, vb.x);
                     df_dci += wm * vec3<f32>(vr.y, vg.y, vb.y);
                     df_dco += wm * vec3<f32>(vr.z, vg.z, vb.z);
@@ -224,9 +240,9 @@ fn texel_cost(x: vec2<f32>, texel: NormalTexel, weights: ptr<function, Weights>)
             for (var m = 0u; m < u.basis; m++) {
                 let wm = (*weights)[m];
                 if (wm != 0.0) {
-                    let vr = brdf_value(load_basis(m * 3u), cos_i, cos_o, cos_io);
-                    let vg = brdf_value(load_basis(m * 3u + 1u), cos_i, cos_o, cos_io);
-                    let vb = brdf_value(load_basis(m * 3u + 2u), cos_i, cos_o, cos_io);
+                    let vr = brdf_value(load_basis(m * 3u), cos_i, cos_o, cos_io, smp.spread);
+                    let vg = brdf_value(load_basis(m * 3u + 1u), cos_i, cos_o, cos_io, smp.spread);
+                    let vb = brdf_value(load_basis(m * 3u + 2u), cos_i, cos_o, cos_io, smp.spread);
                     f += wm * vec3<f32>(vr, vg, vb);
                 }
             }

@@ -44,6 +44,7 @@ struct Uniforms {
 
 struct Texel {
     position: vec4<f32>,
+    // xyz: the unit normal; w: its curvature (footprint::normal_curvature).
     normal: vec4<f32>,
 }
 
@@ -261,6 +262,38 @@ fn footprint_check(im: Image, layer: u32, p: vec3<f32>, pixel: vec2<f32>, cos_o:
     return ACCEPTED;
 }
 
+// Per-axis variance (px²) of the pixel area a bilinear read at `pixel` averages
+// (footprint::pixel_variance).
+fn pixel_variance(pixel: vec2<f32>) -> vec2<f32> {
+    let f = pixel - vec2<f32>(0.5);
+    let t = f - floor(f);
+    return vec2<f32>(1.0 / 12.0) + t * (vec2<f32>(1.0) - t);
+}
+
+// The footprint's normal spread (rad²) of a sample read at `pixel` of the image's camera
+// (footprint::normal_spread): the pixel's footprint on the tangent plane through the
+// curvature of the normal.
+fn footprint_spread(im: Image, p: vec3<f32>, n: vec3<f32>, pixel: vec2<f32>, curvature: f32) -> f32 {
+    if (curvature <= 0.0) {
+        return 0.0;
+    }
+    let cam = im.camera;
+    let centre = im.centre.xyz;
+    let z = to_view(cam, p).z;
+    let ex = cam.row0.xyz;
+    let ey = cam.row1.xyz;
+    let ray = (p - centre) / z;
+    let along = dot(n, ray);
+    if (z <= 0.0 || abs(along) < 1e-6) {
+        return 0.0;
+    }
+    // The photograph's focal lengths (the lens's intrinsics).
+    let du = (ex - ray * (dot(n, ex) / along)) * (z / im.lens.intrinsics.x);
+    let dv = (ey - ray * (dot(n, ey) / along)) * (z / im.lens.intrinsics.y);
+    let v = pixel_variance(pixel);
+    return 0.5 * curvature * (v.x * dot(du, du) + v.y * dot(dv, dv));
+}
+
 // Decide one (texel, image) pair, as visibility::classify, then the bad-pixel check of
 // resample_image.
 fn classify(t: Texel, im: Image, layer: u32) -> Verdict {
@@ -349,7 +382,8 @@ fn resample_image(@builtin(global_invocation_id) gid: vec3<u32>) {
                 let d2 = v.light_distance * v.light_distance;
                 let r = radiance * d2 / im.intensity.rgb;
                 let i = at - u.window_start;
-                samples[i] = Sample(v.cos_i, v.cos_o, dot(v.w_i, v.w_o), weight, r.x, r.y, r.z, 0.0);
+                let spread = footprint_spread(im, texel.position.xyz, texel.normal.xyz, v.pixel, texel.normal.w);
+                samples[i] = Sample(v.cos_i, v.cos_o, dot(v.w_i, v.w_o), weight, r.x, r.y, r.z, spread);
                 extras[i] = SampleExtra(v.w_i, u.first_image + k, v.w_o, 0.0);
             }
         }

@@ -25,6 +25,7 @@ fn gpu() -> &'static GpuBackend {
 /// upper hemisphere and values of a plausible BRDF with noise.
 fn random_lumitexels(texels: usize, max: usize, seed: u64) -> Lumitexels {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let mut spread_rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ 0x5eed);
     let mut lt = Lumitexels {
         offsets: vec![0],
         ..Default::default()
@@ -47,6 +48,14 @@ fn random_lumitexels(texels: usize, max: usize, seed: u64) -> Lumitexels {
             lt.cos_io
                 .push(wi[0] * wo[0] + wi[1] * wo[1] + wi[2] * wo[2]);
             lt.r.push([0, 1, 2].map(|_| rng.random_range(0.0..0.5f32)));
+            // Half of the samples seen through a pixel footprint (blurred lobes), drawn
+            // from a stream of their own (the rest of the data set is as without them).
+            let spread = if spread_rng.random_bool(0.5) {
+                spread_rng.random_range(0.0..0.004f32)
+            } else {
+                0.0
+            };
+            lt.spread.push(spread);
         }
         lt.offsets.push(lt.r.len() as u32);
     }
@@ -418,12 +427,17 @@ fn tilted_problems(
             let mut s = NormalSample {
                 wi_x: wi[0] as f32,
                 wi_y: wi[1] as f32,
-                wi_z: wi[2] as f32,
                 wo_x: wo[0] as f32,
                 wo_y: wo[1] as f32,
                 r: 0.0,
                 g: 0.0,
                 b: 0.0,
+                // Half of the samples seen through a footprint.
+                spread: if rng.random_bool(0.5) {
+                    rng.random_range(0.0..0.004)
+                } else {
+                    0.0
+                },
             };
             let (v, _) = normal_model(truth, &s, &weights, basis);
             let noise = |rng: &mut rand_pcg::Pcg64Mcg| 1.0 + 0.01 * rng.random_range(-1.0..1.0);

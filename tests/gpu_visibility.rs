@@ -120,6 +120,12 @@ fn assert_agrees_with_the_reference(scan: &Scan) {
         "cosines differ by {:.3e}",
         cmp.max_cos_difference
     );
+    // The footprint's spread: the same formula in f32 (CPU) and f32 (shader).
+    assert!(
+        cmp.max_spread_difference <= 1e-4,
+        "footprint spreads differ by {:.3e} (relative)",
+        cmp.max_spread_difference
+    );
 }
 
 /// Shadow acne check: a texel whose tangent plane supports the whole mesh (a convex part:
@@ -200,6 +206,11 @@ fn assert_same_lumitexels(a: &Lumitexels, b: &Lumitexels, what: &str) {
         assert_eq!(a.r[s], b.r[s], "{what}: r of sample {s}");
         assert_eq!(a.cos_i[s], b.cos_i[s], "{what}: cos_i of sample {s}");
         assert_eq!(a.w_o[s], b.w_o[s], "{what}: w_o of sample {s}");
+        assert_eq!(
+            a.spread_of(s),
+            b.spread_of(s),
+            "{what}: spread of sample {s}"
+        );
     }
 }
 

@@ -17,6 +17,9 @@ struct SampleGeometry {
     cos_i: f32,
     cos_o: f32,
     cos_io: f32,
+    // The pixel footprint's normal spread (rad²; SampleGeometry::spread in
+    // src/model/geometry.rs).
+    spread: f32,
 }
 
 // One channel's parameters [rho_d, cxy_1, cz_1, n_1, cxy_2, ...] packed in vectors, and
@@ -46,7 +49,32 @@ struct Lobe {
     grad: vec3<f32>,
 }
 
-fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, cos_i: f32) -> Lobe {
+// A lobe averaged over a footprint's normal spread (src/model/lafortune.rs
+// blurred_lobe): k exp(n (k ln b + (1 - k) ln rho)), k = 1 / (1 + n s),
+// s = 2 spread (1 + cos_i²), 1 - k = n s k.
+struct Blurred {
+    value: f32,
+    k: f32,
+    s: f32,
+    one_minus_k: f32,
+    ln_base: f32,
+    ln_rho: f32,
+    rho2: f32,
+}
+
+fn blurred_lobe(cxy: f32, cz: f32, n: f32, base: f32, ln_base: f32, cos_i: f32, spread: f32) -> Blurred {
+    let c2 = cos_i * cos_i;
+    let s = 2.0 * spread * (1.0 + c2);
+    let k = 1.0 / (1.0 + n * s);
+    let one_minus_k = n * s * k;
+    let rho2 = max(cxy * cxy * (1.0 - c2) + cz * cz * c2, base * base);
+    let ln_rho = 0.5 * log(rho2);
+    let exponent = n * (k * ln_base + one_minus_k * ln_rho);
+    let value = select(0.0, k * exp(exponent), exponent > LOBE_CUTOFF);
+    return Blurred(value, k, s, one_minus_k, ln_base, ln_rho, rho2);
+}
+
+fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, cos_i: f32, spread: f32) -> Lobe {
     let base = cxy * tangential + cz * normal;
     // Branch-free: on SIMD CPU drivers a branch costs both sides plus masked writes.
     // Where base <= 0 the lobe and its gradient (the clamp's subgradient) are 0.
@@ -54,16 +82,33 @@ fn lobe_and_gradient(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, co
     let safe_base = select(1.0, base, positive);
     // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
     let ln_base = log(safe_base);
+    if (spread > 0.0) {
+        let b = blurred_lobe(cxy, cz, n, safe_base, ln_base, cos_i, spread);
+        let v = select(0.0, b.value, positive);
+        let c2 = cos_i * cos_i;
+        let dlr_x = cxy * (1.0 - c2) / b.rho2;
+        let dlr_z = cz * c2 / b.rho2;
+        return Lobe(v, cos_i * v * vec3<f32>(
+            n * (b.one_minus_k * dlr_x + b.k * tangential / safe_base),
+            n * (b.one_minus_k * dlr_z + b.k * normal / safe_base),
+            -b.s * b.k + b.k * b.k * b.ln_base + b.one_minus_k * (1.0 + b.k) * b.ln_rho,
+        ));
+    }
     let exponent = n * ln_base;
     let lobe = select(0.0, exp(exponent), positive && exponent > LOBE_CUTOFF);
     let dlobe_dbase = n * lobe / safe_base;
     return Lobe(lobe, cos_i * vec3<f32>(dlobe_dbase * tangential, dlobe_dbase * normal, lobe * ln_base));
 }
 
-fn lobe_value(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32) -> f32 {
+fn lobe_value(cxy: f32, cz: f32, n: f32, tangential: f32, normal: f32, cos_i: f32, spread: f32) -> f32 {
     let base = cxy * tangential + cz * normal;
     let positive = base > 0.0;
-    let exponent = n * log(select(1.0, base, positive));
+    let safe_base = select(1.0, base, positive);
+    let ln_base = log(safe_base);
+    if (spread > 0.0) {
+        return select(0.0, blurred_lobe(cxy, cz, n, safe_base, ln_base, cos_i, spread).value, positive);
+    }
+    let exponent = n * ln_base;
     return select(0.0, exp(exponent), positive && exponent > LOBE_CUTOFF);
 }
 
@@ -88,6 +133,12 @@ struct GgxTerms {
     root_o: f32,
 }
 
+// The roughness a sample sees through its footprint (src/model/ggx.rs seen_alpha).
+fn seen_alpha(alpha: f32, g: SampleGeometry) -> f32 {
+    return sqrt(alpha * alpha + 2.0 * g.spread);
+}
+
+// `alpha` is the roughness seen (seen_alpha).
 fn ggx_terms(f0: f32, alpha: f32, g: SampleGeometry) -> GgxTerms {
     let v_h2 = 0.5 * (1.0 + g.cos_io);
     let v_h = sqrt(max(v_h2, 0.0));
@@ -106,7 +157,7 @@ fn ggx_terms(f0: f32, alpha: f32, g: SampleGeometry) -> GgxTerms {
 
 // f_r of the GGX model (src/model/ggx.rs ggx_value).
 fn ggx_value(p: Params, g: SampleGeometry) -> f32 {
-    let t = ggx_terms(p.a.y, p.a.z, g);
+    let t = ggx_terms(p.a.y, seen_alpha(p.a.z, g), g);
     return select(0.0, (1.0 - t.f) * p.a.x * INV_PI + t.f * t.vis * t.d, t.valid);
 }
 
@@ -114,7 +165,9 @@ fn ggx_value(p: Params, g: SampleGeometry) -> f32 {
 // (src/model/ggx.rs ggx_model_and_gradient).
 fn ggx_model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
     let rho_d = p.a.x;
-    let alpha = p.a.z;
+    // Derivatives by the roughness seen; d seen / d alpha = alpha / seen.
+    let alpha = seen_alpha(p.a.z, g);
+    let chain = p.a.z / alpha;
     let t = ggx_terms(p.a.y, alpha, g);
     let a2 = alpha * alpha;
     let spec = t.vis * t.d;
@@ -125,7 +178,7 @@ fn ggx_model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
     let grad = vec4<f32>(
         c * (1.0 - t.f) * INV_PI,
         c * (1.0 - t.s) * (spec - rho_d * INV_PI),
-        c * t.f * 2.0 * alpha * (dd * t.vis + t.d * dvis),
+        c * t.f * 2.0 * alpha * (dd * t.vis + t.d * dvis) * chain,
         0.0,
     );
     let value = c * ((1.0 - t.f) * rho_d * INV_PI + t.f * spec);
@@ -135,7 +188,7 @@ fn ggx_model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
 // [f_r, df/dcos_i, df/dcos_o] of the GGX model with cos_io fixed (src/model/ggx.rs
 // ggx_geometry_gradient).
 fn ggx_geometry_gradient(p: Params, g: SampleGeometry) -> vec3<f32> {
-    let alpha = p.a.z;
+    let alpha = seen_alpha(p.a.z, g);
     let t = ggx_terms(p.a.y, alpha, g);
     let a2 = alpha * alpha;
     let f = (1.0 - t.f) * p.a.x * INV_PI + t.f * t.vis * t.d;
@@ -155,17 +208,17 @@ fn model_and_gradient(p: Params, g: SampleGeometry) -> ModelGradient {
     var f = p.a.x * INV_PI;
     var grad = Params(vec4<f32>(g.cos_i * INV_PI, 0.0, 0.0, 0.0), vec4<f32>(0.0), vec4<f32>(0.0));
     if (LOBES >= 1u) {
-        let l1 = lobe_and_gradient(p.a.y, p.a.z, p.a.w, tangential, normal, g.cos_i);
+        let l1 = lobe_and_gradient(p.a.y, p.a.z, p.a.w, tangential, normal, g.cos_i, g.spread);
         f += l1.value;
         grad.a = vec4<f32>(grad.a.x, l1.grad);
     }
     if (LOBES >= 2u) {
-        let l2 = lobe_and_gradient(p.b.x, p.b.y, p.b.z, tangential, normal, g.cos_i);
+        let l2 = lobe_and_gradient(p.b.x, p.b.y, p.b.z, tangential, normal, g.cos_i, g.spread);
         f += l2.value;
         grad.b = vec4<f32>(l2.grad, 0.0);
     }
     if (LOBES >= 3u) {
-        let l3 = lobe_and_gradient(p.b.w, p.c.x, p.c.y, tangential, normal, g.cos_i);
+        let l3 = lobe_and_gradient(p.b.w, p.c.x, p.c.y, tangential, normal, g.cos_i, g.spread);
         f += l3.value;
         grad.b.w = l3.grad.x;
         grad.c = vec4<f32>(l3.grad.yz, 0.0, 0.0);
@@ -182,13 +235,13 @@ fn model(p: Params, g: SampleGeometry) -> f32 {
     let normal = g.cos_i * g.cos_o;
     var f = p.a.x * INV_PI;
     if (LOBES >= 1u) {
-        f += lobe_value(p.a.y, p.a.z, p.a.w, tangential, normal);
+        f += lobe_value(p.a.y, p.a.z, p.a.w, tangential, normal, g.cos_i, g.spread);
     }
     if (LOBES >= 2u) {
-        f += lobe_value(p.b.x, p.b.y, p.b.z, tangential, normal);
+        f += lobe_value(p.b.x, p.b.y, p.b.z, tangential, normal, g.cos_i, g.spread);
     }
     if (LOBES >= 3u) {
-        f += lobe_value(p.b.w, p.c.x, p.c.y, tangential, normal);
+        f += lobe_value(p.b.w, p.c.x, p.c.y, tangential, normal, g.cos_i, g.spread);
     }
     return f * g.cos_i;
 }
@@ -199,7 +252,7 @@ fn fetch_sample(s: u32) -> Sample {
     let y = s / SAMPLES_PER_ROW;
     let geometry = textureLoad(samples, vec2<u32>(x, y), 0);
     let value = textureLoad(samples, vec2<u32>(x + 1u, y), 0);
-    return Sample(geometry.x, geometry.y, geometry.z, geometry.w, value.x, value.y, value.z, 0.0);
+    return Sample(geometry.x, geometry.y, geometry.z, geometry.w, value.x, value.y, value.z, value.w);
 }
 
 // `count` consecutive samples of one lumitexel from `start` in a chunk's texture
@@ -210,7 +263,7 @@ struct Segment {
 }
 
 fn sample_geometry(s: Sample) -> SampleGeometry {
-    return SampleGeometry(s.cos_i, s.cos_o, s.cos_io);
+    return SampleGeometry(s.cos_i, s.cos_o, s.cos_io, s.spread);
 }
 
 fn sample_value(s: Sample, channel: u32) -> f32 {

@@ -17,5 +17,6 @@ struct Sample {
     r: f32,
     g: f32,
     b: f32,
-    pad: f32,
+    // The pixel footprint's normal spread (rad²).
+    spread: f32,
 }

@@ -22,7 +22,8 @@ pub struct GpuSample {
     pub r: f32,
     pub g: f32,
     pub b: f32,
-    pub pad: f32,
+    /// The footprint's normal spread (rad²; `Lumitexels::spread`).
+    pub spread: f32,
 }
 
 /// Samples per texture row (`SAMPLES_PER_ROW` in shaders/shared/sample.wgsl): 8192 texels,
@@ -89,7 +90,7 @@ pub(crate) fn gpu_sample(data: &Lumitexels, s: usize, weight: f32) -> GpuSample 
         r: data.r[s][0],
         g: data.r[s][1],
         b: data.r[s][2],
-        pad: 0.0,
+        spread: data.spread_of(s),
     }
 }
 

@@ -126,21 +126,23 @@ impl Default for NormalFitOptions {
 }
 
 /// One sample as the normal fit reads it (`NormalSample` in shaders/normal_fit.wgsl; two
-/// `rgba32float` texels): `w_i` and `w_o` in the texel's mesh frame (T, B, N) and the
-/// value. Nine numbers fit in eight because `w_o.z = cos_o` on the mesh normal is
-/// positive (visibility accepts only `cos_o > min_cos_view`), so it follows from
-/// `w_o.x`, `w_o.y`; the same 32 bytes as the other kernels' samples.
+/// `rgba32float` texels): the tangent-plane parts of `w_i` and `w_o` in the texel's mesh
+/// frame (T, B, N), the value and the footprint's normal spread
+/// ([`crate::model::lumitexels::Lumitexels::spread`]). Ten numbers fit in eight because
+/// `w_i.z = cos_i` and `w_o.z = cos_o` on the mesh normal are positive (visibility accepts
+/// only `cos_i > min_cos_light > 0` and `cos_o > min_cos_view > 0`), so they follow from
+/// the tangent-plane parts; the same 32 bytes as the other kernels' samples.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct NormalSample {
     pub wi_x: f32,
     pub wi_y: f32,
-    pub wi_z: f32,
     pub wo_x: f32,
     pub wo_y: f32,
     pub r: f32,
     pub g: f32,
     pub b: f32,
+    pub spread: f32,
 }
 
 /// One texel's problem (`NormalTexel` in shaders/normal_fit.wgsl).
@@ -254,12 +256,12 @@ impl NormalProblems {
                 p.samples.push(NormalSample {
                     wi_x: wi[0],
                     wi_y: wi[1],
-                    wi_z: wi[2],
                     wo_x: wo[0],
                     wo_y: wo[1],
                     r: r[0],
                     g: r[1],
                     b: r[2],
+                    spread: data.spread_of(s),
                 });
             }
             let median_sq = median_square(data, t as usize);

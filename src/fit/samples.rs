@@ -48,6 +48,11 @@ pub(crate) fn strided_subsample(data: &Lumitexels, count: usize) -> Lumitexels {
         cos_o: pick.iter().map(|&s| data.cos_o[s]).collect(),
         cos_io: pick.iter().map(|&s| data.cos_io[s]).collect(),
         r: pick.iter().map(|&s| data.r[s]).collect(),
+        spread: if data.spread.is_empty() {
+            Vec::new()
+        } else {
+            pick.iter().map(|&s| data.spread[s]).collect()
+        },
         device: Default::default(),
     }
 }

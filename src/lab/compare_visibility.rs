@@ -89,6 +89,9 @@ pub struct VisibilityComparison {
     pub max_r_difference: f64,
     pub mean_r_difference: f64,
     pub max_cos_difference: f64,
+    /// The largest difference of the footprint's spread, relative to the reference's
+    /// (a floor of 1e-9 rad² keeps flat texels' zeros from dividing).
+    pub max_spread_difference: f64,
     pub worst_r: String,
     pub shadow_map_size: u32,
     pub cpu: PathRun,
@@ -193,6 +196,7 @@ pub fn compare_visibility(
         max_r_difference: 0.0,
         mean_r_difference: 0.0,
         max_cos_difference: 0.0,
+        max_spread_difference: 0.0,
         worst_r: String::new(),
         shadow_map_size: out.shadow_map_size,
         cpu,
@@ -272,6 +276,10 @@ fn compare_values(reference: &Lumitexels, other: &Lumitexels, cmp: &mut Visibili
             ] {
                 cmp.max_cos_difference = cmp.max_cos_difference.max((x - y).abs() as f64);
             }
+            let (sa, sb) = (reference.spread_of(i) as f64, other.spread_of(j) as f64);
+            cmp.max_spread_difference = cmp
+                .max_spread_difference
+                .max((sa - sb).abs() / sa.abs().max(1e-9));
             i += 1;
             j += 1;
         }
@@ -328,8 +336,8 @@ pub fn print_comparison(
     }
     writeln!(
         out,
-        "  values where both accept ({} samples): r max {:.3e} mean {:.3e} (relative to the sample's largest channel; worst at {}), cosines max {:.3e}",
-        cmp.both_accepted, cmp.max_r_difference, cmp.mean_r_difference, cmp.worst_r, cmp.max_cos_difference
+        "  values where both accept ({} samples): r max {:.3e} mean {:.3e} (relative to the sample's largest channel; worst at {}), cosines max {:.3e}, footprint spread max {:.3e} (relative)",
+        cmp.both_accepted, cmp.max_r_difference, cmp.mean_r_difference, cmp.worst_r, cmp.max_cos_difference, cmp.max_spread_difference
     )?;
     writeln!(
         out,

@@ -42,6 +42,10 @@ pub struct AtlasTexel {
     pub bitangent: Vec3,
     /// Whether the centre lies inside its triangle (false: a border texel).
     pub inside: bool,
+    /// How fast the shading normal turns along the surface here (1/length²,
+    /// [`crate::model::footprint::normal_curvature`]): what makes a pixel's footprint a
+    /// spread of normals.
+    pub curvature: f32,
 }
 
 /// All covered texels of a W x H atlas, in row-major order.
@@ -178,6 +182,7 @@ impl Atlas {
                 tangent,
                 bitangent,
                 inside: best_dist[cell] == 0.0,
+                curvature: crate::model::footprint::normal_curvature(mesh, t as usize, bary),
             });
         }
         Atlas {

@@ -8,6 +8,14 @@ pub struct SampleGeometry {
     pub cos_o: f64,
     /// `dot(w_i, w_o)`.
     pub cos_io: f64,
+    /// The pixel footprint's spread of shading normals: the per-axis variance (rad²) of
+    /// the normal over the patch of surface whose radiance the sample averages (the
+    /// pixel's square and the bilinear read, mapped onto the surface and through its
+    /// curvature). 0 for a sample of one point. The basis models predict the sample as
+    /// their BRDF averaged over that spread (a sharp lobe photographed at modest
+    /// resolution is seen blurred): see [`crate::model::lafortune::lobe_value`] and
+    /// [`crate::model::ggx`].
+    pub spread: f64,
 }
 
 impl SampleGeometry {
@@ -18,7 +26,13 @@ impl SampleGeometry {
             cos_i: dot(normal, w_i),
             cos_o: dot(normal, w_o),
             cos_io: dot(w_i, w_o),
+            spread: 0.0,
         }
+    }
+
+    /// The same geometry seen through a footprint of normal spread `spread` (rad²).
+    pub fn with_spread(self, spread: f64) -> Self {
+        SampleGeometry { spread, ..self }
     }
 
     /// From unit directions in the local frame (z = normal), as in the samples CSV.
@@ -57,4 +71,15 @@ pub(crate) fn random_geometry(rng: &mut impl rand::Rng) -> SampleGeometry {
         }
     };
     SampleGeometry::from_local(dir(), dir())
+}
+
+/// As [`random_geometry`], with a footprint spread of up to 0.01 rad² half of the time.
+#[cfg(test)]
+pub(crate) fn random_geometry_with_spread(rng: &mut impl rand::Rng) -> SampleGeometry {
+    let g = random_geometry(rng);
+    if rng.random_bool(0.5) {
+        g.with_spread(rng.random_range(0.0..0.01))
+    } else {
+        g
+    }
 }

@@ -59,11 +59,25 @@ struct Terms {
     root_o: f64,
 }
 
+/// The roughness a sample sees through its footprint ([`SampleGeometry::spread`]): a
+/// normal spread of per-axis variance `σ²` widens the distribution of half vectors about
+/// the normal, of per-axis slope variance `α²/2`, to `α²/2 + σ²` (Toksvig's rule), so
+/// `α_seen = √(α² + 2σ²)`; `α` itself when the sample has no footprint.
+#[inline]
+pub fn seen_alpha(alpha: f64, g: &SampleGeometry) -> f64 {
+    if g.spread > 0.0 {
+        (alpha * alpha + 2.0 * g.spread).sqrt()
+    } else {
+        alpha
+    }
+}
+
 #[inline]
 fn terms(f0: f64, alpha: f64, g: &SampleGeometry) -> Option<Terms> {
     if g.cos_i <= 0.0 || g.cos_o <= 0.0 {
         return None;
     }
+    let alpha = seen_alpha(alpha, g);
     let (n_h, v_h, inv_len) = half_vector(g);
     let s = (1.0 - v_h).max(0.0).powi(5);
     let a2 = alpha * alpha;
@@ -107,6 +121,10 @@ pub fn ggx_model_and_gradient(
         *grad = [0.0; 3];
         return 0.0;
     };
+    // The derivatives are by the roughness seen; d α_seen / d α = α / α_seen.
+    let seen = seen_alpha(alpha, g);
+    let chain = alpha / seen;
+    let alpha = seen;
     let a2 = alpha * alpha;
     let spec = t.vis * t.d;
     // d/d(α²) of D and of V.
@@ -117,7 +135,7 @@ pub fn ggx_model_and_gradient(
     let c = g.cos_i;
     grad[0] = c * (1.0 - t.f) / PI;
     grad[1] = c * (1.0 - t.s) * (spec - rho_d / PI);
-    grad[2] = c * t.f * 2.0 * alpha * (dd * t.vis + t.d * dvis);
+    grad[2] = c * t.f * 2.0 * alpha * (dd * t.vis + t.d * dvis) * chain;
     c * ((1.0 - t.f) * rho_d / PI + t.f * spec)
 }
 
@@ -128,6 +146,7 @@ pub fn ggx_geometry_gradient(rho_d: f64, f0: f64, alpha: f64, g: &SampleGeometry
     let Some(t) = terms(f0, alpha, g) else {
         return [0.0; 3];
     };
+    let alpha = seen_alpha(alpha, g);
     let a2 = alpha * alpha;
     let f = (1.0 - t.f) * rho_d / PI + t.f * t.vis * t.d;
     // N·H = (cos_i + cos_o)/|L + V| moves with either cosine; F does not (V·H is fixed).
@@ -242,7 +261,7 @@ pub fn ggx_max_albedo(rho_d: f64, f0: f64, alpha: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::geometry::random_geometry;
+    use crate::model::geometry::random_geometry_with_spread;
 
     fn geometry(theta_i: f64, theta_o: f64, phi: f64) -> SampleGeometry {
         SampleGeometry::from_angles(theta_i, theta_o, phi)
@@ -255,7 +274,7 @@ mod tests {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
         let mut checked = 0;
         for _ in 0..2000 {
-            let g = random_geometry(&mut rng);
+            let g = random_geometry_with_spread(&mut rng);
             let p: [f64; 3] = [
                 rng.random_range(0.0..1.0),
                 rng.random_range(0.0..1.0),

@@ -41,16 +41,110 @@ pub struct Lafortune {
 
 pub use crate::model::geometry::SampleGeometry;
 
-/// `max(0, base)^n`, with the clamp: a non-positive base contributes nothing.
+/// `max(0, base)^n`, with the clamp: a non-positive base contributes nothing; seen through
+/// the sample's footprint ([`SampleGeometry::spread`]) when it has one ([`blurred_lobe`]).
 #[inline]
 pub fn lobe_value(cxy: f64, cz: f64, n: f64, g: &SampleGeometry) -> f64 {
     let tangential = g.cos_io - g.cos_i * g.cos_o;
     let base = cxy * tangential + cz * g.cos_i * g.cos_o;
     if base <= 0.0 {
         0.0
+    } else if g.spread > 0.0 {
+        blurred_lobe(cxy, cz, n, base, g).value
     } else {
         base.powf(n)
     }
+}
+
+/// A lobe averaged over a footprint's spread of normals, and what its derivatives need.
+///
+/// The lobe is `b^n = ρ^n cos^n θ'`, where `ρ = √(cxy² sin²θ_i + cz² cos²θ_i)` is the
+/// largest base over `w_o` for this `w_i` and `θ'` the angle from the lobe's axis: near
+/// its peak a Gaussian of per-axis variance `1/n` in `θ'`. Tilting the normal by `δ`
+/// turns a mirror-like axis by `2δ` in the plane of incidence and `2δ cos θ_i` across it
+/// (the sharp lobes the blur matters for are mirror-like), so a normal spread of variance
+/// `σ²` spreads `θ'` by `s = 2σ² (1 + cos²θ_i)` per axis (the mean of the two). The
+/// average is the Gaussian of variance `1/n + s` with the same integral:
+/// `k ρ^n (b/ρ)^(n k)`, `k = 1 / (1 + n s)`. With `σ² = 0` it is `b^n`.
+#[derive(Clone, Copy, Debug)]
+pub struct BlurredLobe {
+    pub value: f64,
+    /// `k`, `s`, `1 − k = n s k` (written so, without cancellation), `ln b`, `ln ρ`, `ρ²`.
+    pub k: f64,
+    pub s: f64,
+    pub one_minus_k: f64,
+    pub ln_base: f64,
+    pub ln_rho: f64,
+    pub rho2: f64,
+}
+
+/// [`BlurredLobe`] of a lobe with a positive `base` at geometry `g`: the value is
+/// `k exp(n (k ln b + (1 − k) ln ρ))`.
+#[inline]
+pub fn blurred_lobe(cxy: f64, cz: f64, n: f64, base: f64, g: &SampleGeometry) -> BlurredLobe {
+    let c2 = g.cos_i * g.cos_i;
+    let s = 2.0 * g.spread * (1.0 + c2);
+    let k = 1.0 / (1.0 + n * s);
+    let one_minus_k = n * s * k;
+    // ρ ≥ b in exact arithmetic; the floor keeps rounding from putting b above ρ.
+    let rho2 = (cxy * cxy * (1.0 - c2) + cz * cz * c2).max(base * base);
+    let ln_rho = 0.5 * rho2.ln();
+    let ln_base = base.ln();
+    BlurredLobe {
+        value: k * (n * (k * ln_base + one_minus_k * ln_rho)).exp(),
+        k,
+        s,
+        one_minus_k,
+        ln_base,
+        ln_rho,
+        rho2,
+    }
+}
+
+/// A blurred lobe's gradient by `(cxy, cz, n)` (of the lobe, not times `cos_i`).
+#[inline]
+pub fn blurred_lobe_gradient(
+    cxy: f64,
+    cz: f64,
+    n: f64,
+    base: f64,
+    g: &SampleGeometry,
+    b: &BlurredLobe,
+) -> [f64; 3] {
+    let tangential = g.cos_io - g.cos_i * g.cos_o;
+    let normal = g.cos_i * g.cos_o;
+    let c2 = g.cos_i * g.cos_i;
+    // d ln ρ / dcxy and / dcz (when ρ was floored at b these are the floor's, which only
+    // rounding reaches).
+    let dlr_x = cxy * (1.0 - c2) / b.rho2;
+    let dlr_z = cz * c2 / b.rho2;
+    [
+        b.value * n * (b.one_minus_k * dlr_x + b.k * tangential / base),
+        b.value * n * (b.one_minus_k * dlr_z + b.k * normal / base),
+        // d k / d n = −s k², and 1 − k² = (1 − k)(1 + k).
+        b.value * (-b.s * b.k + b.k * b.k * b.ln_base + b.one_minus_k * (1.0 + b.k) * b.ln_rho),
+    ]
+}
+
+/// A blurred lobe's derivatives by `cos_i` and `cos_o` with `cos_io` fixed.
+#[inline]
+pub fn blurred_lobe_geometry_gradient(
+    cxy: f64,
+    cz: f64,
+    n: f64,
+    base: f64,
+    g: &SampleGeometry,
+    b: &BlurredLobe,
+) -> [f64; 2] {
+    let db_dci = (cz - cxy) * g.cos_o;
+    let db_dco = (cz - cxy) * g.cos_i;
+    let dlr_dci = (cz * cz - cxy * cxy) * g.cos_i / b.rho2;
+    let dk_dci = -n * b.k * b.k * 4.0 * g.spread * g.cos_i;
+    let dln_dci = dk_dci / b.k
+        + n * b.one_minus_k * dlr_dci
+        + n * dk_dci * (b.ln_base - b.ln_rho)
+        + n * b.k * db_dci / base;
+    [b.value * dln_dci, b.value * n * b.k * db_dco / base]
 }
 
 impl Lafortune {
@@ -482,7 +576,14 @@ pub fn model_and_gradient(
     for k in 0..params.lobes {
         let (cxy, cz, n) = (p[1 + 3 * k], p[2 + 3 * k], p[3 + 3 * k]);
         let base = cxy * tangential + cz * normal;
-        if base > 0.0 {
+        if base > 0.0 && g.spread > 0.0 {
+            let b = blurred_lobe(cxy, cz, n, base, g);
+            let d = blurred_lobe_gradient(cxy, cz, n, base, g, &b);
+            f += b.value;
+            grad[1 + 3 * k] = g.cos_i * d[0];
+            grad[2 + 3 * k] = g.cos_i * d[1];
+            grad[3 + 3 * k] = g.cos_i * d[2];
+        } else if base > 0.0 {
             // One logarithm serves the value b^n = exp(n ln b) and its n-derivative.
             let ln_base = base.ln();
             let lobe = (n * ln_base).exp();
@@ -514,7 +615,9 @@ pub fn model(params: &ChannelParams, g: &SampleGeometry) -> f64 {
     let mut f = p[0] / PI;
     for k in 0..params.lobes {
         let base = p[1 + 3 * k] * tangential + p[2 + 3 * k] * normal;
-        if base > 0.0 {
+        if base > 0.0 && g.spread > 0.0 {
+            f += blurred_lobe(p[1 + 3 * k], p[2 + 3 * k], p[3 + 3 * k], base, g).value;
+        } else if base > 0.0 {
             f += base.powf(p[3 + 3 * k]);
         }
     }
@@ -551,7 +654,7 @@ impl LmParameters for ChannelParams {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::geometry::random_geometry;
+    use crate::model::geometry::random_geometry_with_spread;
 
     #[test]
     fn clamp_zeroes_negative_base_and_mirror_peak_is_c_pow_n() {
@@ -585,6 +688,61 @@ mod tests {
         ChannelParams::lafortune(lobes, p)
     }
 
+    /// The blurred lobe against the lobe averaged over Gaussian tilts of the normal
+    /// (variance σ² per axis, a 41² grid over ±4σ): a sharp mirror-like lobe at its peak
+    /// and off it, in and across the plane of incidence. The blur must take away most of
+    /// the unblurred lobe's error there.
+    #[test]
+    fn blurred_lobe_is_the_lobe_averaged_over_the_footprint() {
+        let (cxy, cz, n) = (-1.02, 1.0, 90.0);
+        let sigma2: f64 = 0.0004;
+        let sigma = sigma2.sqrt();
+        let mut worst = 0.0f64;
+        for theta_i in [0.2f64, 0.6, 1.0] {
+            let wi = [theta_i.sin(), 0.0, theta_i.cos()];
+            let peak_g = SampleGeometry::from_angles(theta_i, theta_i, PI);
+            let peak = lobe_value(cxy, cz, n, &peak_g);
+            for (d_theta, d_phi) in [
+                (0.0, 0.0),
+                (0.04, 0.0),
+                (0.0, 0.06),
+                (0.1, 0.0),
+                (-0.07, 0.05),
+            ] {
+                let (t, p) = (theta_i + d_theta, PI + d_phi);
+                let wo = [t.sin() * p.cos(), t.sin() * p.sin(), t.cos()];
+                let g = SampleGeometry::from_local(wi, wo);
+                let (mut sum, mut weight) = (0.0, 0.0);
+                for i in -20..=20 {
+                    for j in -20..=20 {
+                        let (a, b) = (i as f64 * 0.2 * sigma, j as f64 * 0.2 * sigma);
+                        let w = (-(a * a + b * b) / (2.0 * sigma2)).exp();
+                        let l = (a * a + b * b + 1.0).sqrt();
+                        let tilted =
+                            SampleGeometry::from_directions([a / l, b / l, 1.0 / l], wi, wo);
+                        sum += w * lobe_value(cxy, cz, n, &tilted);
+                        weight += w;
+                    }
+                }
+                let average = sum / weight;
+                let blurred = lobe_value(cxy, cz, n, &g.with_spread(sigma2));
+                let sharp = lobe_value(cxy, cz, n, &g);
+                let error = (blurred - average).abs() / peak;
+                worst = worst.max(error);
+                // Everywhere within 2.5% of the peak (the isotropic mean of the in-plane
+                // and across-plane spreads is least exact off the peak in the plane at
+                // oblique incidence); at the peak a tenth of the unblurred lobe's error.
+                let at_peak = d_theta == 0.0 && d_phi == 0.0;
+                assert!(
+                    error <= 0.025
+                        && (!at_peak || (blurred - average).abs() <= 0.1 * (sharp - average).abs()),
+                    "θ_i {theta_i} offset ({d_theta}, {d_phi}): blurred {blurred} average {average} sharp {sharp} (peak {peak})"
+                );
+            }
+        }
+        eprintln!("worst blurred-lobe error {:.2}% of the peak", 100.0 * worst);
+    }
+
     /// The analytic gradient against central differences, relative 1e-5, for 1–3 lobes.
     #[test]
     fn jacobian_matches_finite_differences() {
@@ -594,7 +752,7 @@ mod tests {
         for lobes in 1..=MAX_LOBES {
             for _ in 0..300 {
                 let params = random_params(&mut rng, lobes);
-                let g = random_geometry(&mut rng);
+                let g = random_geometry_with_spread(&mut rng);
                 let mut grad = [0.0; MAX_PARAMS];
                 let f = model_and_gradient(&params, &g, &mut grad);
                 assert!((f - model(&params, &g)).abs() <= 1e-14 * f.abs().max(1.0));

@@ -139,6 +139,11 @@ pub struct Lumitexels {
     pub cos_io: Vec<f32>,
     /// `L_o d² / I` per channel.
     pub r: Vec<[f32; 3]>,
+    /// Per sample: the pixel footprint's spread of shading normals (rad², see
+    /// [`crate::model::geometry::SampleGeometry::spread`]), written by the resamplers.
+    /// Empty where the samples are of points (a BRDF measurement, a samples CSV): every
+    /// sample's spread is then 0. Read it with [`Lumitexels::spread_of`].
+    pub spread: Vec<f32>,
     /// Copies of these samples on devices (see the module documentation).
     pub device: DeviceCopies,
 }
@@ -164,6 +169,11 @@ impl Lumitexels {
     }
     pub fn samples_of(&self, texel: usize) -> usize {
         (self.offsets[texel + 1] - self.offsets[texel]) as usize
+    }
+    /// Sample `s`'s footprint spread (0 when the data set has none).
+    #[inline]
+    pub fn spread_of(&self, s: usize) -> f32 {
+        self.spread.get(s).copied().unwrap_or(0.0)
     }
 }
 

@@ -4,6 +4,7 @@
 pub mod atlas;
 pub mod camera;
 pub mod energy;
+pub mod footprint;
 pub mod geometry;
 pub mod ggx;
 pub mod lafortune;

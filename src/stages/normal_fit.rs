@@ -151,12 +151,12 @@ mod tests {
         NormalSample {
             wi_x: wi[0] as f32,
             wi_y: wi[1] as f32,
-            wi_z: wi[2] as f32,
             wo_x: wo[0] as f32,
             wo_y: wo[1] as f32,
             r: r[0] as f32,
             g: r[1] as f32,
             b: r[2] as f32,
+            spread: 0.0,
         }
     }
 
@@ -167,7 +167,11 @@ mod tests {
         let basis = basis();
         let mut checked = 0;
         for _ in 0..400 {
-            let s = sample(unit(&mut rng, 0.15), unit(&mut rng, 0.15), [0.0; 3]);
+            let mut s = sample(unit(&mut rng, 0.15), unit(&mut rng, 0.15), [0.0; 3]);
+            // Half of the samples seen through a footprint (the blurred lobes' derivatives).
+            if rng.random_bool(0.5) {
+                s.spread = rng.random_range(0.0..0.01);
+            }
             let weights: Vec<f32> = (0..3).map(|_| rng.random_range(0.0..1.0)).collect();
             let x = [rng.random_range(-0.4..0.4), rng.random_range(-0.4..0.4)];
             let (v, grad) = normal_model(x, &s, &weights, &basis);
@@ -370,6 +374,7 @@ mod tests {
             cos_o: vec![0.8, 0.8],
             cos_io: vec![0.8, 0.28],
             r: vec![[0.1; 3]; 2],
+            spread: vec![0.001, 0.0],
             device: Default::default(),
         };
         let n = Vec3::new(-0.8, 0.0, 0.6);
@@ -377,6 +382,10 @@ mod tests {
         assert!((out.cos_i[0] - 0.6).abs() < 1e-6);
         assert_eq!(out.cos_i[1], 0.0, "w_i is below the tilted horizon");
         assert_eq!(out.cos_io, lt.cos_io);
+        assert_eq!(
+            out.spread, lt.spread,
+            "the footprint does not depend on the normal"
+        );
     }
 
     #[test]

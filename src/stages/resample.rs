@@ -89,10 +89,12 @@ mod tests {
             cos_o: 0.0,
             cos_io: 0.0,
             r: [v; 3],
+            spread: v / 10.0,
         };
         let lt = assemble(3, &[vec![s(0, 1.0), s(2, 2.0)], vec![s(2, 3.0), s(0, 4.0)]]);
         assert_eq!(lt.offsets, vec![0, 2, 2, 4]);
         assert_eq!(lt.image, vec![0, 1, 0, 1]);
+        assert_eq!(lt.spread, vec![0.1, 0.4, 0.2, 0.3]);
         assert_eq!(
             lt.r.iter().map(|r| r[0]).collect::<Vec<_>>(),
             vec![1.0, 4.0, 2.0, 3.0]

@@ -38,6 +38,7 @@ pub(crate) fn geometry(data: &Lumitexels, s: usize) -> SampleGeometry {
         cos_i: data.cos_i[s] as f64,
         cos_o: data.cos_o[s] as f64,
         cos_io: data.cos_io[s] as f64,
+        spread: data.spread_of(s) as f64,
     }
 }
 

@@ -9,16 +9,20 @@ use crate::backend::normal_problems::{
     stop_code, NormalFitOptions, NormalProblems, NormalResult, NormalSample,
 };
 use crate::math::lm::StopReason;
-use crate::model::lafortune::{ChannelParams, ClusterParams, SampleGeometry};
+use crate::model::lafortune::{
+    blurred_lobe, blurred_lobe_geometry_gradient, ChannelParams, ClusterParams, SampleGeometry,
+};
 
-/// `w_o.z` from the packed sample: the positive root (see [`NormalSample`]).
+/// `w.z` of a packed direction from its tangent-plane part: the positive root (see
+/// [`NormalSample`]).
 #[inline]
-pub fn wo_z(wo_x: f64, wo_y: f64) -> f64 {
-    (1.0 - wo_x * wo_x - wo_y * wo_y).max(0.0).sqrt()
+pub fn unit_z(x: f64, y: f64) -> f64 {
+    (1.0 - x * x - y * y).max(0.0).sqrt()
 }
 
 /// One channel's `f_r` and its derivatives with respect to `cos_i` and `cos_o`
-/// (`cos_io` fixed): `[f, df/dcos_i, df/dcos_o]`. The lobe base
+/// (`cos_io` fixed): `[f, df/dcos_i, df/dcos_o]`, seen through the sample's footprint
+/// `spread` ([`SampleGeometry::spread`]). The lobe base
 /// `cxy (cos_io - cos_i cos_o) + cz cos_i cos_o` has `d/dcos_i = (cz - cxy) cos_o`.
 #[inline]
 pub fn brdf_and_geometry_gradient(
@@ -26,13 +30,15 @@ pub fn brdf_and_geometry_gradient(
     cos_i: f64,
     cos_o: f64,
     cos_io: f64,
+    spread: f64,
 ) -> [f64; 3] {
+    let g = SampleGeometry {
+        cos_i,
+        cos_o,
+        cos_io,
+        spread,
+    };
     if p.ggx {
-        let g = SampleGeometry {
-            cos_i,
-            cos_o,
-            cos_io,
-        };
         return crate::model::ggx::ggx_geometry_gradient(p.p[0], p.p[1], p.p[2], &g);
     }
     let mut f = p.p[0] / PI;
@@ -40,7 +46,13 @@ pub fn brdf_and_geometry_gradient(
     for k in 0..p.lobes {
         let (cxy, cz, n) = (p.p[1 + 3 * k], p.p[2 + 3 * k], p.p[3 + 3 * k]);
         let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
-        if base > 0.0 {
+        if base > 0.0 && spread > 0.0 {
+            let b = blurred_lobe(cxy, cz, n, base, &g);
+            let d = blurred_lobe_geometry_gradient(cxy, cz, n, base, &g, &b);
+            f += b.value;
+            d_cos_i += d[0];
+            d_cos_o += d[1];
+        } else if base > 0.0 {
             let lobe = (n * base.ln()).exp();
             let dlobe_dbase = n * lobe / base;
             f += lobe;
@@ -54,20 +66,23 @@ pub fn brdf_and_geometry_gradient(
 /// One channel's `f_r` alone: the value of [`brdf_and_geometry_gradient`], for the
 /// coarse search (`brdf_value` in shaders/normal_fit.wgsl).
 #[inline]
-pub fn brdf_value(p: &ChannelParams, cos_i: f64, cos_o: f64, cos_io: f64) -> f64 {
+pub fn brdf_value(p: &ChannelParams, cos_i: f64, cos_o: f64, cos_io: f64, spread: f64) -> f64 {
+    let g = SampleGeometry {
+        cos_i,
+        cos_o,
+        cos_io,
+        spread,
+    };
     if p.ggx {
-        let g = SampleGeometry {
-            cos_i,
-            cos_o,
-            cos_io,
-        };
         return crate::model::ggx::ggx_value(p.p[0], p.p[1], p.p[2], &g);
     }
     let mut f = p.p[0] / PI;
     for k in 0..p.lobes {
         let (cxy, cz, n) = (p.p[1 + 3 * k], p.p[2 + 3 * k], p.p[3 + 3 * k]);
         let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
-        if base > 0.0 {
+        if base > 0.0 && spread > 0.0 {
+            f += blurred_lobe(cxy, cz, n, base, &g).value;
+        } else if base > 0.0 {
             f += (n * base.ln()).exp();
         }
     }
@@ -97,11 +112,15 @@ pub(crate) struct TiltedSample {
 pub(crate) fn tilted_sample(x: [f64; 2], s: &NormalSample) -> TiltedSample {
     let len = (x[0] * x[0] + x[1] * x[1] + 1.0).sqrt();
     let n = [x[0] / len, x[1] / len, 1.0 / len];
-    let wi = [s.wi_x as f64, s.wi_y as f64, s.wi_z as f64];
+    let wi = [
+        s.wi_x as f64,
+        s.wi_y as f64,
+        unit_z(s.wi_x as f64, s.wi_y as f64),
+    ];
     let wo = [
         s.wo_x as f64,
         s.wo_y as f64,
-        wo_z(s.wo_x as f64, s.wo_y as f64),
+        unit_z(s.wo_x as f64, s.wo_y as f64),
     ];
     let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     TiltedSample {
@@ -132,6 +151,7 @@ pub fn normal_model(
         cos_o,
         cos_io,
     } = tilted_sample(x, s);
+    let spread = s.spread as f64;
     if cos_i <= 0.0 || cos_o <= 0.0 {
         return ([0.0; 3], [[0.0; 2]; 3]);
     }
@@ -145,7 +165,7 @@ pub fn normal_model(
         for (m, basis_m) in basis.iter().enumerate() {
             let w = weights[m] as f64;
             if w != 0.0 {
-                let v = brdf_and_geometry_gradient(&basis_m[c], cos_i, cos_o, cos_io);
+                let v = brdf_and_geometry_gradient(&basis_m[c], cos_i, cos_o, cos_io, spread);
                 f += w * v[0];
                 df_dci += w * v[1];
                 df_dco += w * v[2];
@@ -211,6 +231,7 @@ pub fn normal_value(
         cos_io,
         ..
     } = tilted_sample(x, s);
+    let spread = s.spread as f64;
     if cos_i <= 0.0 || cos_o <= 0.0 {
         return [0.0; 3];
     }
@@ -220,7 +241,7 @@ pub fn normal_value(
         for (m, basis_m) in basis.iter().enumerate() {
             let w = weights[m] as f64;
             if w != 0.0 {
-                f += w * brdf_value(&basis_m[c], cos_i, cos_o, cos_io);
+                f += w * brdf_value(&basis_m[c], cos_i, cos_o, cos_io, spread);
             }
         }
         *v = f * cos_i;

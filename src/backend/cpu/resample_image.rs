@@ -8,6 +8,7 @@ use crate::backend::ResampleStats;
 use crate::io::error::ScanError;
 use crate::io::scan::Scan;
 use crate::model::atlas::Atlas;
+use crate::model::footprint::normal_spread;
 use crate::model::lumitexels::Lumitexels;
 use crate::model::photo::{Photo, PixelStatus};
 use crate::model::visibility::{classify, MeshBvh, Rejection, RejectionCounts, VisibilityOptions};
@@ -22,6 +23,7 @@ pub(crate) struct RawSample {
     pub(crate) cos_o: f32,
     pub(crate) cos_io: f32,
     pub(crate) r: [f32; 3],
+    pub(crate) spread: f32,
 }
 
 /// The CPU reference of resampling: visibility by ray casting ([`classify`]).
@@ -154,6 +156,13 @@ pub(crate) fn resample_image(
                     cos_o: v.cos_o,
                     cos_io: v.w_i.dot(v.w_o),
                     r,
+                    spread: normal_spread(
+                        camera,
+                        texel.position,
+                        texel.normal,
+                        v.pixel,
+                        texel.curvature,
+                    ),
                 });
             }
             (out, rejected)
@@ -187,6 +196,7 @@ pub(crate) fn assemble(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexel
         cos_o: vec![0.0; total],
         cos_io: vec![0.0; total],
         r: vec![[0.0; 3]; total],
+        spread: vec![0.0; total],
         device: Default::default(),
     };
     let mut cursor = offsets;
@@ -201,6 +211,7 @@ pub(crate) fn assemble(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexel
             lt.cos_o[at] = s.cos_o;
             lt.cos_io[at] = s.cos_io;
             lt.r[at] = s.r;
+            lt.spread[at] = s.spread;
         }
     }
     lt

@@ -528,7 +528,8 @@ impl GpuResampler {
             .iter()
             .map(|t| GpuTexel {
                 position: t.position.extend(1.0).to_array(),
-                normal: t.normal.extend(0.0).to_array(),
+                // w: the normal's curvature, for the footprint's spread.
+                normal: t.normal.extend(t.curvature).to_array(),
             })
             .collect();
         let texel_buffer = self.buffer("texels", bytemuck::cast_slice(&texels), B::STORAGE);
@@ -848,6 +849,7 @@ impl GpuResampler {
             cos_o: Vec::with_capacity(total),
             cos_io: Vec::with_capacity(total),
             r: Vec::with_capacity(total),
+            spread: Vec::with_capacity(total),
             device: Default::default(),
         };
         let mut window_start = 0;
@@ -926,6 +928,7 @@ impl GpuResampler {
                 lt.cos_o.push(s.cos_o);
                 lt.cos_io.push(s.cos_io);
                 lt.r.push([s.r, s.g, s.b]);
+                lt.spread.push(s.spread);
             }
             // Every texel must have written exactly what it counted: both passes run the
             // same compiled decisions on the same maps.

@@ -237,7 +237,7 @@ impl GpuBackend {
                             r: w_o[0],
                             g: w_o[1],
                             b: w_o[2],
-                            pad: 0.0,
+                            spread: 0.0,
                         }
                     })
                     .collect();

@@ -129,6 +129,7 @@ pub fn resampling_accuracy(
                     cos_i: lumitexels.cos_i[s] as f64,
                     cos_o: lumitexels.cos_o[s] as f64,
                     cos_io: lumitexels.cos_io[s] as f64,
+                    spread: lumitexels.spread_of(s) as f64,
                 };
                 let f = eval_blend(&truth.materials, &weights, &g);
                 let mut num = 0.0;
