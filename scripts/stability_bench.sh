@@ -9,6 +9,8 @@
 # Usage: scripts/stability_bench.sh OUT_DIR [PYTHON] [-- FIT_OPTIONS...]
 #   OUT_DIR holds scripts/mitsuba_scans.py's scenes (rendered here when missing) and gets,
 #   per scene, the second rendering under OUT_DIR/noise1 and the fits stab_*.
+#   SCENES (environment) picks the scenes, default "lafortune ggx": a scene's validated
+#   choice (report.json's chosen_*) differs per scene, so each can get its own options.
 set -euo pipefail
 out=${1:?usage: scripts/stability_bench.sh OUT_DIR [PYTHON] [-- FIT_OPTIONS...]}
 shift
@@ -22,7 +24,7 @@ lumifit="$here/target/release/lumifit"
 [ -d "$out/lafortune/scan" ] || "$py" "$here/scripts/mitsuba_scans.py" --out "$out"
 [ -d "$out/noise1/lafortune/scan" ] ||
   "$py" "$here/scripts/mitsuba_scans.py" --out "$out/noise1" --noise-seed 1 --kinds scan
-for scene in lafortune ggx; do
+for scene in ${SCENES:-lafortune ggx}; do
   d="$out/$scene"
   echo "== $scene (fit options: ${*:-defaults})"
   [ -d "$d/drop" ] || python3 "$here/scripts/drop_samples.py" "$d/scan" "$d/drop"

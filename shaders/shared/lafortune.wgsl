@@ -135,7 +135,7 @@ struct GgxTerms {
 
 // The roughness a sample sees through its footprint (src/model/ggx.rs seen_alpha).
 fn seen_alpha(alpha: f32, g: SampleGeometry) -> f32 {
-    return sqrt(alpha * alpha + 2.0 * g.spread);
+    return select(alpha, sqrt(alpha * alpha + 2.0 * g.spread), g.spread > 0.0);
 }
 
 // `alpha` is the roughness seen (seen_alpha).

@@ -275,6 +275,31 @@ pub fn kernels(
             }
             rates.push(figures.each_ref().map(|f| f.samples_per_second));
         }
+        // The same samples seen through a pixel footprint (a spread of 1e-4 rad², about a
+        // 0.6° normal spread): the blurred lobes' cost against point samples.
+        let mut blurred = data.clone();
+        blurred.spread = vec![1e-4; blurred.sample_count()];
+        for (i, b) in backends.iter().enumerate() {
+            let figures = crate::lab::bench::kernel_throughput(*b, &blurred, &params, repeat);
+            let line: Vec<String> = figures
+                .iter()
+                .zip(rates[i])
+                .map(|(f, point)| {
+                    format!(
+                        "{} {:.2} M samples/s ({:.2}x)",
+                        f.kernel,
+                        f.samples_per_second / 1e6,
+                        f.samples_per_second / point
+                    )
+                })
+                .collect();
+            writeln!(
+                out,
+                "  with a footprint on {}: {} (x: of the point samples' rate)",
+                b.name(),
+                line.join(", ")
+            )?;
+        }
         // LM member runs of `clusters` scattered lists (as after a split), made on the
         // device from the samples there or on the host and uploaded.
         if let Some(gpu) = gpu {
