@@ -692,15 +692,25 @@ impl FitOutcome {
                 .iter()
                 .map(|c| {
                     format!(
-                        "{}{}, {} clusters: {:.2}%",
+                        "{}{}{}, {} clusters: {}",
                         model_label(c.model, c.lobes),
                         if c.normal_fit {
                             ""
                         } else {
                             " on the mesh's normals"
                         },
+                        if c.projection_sparsity > 0.0 {
+                            format!(", projection sparsity {}", c.projection_sparsity)
+                        } else {
+                            String::new()
+                        },
                         c.clusters,
-                        100.0 * c.rel_rmse
+                        // f64::MAX marks a rendering that was not finite (excluded).
+                        if c.rel_rmse == f64::MAX {
+                            "rendering not finite, excluded".to_string()
+                        } else {
+                            format!("{:.2}%", 100.0 * c.rel_rmse)
+                        }
                     )
                 })
                 .collect();
