@@ -5,9 +5,9 @@
 
   mitsuba_rig.py render --out /work/rigs/A --seed 1 [rig options]
       writes calibration.json (lumifit-light-calibration/1), images/*.exr, truth.json,
-      and a copy with 2% multiplicative image noise: calibration_noise2.json,
-      images_noise2/*.exr. With --ring-flash also a photograph per camera lit by a
-      flash at the camera (a point light at its centre; issue 18) and
+      and a copy with 2% multiplicative image noise (added before the clipping, as in a
+      sensor): calibration_noise2.json, images_noise2/*.exr. With --ring-flash also a
+      photograph per camera lit by a flash at the camera (a point light at its centre; issue 18) and
       calibration_flash.json / calibration_flash_noise2.json, which omit the spheres:
       calibrate-lights finds them from those photographs.
   mitsuba_rig.py evaluate --rig /work/rigs/A --report report.json
@@ -264,15 +264,18 @@ def render(a):
                 window = np.array(mi.render(sc), dtype=np.float32)
                 img[y0 : y0 + a.window, x0 : x0 + a.window] = window
                 peak = max(peak, float(window.max()))
+            # Noise before clipping, as in a sensor: a saturated pixel reads the
+            # saturation level exactly, noisy or not.
+            noisy = img * rng.normal(1.0, 0.02, img.shape).astype(np.float32)
             # Exposure clipping on every third photograph: the sensor saturates at a
             # third of the brightest highlight's peak.
             if (ci * len(lights) + li) % 3 == 0:
                 level = np.float32(peak / 3.0)
                 clipped.append(f"{cid}_{lid}")
                 img = np.minimum(img, level)
+                noisy = np.minimum(noisy, level)
             name = f"{cid}_{lid}.exr"
             mi.Bitmap(img).write(os.path.join(a.out, "images", name))
-            noisy = img * rng.normal(1.0, 0.02, img.shape).astype(np.float32)
             mi.Bitmap(np.maximum(noisy, 0.0).astype(np.float32)).write(os.path.join(a.out, "images_noise2", name))
             images.append({"camera": cid, "light": lid, "name": name})
             print(f"rendered {cid} {lid}", flush=True)

@@ -89,7 +89,7 @@ fn calibrate_lights_command(
     bar.finish_and_clear();
     for l in &cal.lights {
         println!(
-            "{:<10} position [{:.5}, {:.5}, {:.5}] from {} rays, residual RMS {:.5}, max {:.5}; expected error ±{:.5} ({:.3}% of its distance)",
+            "{:<10} position [{:.5}, {:.5}, {:.5}] from {} rays, residual RMS {:.5}, max {:.5}{}; expected error ±{:.5} ({:.3}% of its distance)",
             l.light,
             l.position[0],
             l.position[1],
@@ -97,6 +97,8 @@ fn calibrate_lights_command(
             l.rays,
             l.residual_rms,
             l.residual_max,
+            l.reprojection_rms_px
+                .map_or(String::new(), |px| format!(", highlights {px:.3} px RMS")),
             l.expected_error,
             l.expected_error_percent
         );

@@ -13,6 +13,9 @@
 //!   space) convolved with the GGX distribution of width `σ` ([`disc_profile`], in
 //!   closed form; `σ`: the roughness and the lens' blur, in radians of the normal; a
 //!   perfect mirror is the limit of small `σ`);
+//! - a microfacet mirror's radiance is `D · (o·h) / (n·o)` in the half vector's measure
+//!   (`o` towards the camera): the profile is weighted by `(o·h) / (n·o)`, 1 at the
+//!   specular point and rising towards the limb across the highlight;
 //! - the value is `background + amplitude · profile`, clipped at the exposure's
 //!   saturation level where the photograph is clipped.
 //!
@@ -251,7 +254,13 @@ impl HighlightGeometry<'_> {
                     let n = (f.points[j] - self.centre) / self.radius;
                     let theta = n.cross(h).length().atan2(n.dot(h));
                     let alpha_p = 0.5 * alpha * self.light_distance / dist;
-                    sum += disc_profile(theta, alpha_p, sigma);
+                    // The microfacet BRDF's radiance, D · (o·h) / (n·o) in the half
+                    // vector's measure: 1 at the specular point, rising towards the limb
+                    // across the highlight; without it the fit pulls the specular point
+                    // limbwards (0.01-0.02 px on rig B, most at grazing views).
+                    let o = f.directions[j];
+                    let shading = o.dot(h) / n.dot(o).max(1e-6);
+                    sum += shading * disc_profile(theta, alpha_p, sigma);
                 }
                 let profile = sum / (SUBSAMPLES * SUBSAMPLES) as f64;
                 let value = p[5] + p[4] * profile;

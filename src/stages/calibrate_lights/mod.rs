@@ -16,10 +16,13 @@
 //! The centroid is biased (see [`highlight`]); with the light's distance known from that
 //! first solution, every highlight is then fitted with a model of its image and the
 //! lights are solved again from the fitted specular points (`model_passes` times, each
-//! with the distances of the previous solution). Each light's covariance is the
-//! triangulation's `s² A⁻¹` (`A = Σ w (I − d dᵀ)`, `s²` the weighted scatter of its rays
-//! over their `2n − 3` degrees of freedom): the error to expect, and with it what would
-//! shrink it.
+//! with the distances of the previous solution). The rays' nearest point then only
+//! starts and selects (outliers): each light's position is refined to its highlights in
+//! the images ([`refine_in_images`]: the position whose specular points project nearest
+//! to them, in pixels, where the highlights' errors are), and its covariance is that
+//! fit's `s² (JᵀJ)⁻¹` (`s²` the squared pixel residuals over their `2n − 3` degrees of
+//! freedom): the error to expect, and with it what would shrink it. (Where that
+//! refinement fails the lines' `s² A⁻¹` stands in, `A = Σ w (I − d dᵀ)`.)
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -164,7 +167,12 @@ pub struct LightSolution {
     /// RMS and largest distance of the reflected rays from the position.
     pub residual_rms: f64,
     pub residual_max: f64,
-    /// The position's covariance from the triangulation (`s² A⁻¹`, scene units²), and
+    /// RMS distance (pixels) of the rays' highlights from the specular points the
+    /// position predicts in their photographs: what the position is fitted to.
+    /// None where the lines' nearest point stands (the refinement failed).
+    pub reprojection_rms_px: Option<f64>,
+    /// The position's covariance (scene units²: `s² (JᵀJ)⁻¹` of the highlights'
+    /// reprojection, `s²` their squared residuals over `2n − 3`), and
     /// its RMS (`√trace`) and largest axis (`√λmax`), also as % of the light's distance
     /// to the spheres' centroid.
     pub covariance: [[f64; 3]; 3],
@@ -626,9 +634,20 @@ fn solve_lights(
             .collect();
         let (position, kept) = robust_nearest_point(&lines, options.outlier_factor);
         outliers += lines.len() - kept.len();
+        let mut used = list.clone();
         if position.is_some() {
+            used.retain(|r| {
+                let (o, d) = (DVec3::from_array(r.origin), DVec3::from_array(r.direction));
+                kept.iter().any(|(ko, kd, _)| *ko == o && *kd == d)
+            });
             lines = kept;
         }
+        // The lines' nearest point weighs every ray alike in its normal plane; the
+        // highlights' errors are in pixels, and a pixel turns a reflected ray more
+        // towards the limb (radially, not along it) and by more the farther the light.
+        // So the position is refined to the highlights themselves.
+        let refined = position.and_then(|x| refine_in_images(file, &used, x));
+        let position = refined.map(|(x, _, _)| x).or(position);
         let Some(x) = position else {
             return Err(CalibrateError::Invalid {
                 path: dir.to_path_buf(),
@@ -642,7 +661,10 @@ fn solve_lights(
             .iter()
             .map(|(o, d, _)| line_distance(x, *o, *d))
             .collect();
-        let covariance = position_covariance(&lines, x);
+        let (covariance, reprojection_rms_px) = match refined {
+            Some((_, c, rms)) => (c, Some(rms)),
+            None => (position_covariance(&lines, x), None),
+        };
         let trace = covariance.x_axis.x + covariance.y_axis.y + covariance.z_axis.z;
         let (values, _) =
             crate::math::linalg::symmetric_eigen(&covariance.transpose().to_cols_array(), 3);
@@ -672,6 +694,7 @@ fn solve_lights(
             residual_rms: (distances.iter().map(|d| d * d).sum::<f64>() / distances.len() as f64)
                 .sqrt(),
             residual_max: distances.iter().copied().fold(0.0, f64::max),
+            reprojection_rms_px,
             covariance: [
                 covariance.x_axis.to_array(),
                 covariance.y_axis.to_array(),
@@ -684,6 +707,115 @@ fn solve_lights(
         });
     }
     Ok((lights, outliers))
+}
+
+/// A light's position fitted to its rays' highlights: the `x` whose specular point on
+/// each ray's sphere projects nearest (least squares, pixels) to the ray's `pixel` in its
+/// photograph, by damped Gauss–Newton from `x0` (central-difference Jacobian), with its
+/// covariance `s² (JᵀJ)⁻¹` (`s²` the squared residuals over `2n − 3`; zero with two
+/// rays that meet exactly) and the residuals' RMS. None when a specular point leaves
+/// its camera's view or the normal equations are singular.
+pub(crate) fn refine_in_images(
+    file: &CalibrationFile,
+    rays: &[&LightRay],
+    x0: DVec3,
+) -> Option<(DVec3, DMat3, f64)> {
+    if rays.len() < 2 {
+        return None;
+    }
+    let views: Vec<(Intrinsics, Pose, DVec3, f64, DVec2)> = rays
+        .iter()
+        .map(|r| {
+            let cam = &file.cameras[&file.images[r.image].camera];
+            let sphere = &file.spheres[r.sphere];
+            (
+                Intrinsics::from_camera(cam),
+                Pose::from_rows(&cam.world_to_camera),
+                DVec3::from_array(sphere.centre),
+                sphere.radius,
+                DVec2::from_array(r.pixel),
+            )
+        })
+        .collect();
+    let residuals = |x: DVec3| -> Option<Vec<DVec2>> {
+        views
+            .iter()
+            .map(|(k, pose, c, radius, pixel)| {
+                let p = highlight::specular_point(pose.centre(), x, *c, *radius);
+                k.project(pose, p).map(|q| q - *pixel)
+            })
+            .collect()
+    };
+    let cost = |e: &[DVec2]| e.iter().map(|v| v.length_squared()).sum::<f64>();
+    let scale = views
+        .iter()
+        .map(|v| x0.distance(v.2))
+        .fold(0.0, f64::max)
+        .max(1e-9);
+    let h = 1e-6 * scale;
+    let normal_equations = |x: DVec3| -> Option<(DMat3, DVec3, Vec<DVec2>)> {
+        let e = residuals(x)?;
+        let mut columns = Vec::with_capacity(3);
+        for axis in [DVec3::X, DVec3::Y, DVec3::Z] {
+            let (a, b) = (residuals(x + axis * h)?, residuals(x - axis * h)?);
+            columns.push(
+                a.iter()
+                    .zip(&b)
+                    .map(|(p, m)| (*p - *m) / (2.0 * h))
+                    .collect::<Vec<DVec2>>(),
+            );
+        }
+        let mut jtj = DMat3::ZERO;
+        let mut jte = DVec3::ZERO;
+        for r in 0..e.len() {
+            let row_x = DVec3::new(columns[0][r].x, columns[1][r].x, columns[2][r].x);
+            let row_y = DVec3::new(columns[0][r].y, columns[1][r].y, columns[2][r].y);
+            for row in [row_x, row_y] {
+                jtj += DMat3::from_cols(row * row.x, row * row.y, row * row.z);
+            }
+            jte += row_x * e[r].x + row_y * e[r].y;
+        }
+        Some((jtj, jte, e))
+    };
+    let mut x = x0;
+    let (mut jtj, mut jte, mut e) = normal_equations(x)?;
+    let mut lambda = 1e-3;
+    for _ in 0..50 {
+        let damped = jtj
+            + DMat3::from_diagonal(DVec3::new(jtj.x_axis.x, jtj.y_axis.y, jtj.z_axis.z) * lambda);
+        if damped.determinant().abs() < 1e-300 {
+            return None;
+        }
+        let step = -(damped.inverse() * jte);
+        let trial = x + step;
+        match residuals(trial) {
+            Some(t) if cost(&t) < cost(&e) => {
+                x = trial;
+                (jtj, jte, e) = normal_equations(x)?;
+                lambda = (lambda * 0.1).max(1e-12);
+                if step.length() < 1e-12 * scale {
+                    break;
+                }
+            }
+            _ => {
+                lambda *= 10.0;
+                if lambda > 1e12 {
+                    break;
+                }
+            }
+        }
+    }
+    let (values, _) = crate::math::linalg::symmetric_eigen(&jtj.transpose().to_cols_array(), 3);
+    if values[0].is_nan() || values[0] <= 1e-12 * values[2] {
+        return None;
+    }
+    let dof = (2 * rays.len()).saturating_sub(3).max(1);
+    let squared = cost(&e);
+    Some((
+        x,
+        jtj.inverse() * (squared / dof as f64),
+        (squared / rays.len() as f64).sqrt(),
+    ))
 }
 
 /// The point nearest to weighted lines, robust to wrong ones (a second reflection taken
@@ -879,6 +1011,149 @@ mod tests {
         assert!(p.distance(x) < 1e-12, "{p}");
         let parallel = [(DVec3::ZERO, DVec3::X, 1.0), (DVec3::Y, DVec3::X, 1.0)];
         assert!(nearest_point(&parallel).is_none());
+    }
+
+    /// A rig of three cameras and two spheres, and the rays of a light at `light` whose
+    /// highlights are its exact specular points moved by `noise` pixels (a fixed
+    /// pseudo-random pattern).
+    fn rig_rays(light: DVec3, noise: f64) -> (CalibrationFile, Vec<LightRay>) {
+        let spheres = [
+            SphereFile {
+                centre: [-0.25, 0.0, 0.0],
+                radius: 0.1,
+            },
+            SphereFile {
+                centre: [0.25, 0.05, 0.1],
+                radius: 0.12,
+            },
+        ];
+        let mut cameras = BTreeMap::new();
+        let mut images = Vec::new();
+        for (i, eye) in [
+            DVec3::new(0.0, 0.3, 2.2),
+            DVec3::new(-1.2, 0.1, 1.9),
+            DVec3::new(1.4, -0.2, 1.7),
+        ]
+        .iter()
+        .enumerate()
+        {
+            // Looking at the origin, y down.
+            let z = (-*eye).normalize();
+            let x = z.cross(DVec3::Y).normalize();
+            let y = z.cross(x);
+            let r = DMat3::from_cols(x, y, z).transpose();
+            let t = -(r * *eye);
+            let rows = [
+                [r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x],
+                [r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y],
+                [r.x_axis.z, r.y_axis.z, r.z_axis.z, t.z],
+                [0.0, 0.0, 0.0, 1.0],
+            ];
+            let id = format!("cam{i}");
+            cameras.insert(
+                id.clone(),
+                CameraFile {
+                    width: 640,
+                    height: 480,
+                    fx: 900.0,
+                    fy: 900.0,
+                    cx: 321.0,
+                    cy: 238.5,
+                    world_to_camera: rows,
+                    distortion: None,
+                },
+            );
+            images.push(CalibrationImage {
+                file: format!("{id}.exr"),
+                camera: id,
+                light: "l".into(),
+            });
+        }
+        let file = CalibrationFile {
+            format: CALIBRATION_FORMAT.into(),
+            cameras,
+            spheres: spheres.to_vec(),
+            images,
+            flash_images: Vec::new(),
+            intensities: BTreeMap::new(),
+        };
+        let mut rays = Vec::new();
+        for (image, img) in file.images.iter().enumerate() {
+            let cam = &file.cameras[&img.camera];
+            let (k, pose) = (
+                Intrinsics::from_camera(cam),
+                Pose::from_rows(&cam.world_to_camera),
+            );
+            for (s, sphere) in file.spheres.iter().enumerate() {
+                let c = DVec3::from_array(sphere.centre);
+                let p = highlight::specular_point(pose.centre(), light, c, sphere.radius);
+                let phase = (3 * image + s) as f64;
+                let pixel = k.project(&pose, p).unwrap()
+                    + DVec2::new((1.7 * phase).sin(), (2.3 * phase + 1.0).cos()) * noise;
+                let n = (p - c) / sphere.radius;
+                rays.push(LightRay {
+                    image,
+                    sphere: s,
+                    pixel: pixel.to_array(),
+                    centroid: pixel.to_array(),
+                    sphere_radius_px: 50.0,
+                    fit: None,
+                    origin: p.to_array(),
+                    direction: (light - p).normalize().to_array(),
+                    cos_view: n.dot((pose.centre() - p).normalize()),
+                });
+            }
+        }
+        (file, rays)
+    }
+
+    #[test]
+    fn image_space_refinement_finds_the_light_its_highlights_point_to() {
+        let light = DVec3::new(0.4, 1.3, 0.9);
+        // Exact highlights: the light, from a start 5 cm off.
+        let (file, rays) = rig_rays(light, 0.0);
+        let list: Vec<&LightRay> = rays.iter().collect();
+        let (x, _, rms) =
+            refine_in_images(&file, &list, light + DVec3::new(0.05, -0.03, 0.04)).unwrap();
+        assert!(x.distance(light) < 1e-8, "{x} against {light}");
+        assert!(rms < 1e-6, "{rms} px");
+        // Highlights 0.05 px off: the position moves, within a few of the covariance's
+        // RMS, and the residuals' RMS is about the noise.
+        let (file, rays) = rig_rays(light, 0.05);
+        let list: Vec<&LightRay> = rays.iter().collect();
+        let (x, cov, rms) = refine_in_images(&file, &list, light).unwrap();
+        let expected = (cov.x_axis.x + cov.y_axis.y + cov.z_axis.z).sqrt();
+        assert!(
+            expected > 0.0 && x.distance(light) < 4.0 * expected,
+            "{x}: {expected}"
+        );
+        assert!((0.01..0.08).contains(&rms), "{rms} px");
+        // The least squares beat the lines' nearest point with cos² weights on these.
+        let lines: Vec<(DVec3, DVec3, f64)> = rays
+            .iter()
+            .map(|r| {
+                let cam = &file.cameras[&file.images[r.image].camera];
+                let (k, pose) = (
+                    Intrinsics::from_camera(cam),
+                    Pose::from_rows(&cam.world_to_camera),
+                );
+                let sphere = &file.spheres[r.sphere];
+                let (c, radius) = (DVec3::from_array(sphere.centre), sphere.radius);
+                let eye = pose.centre();
+                let d = ray_direction(&k, &pose, DVec2::from_array(r.pixel));
+                let hit = eye + d * hit_sphere(eye, d, c, radius).unwrap();
+                let n = (hit - c) / radius;
+                let cos = -d.dot(n);
+                (hit, d - 2.0 * d.dot(n) * n, cos * cos)
+            })
+            .collect();
+        let by_lines = nearest_point(&lines).unwrap();
+        assert!(
+            x.distance(light) <= by_lines.distance(light),
+            "image space {} m off, lines {} m",
+            x.distance(light),
+            by_lines.distance(light)
+        );
     }
 
     #[test]
