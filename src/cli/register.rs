@@ -11,6 +11,7 @@ use crate::cli::device::{silhouette_context, BackendChoice, Global};
 use crate::cli::progress::Bars;
 use crate::io::scan::Scan;
 use crate::progress::Progress;
+use crate::stages::register::silhouette::PhotometryUse;
 use crate::stages::register::Method;
 
 /// `--method`: which of the seed's three ways places the cameras.
@@ -30,6 +31,27 @@ impl From<MethodArg> for Method {
             MethodArg::Gantry => Method::Gantry,
             MethodArg::Points => Method::Points,
             MethodArg::Silhouette => Method::Silhouette,
+        }
+    }
+}
+
+/// `--photometry`: when the silhouette search adds the photographs' shading.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PhotometryArg {
+    /// Where the outline alone does not pin the pose.
+    Auto,
+    /// On every camera.
+    Always,
+    /// The outline alone.
+    Never,
+}
+
+impl From<PhotometryArg> for PhotometryUse {
+    fn from(p: PhotometryArg) -> PhotometryUse {
+        match p {
+            PhotometryArg::Auto => PhotometryUse::Auto,
+            PhotometryArg::Always => PhotometryUse::Always,
+            PhotometryArg::Never => PhotometryUse::Never,
         }
     }
 }
@@ -58,11 +80,12 @@ pub struct RegisterCommand {
     /// Report only; leave scan.json as it is.
     #[arg(long)]
     dry_run: bool,
-    /// Method silhouette: after the outline, refine with the photographs against the
-    /// mesh rendered under the scan's lights (for outlines that cannot pin a pose: a
-    /// near-sphere, a torus about its axis).
-    #[arg(long)]
-    photometry: bool,
+    /// Method silhouette: when to refine the outline's answer with the photographs
+    /// against the mesh rendered under the scan's lights: `auto` where the outline alone
+    /// does not pin the pose (a near-sphere, a torus about its axis), `always` (also
+    /// `--photometry` alone), `never`.
+    #[arg(long, value_enum, default_value = "auto", num_args = 0..=1, default_missing_value = "always")]
+    photometry: PhotometryArg,
     /// Where the per-camera report goes as JSON.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -108,7 +131,7 @@ impl RegisterCommand {
             },
             renderer.as_ref(),
             &crate::stages::register::silhouette::SilhouetteOptions {
-                photometry,
+                photometry: photometry.into(),
                 ..Default::default()
             },
             |done, _| bar.set_position(done as u64),

@@ -284,7 +284,7 @@ pub fn register_scan(
                         known.as_ref(),
                         options,
                     );
-                    if options.photometry {
+                    if options.photometry.wanted(&fit, options) {
                         if let Some(term) =
                             photometric::Photometry::build(scan, &scene, index, &k, &fit.pose)?
                         {

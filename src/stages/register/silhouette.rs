@@ -45,11 +45,10 @@ pub struct SilhouetteOptions {
     pub max_uncertainty_px: f64,
     /// ... when the final mismatch exceeds this fraction of the mask's area. Default 0.05.
     pub max_mismatch_fraction: f64,
-    /// After the outline, refine with the photographs against the mesh rendered under
-    /// the scan's lights ([`super::photometric`]), which pins what the outline cannot.
-    /// Default false: on the lumpy synth scan (whose outline pins every motion) it left
-    /// 0.72 px where the outline alone reaches under 0.3 px (`tests/calibration.rs`).
-    pub photometry: bool,
+    /// When the outline's answer is refined with the photographs against the mesh
+    /// rendered under the scan's lights ([`super::photometric`]), which pins what the
+    /// outline cannot. Default [`PhotometryUse::Auto`].
+    pub photometry: PhotometryUse,
     /// A thresholded mask's dark pixels this close (pixels) to where the mesh would be
     /// unlit in every photograph are not compared ([`super::photometric::known_region`]).
     /// Default 12 (more than a 2°/2% pose error moves the outline).
@@ -69,8 +68,39 @@ impl Default for SilhouetteOptions {
             mask_coverage: (0.9, 1.1),
             max_uncertainty_px: 1.0,
             max_mismatch_fraction: 0.05,
-            photometry: false,
+            photometry: PhotometryUse::Auto,
             unlit_margin_px: 12.0,
+        }
+    }
+}
+
+/// When the silhouette search adds the photometric term.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PhotometryUse {
+    /// Only where the outline alone leaves some motion unpinned (an uncertainty above
+    /// `max_uncertainty_px`): where it pins the pose its answer is kept, since the
+    /// Lambertian rendering's own error pulls a pinned pose (on the lumpy synth scan,
+    /// photometry on every camera left 0.72 px where the outline reaches under 0.3 px,
+    /// `tests/calibration.rs`); where it does not (a near-sphere, a torus about its
+    /// axis), the shading decides and the curvature of the sum is judged.
+    Auto,
+    /// On every camera.
+    Always,
+    /// Never: the outline alone.
+    Never,
+}
+
+impl PhotometryUse {
+    /// Whether to refine an outline answer `fit` with the photographs.
+    pub fn wanted(self, fit: &SilhouetteFit, options: &SilhouetteOptions) -> bool {
+        match self {
+            PhotometryUse::Always => true,
+            PhotometryUse::Never => false,
+            PhotometryUse::Auto => fit
+                .uncertainty_px
+                .first()
+                .is_some_and(|u| !(*u <= options.max_uncertainty_px)),
         }
     }
 }
