@@ -302,7 +302,7 @@ pub fn register_scan(
                     }
                     report.pose = fit.pose;
                     report.silhouette_evaluations = Some(fit.evaluations);
-                    report.refusal = silhouette_refusal(&cam.id, &fit, options);
+                    report.refusal = silhouette_refusal(&cam.id, &fit, thresholded, options);
                     report.silhouette = Some(fit);
                 }
             }
@@ -356,17 +356,26 @@ pub fn register_scan(
 fn silhouette_refusal(
     camera: &str,
     fit: &SilhouetteFit,
+    thresholded: bool,
     options: &SilhouetteOptions,
 ) -> Option<String> {
     let mut reasons = Vec::new();
     let worst = fit.uncertainty_px.first().copied().unwrap_or(0.0);
-    if worst > options.max_uncertainty_px {
+    if worst.is_nan() || worst > options.max_uncertainty_px {
+        let shading = fit.photometric_residual.is_some();
         reasons.push(format!(
-            "the outline does not pin the pose: a {} of {} pixels changes the mismatch by no more than its noise (curvature {:.3}; allowed {:.1} px); the object's outline is nearly the same from nearby poses (a near-sphere, a body of revolution), so use --method points or photographs lit from more sides",
+            "the {} not pin the pose: a {} of {} pixels changes {} by no more than its noise (curvature {:.3}; allowed {:.1} px); the object's outline is nearly the same from nearby poses (a near-sphere, a body of revolution), so use --method points{}",
+            if shading { "outline and the photographs' shading do" } else { "outline does" },
             fit.weakest_motion,
             if worst.is_finite() { format!("{worst:.1}") } else { "any number of".into() },
+            if shading { "their sum" } else { "the mismatch" },
             fit.curvature.first().copied().unwrap_or(0.0),
-            options.max_uncertainty_px
+            options.max_uncertainty_px,
+            match (thresholded, shading) {
+                (true, _) => ", object masks (--masks: a mask thresholded from photographs is binary and loses the unlit part) or photographs lit from more sides",
+                (false, true) => " or photographs lit from more sides",
+                (false, false) => ", or --photometry always with photographs lit from more sides",
+            }
         ));
     }
     if fit.final_mismatch_fraction > options.max_mismatch_fraction {

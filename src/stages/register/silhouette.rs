@@ -100,7 +100,7 @@ impl PhotometryUse {
             PhotometryUse::Auto => fit
                 .uncertainty_px
                 .first()
-                .is_some_and(|u| !(*u <= options.max_uncertainty_px)),
+                .is_some_and(|u| u.is_nan() || *u > options.max_uncertainty_px),
         }
     }
 }
