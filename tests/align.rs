@@ -12,9 +12,9 @@ use lumifit::model::camera::{rotation_exp, Intrinsics, Pose};
 use lumifit::stages::align::{align_by_silhouettes, AlignOptions, AlignView};
 use lumifit::stages::register::points::mean_reprojection_error;
 
-#[test]
-#[ignore = "known failure (issue 18, 2026-12-18): the scale is found (2.501) but the poses end 68 px off at a 5.6% mismatch whatever the levels and starts; not yet understood"]
-fn a_frame_moved_by_a_similarity_is_aligned_back_from_silhouettes() {
+/// The lumpy scene's 6 cameras carried into a frame `x_mesh = truth(x_model)`, aligned
+/// back from their silhouettes: the worst camera's mean vertex reprojection error, px.
+fn aligned_back(truth: Similarity) -> f64 {
     let options = SynthOptions {
         scene: lumifit::lab::synth::SceneKind::Lumpy,
         views: 6,
@@ -24,12 +24,6 @@ fn a_frame_moved_by_a_similarity_is_aligned_back_from_silhouettes() {
     };
     let scene = SynthScene::build(&options).unwrap();
     let renderer = CpuSilhouette(&scene.mesh);
-    // The other tool's frame: x_mesh = 2.5 R x_model + t, R a 40° turn.
-    let truth = Similarity {
-        scale: 2.5,
-        rotation: rotation_exp(DVec3::new(1.0, 2.0, 3.0).normalize() * 40f64.to_radians()),
-        translation: DVec3::new(0.3, -0.2, 0.5),
-    };
     let inverse = Similarity {
         scale: 1.0 / truth.scale,
         rotation: truth.rotation.transpose(),
@@ -60,13 +54,37 @@ fn a_frame_moved_by_a_similarity_is_aligned_back_from_silhouettes() {
         worst = worst.max(e);
     }
     eprintln!(
-        "aligned: scale {:.5} (truth 2.5), worst camera's mean reprojection error {worst:.3} px, mismatch {:.3}% ({} evaluations)",
+        "aligned: scale {:.5} (truth {}), worst camera's mean reprojection error {worst:.4} px, mismatch {:.4}% from {:.3}% ({} evaluations)",
         found.scale,
+        truth.scale,
         100.0 * found.final_mismatch_fraction,
+        100.0 * found.initial_mismatch_fraction,
         found.evaluations
     );
-    assert!((found.scale / truth.scale - 1.0).abs() < 0.01, "{found:?}");
-    assert!(worst < 0.5, "worst mean reprojection error {worst} px");
+    assert!((found.scale / truth.scale - 1.0).abs() < 1e-3, "{found:?}");
+    worst
+}
+
+#[test]
+fn a_frame_moved_by_a_similarity_is_aligned_back_from_silhouettes() {
+    // x_mesh = 2.5 R x_model + t, R a 40° turn.
+    let worst = aligned_back(Similarity {
+        scale: 2.5,
+        rotation: rotation_exp(DVec3::new(1.0, 2.0, 3.0).normalize() * 40f64.to_radians()),
+        translation: DVec3::new(0.3, -0.2, 0.5),
+    });
+    assert!(worst < 0.05, "worst mean reprojection error {worst} px");
+}
+
+#[test]
+fn a_frame_turned_far_and_shrunk_is_aligned_back_from_silhouettes() {
+    // Far from every axis-aligned start: a 150° turn, scale 0.3, a large offset.
+    let worst = aligned_back(Similarity {
+        scale: 0.3,
+        rotation: rotation_exp(DVec3::new(-1.0, 0.5, 0.2).normalize() * 150f64.to_radians()),
+        translation: DVec3::new(1.0, 2.0, -3.0),
+    });
+    assert!(worst < 0.05, "worst mean reprojection error {worst} px");
 }
 
 #[test]

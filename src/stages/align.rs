@@ -7,11 +7,14 @@
 //!
 //! Start: the model's object centre is the point nearest every camera's optical axis,
 //! the mesh's the centre of its bounds; the scale makes the cameras' distance to the
-//! centre match the distance at which the mesh's silhouette has the masks' area; the
-//! rotation is the best, at the coarsest level, of the 24 rotations of the cube (the
-//! model frame's axes onto the mesh's, the usual ambiguity of a reconstruction) and of
-//! seeded random rotations (no rotation is far from one). Then
-//! downhill simplex on (rotation vector, translation, log scale), coarse to fine.
+//! centre match the distance at which the mesh's silhouette has the masks' area. Each of
+//! the 24 rotations of the cube (the model frame's axes onto the mesh's, the usual
+//! ambiguity of a reconstruction) and of seeded random rotations (no rotation is far from
+//! one) then gets its own translation and scale, matched to the masks' centroids and total
+//! area at the coarsest level, and is scored by its mismatch there; without that match
+//! every start's mismatch is dominated by the first guess of size and offset, and the
+//! ranking does not tell rotations apart. The best starts are refined by downhill simplex
+//! on (rotation vector, translation, log scale), coarse to fine.
 
 use glam::{DMat3, DVec3};
 
@@ -39,6 +42,8 @@ pub struct AlignOptions {
     /// Random start rotations besides the 24 axis-aligned ones, scored at the coarsest
     /// level. Default 480.
     pub random_starts: usize,
+    /// The best-scoring starts refined at the coarsest level. Default 3.
+    pub refined_starts: usize,
 }
 
 impl Default for AlignOptions {
@@ -49,6 +54,7 @@ impl Default for AlignOptions {
             max_evaluations: 300,
             max_cameras: 12,
             random_starts: 480,
+            refined_starts: 3,
         }
     }
 }
@@ -72,6 +78,103 @@ pub struct Alignment {
     pub final_mismatch_fraction: f64,
     pub cameras: usize,
     pub evaluations: usize,
+}
+
+/// Rounds of [`match_moments`] per start.
+const MOMENT_ROUNDS: usize = 2;
+
+/// A coverage's area and centroid, in pixels (pixel centres at +0.5).
+#[derive(Clone, Copy, Debug)]
+struct Moments {
+    area: f64,
+    centroid: glam::DVec2,
+}
+
+impl Moments {
+    fn of(c: &Coverage) -> Option<Moments> {
+        let (mut area, mut sx, mut sy) = (0.0, 0.0, 0.0);
+        for (i, &v) in c.values.iter().enumerate() {
+            let v = v as f64;
+            area += v;
+            sx += v * ((i % c.width) as f64 + 0.5);
+            sy += v * ((i / c.width) as f64 + 0.5);
+        }
+        (area > 0.0).then(|| Moments {
+            area,
+            centroid: glam::DVec2::new(sx / area, sy / area),
+        })
+    }
+}
+
+/// One Gauss–Newton step that moves the similarity's translation so that the rendered
+/// silhouettes' centroids land on the masks' (linearised at the mesh centre's
+/// projection), then scales the frame about the mesh centre so that their total area
+/// matches the masks' (area goes as the inverse square of the distance).
+#[allow(clippy::too_many_arguments)]
+fn match_moments(
+    renderer: &dyn SilhouetteRenderer,
+    views: &[&AlignView],
+    masks: &[Option<Moments>],
+    sim: &Similarity,
+    factor: u32,
+    supersample: u32,
+    pivot: DVec3,
+    radius: f64,
+) -> Similarity {
+    let (mut rendered_area, mut mask_area) = (0.0, 0.0);
+    let mut normal = DMat3::ZERO;
+    let mut rhs = DVec3::ZERO;
+    for (v, m) in views.iter().zip(masks) {
+        let k = v.k.scaled(factor);
+        let pose = sim.carry(&v.pose);
+        let c = renderer.coverage(&k, &pose, supersample);
+        let (Some(r), Some(m)) = (Moments::of(&c), m) else {
+            continue;
+        };
+        rendered_area += r.area;
+        mask_area += m.area;
+        let q = pose.apply(pivot);
+        if q.z <= 0.0 {
+            continue;
+        }
+        // Moving the cameras by d (the translation's change) moves the pivot by -R d in
+        // each camera's frame; u = fx X/Z + cx, v = fy Y/Z + cy.
+        let gx = DVec3::new(k.fx / q.z, 0.0, -k.fx * q.x / (q.z * q.z));
+        let gy = DVec3::new(0.0, k.fy / q.z, -k.fy * q.y / (q.z * q.z));
+        let rt = pose.rotation.transpose();
+        for (g, residual) in [
+            (-(rt * gx), m.centroid.x - r.centroid.x),
+            (-(rt * gy), m.centroid.y - r.centroid.y),
+        ] {
+            normal += DMat3::from_cols(g * g.x, g * g.y, g * g.z);
+            rhs += g * residual;
+        }
+    }
+    let mut out = *sim;
+    // A little damping keeps a step from two nearly parallel views finite.
+    let damped = normal
+        + DMat3::from_diagonal(DVec3::splat(
+            1e-9 + 1e-6
+                * normal
+                    .col(0)
+                    .x
+                    .abs()
+                    .max(normal.col(1).y.abs())
+                    .max(normal.col(2).z.abs()),
+        ));
+    if damped.determinant().abs() > 0.0 {
+        out.translation += damped.inverse() * rhs;
+    }
+    if rendered_area > 0.0 && mask_area > 0.0 {
+        let log_scale = 0.5 * (rendered_area / mask_area).ln();
+        out = similarity_at(
+            &out,
+            pivot,
+            radius,
+            &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, log_scale],
+        );
+    }
+    out
 }
 
 /// Start rotations: the 24 that map the coordinate axes onto (signed) axes (the usual
@@ -224,6 +327,27 @@ pub fn align_by_silhouettes(
         }
         sum / total_area
     };
+    // Each start's scale and translation are matched to the masks before it is scored:
+    // a start's mismatch is otherwise dominated by a wrong size or offset (the radius
+    // of a lumpy mesh overstates its silhouette), and does not tell rotations apart.
+    let mask_moments: Vec<Option<Moments>> = masks.iter().map(|m| Moments::of(&m[0])).collect();
+    let matched = |start: Similarity, evaluations: &mut usize| -> Similarity {
+        let mut sim = start;
+        for _ in 0..MOMENT_ROUNDS {
+            *evaluations += 1;
+            sim = match_moments(
+                renderer,
+                &chosen,
+                &mask_moments,
+                &sim,
+                options.levels[0],
+                options.supersample,
+                mesh_centre,
+                radius,
+            );
+        }
+        sim
+    };
     let start_of = |r: DMat3| Similarity {
         scale: scale0,
         rotation: r,
@@ -232,14 +356,14 @@ pub fn align_by_silhouettes(
     let mut candidates: Vec<(f64, Similarity)> = start_rotations(options.random_starts)
         .into_iter()
         .map(|r| {
-            let s = start_of(r);
+            let s = matched(start_of(r), &mut evaluations);
             (mismatch(&s, 0, &mut evaluations), s)
         })
         .collect();
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-    // Refine the three best starts at the coarsest level, keep the best.
+    // Refine the best starts at the coarsest level, keep the best.
     let mut best: Option<(f64, Similarity)> = None;
-    for (_, start) in candidates.iter().take(3) {
+    for (_, start) in candidates.iter().take(options.refined_starts.max(1)) {
         let (x, v, n) = downhill_simplex(
             |x| mismatch(&similarity_at(start, mesh_centre, radius, x), 0, &mut 0),
             &[0.0; 7],
