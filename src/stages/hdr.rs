@@ -35,10 +35,18 @@ impl Response {
 pub struct MergeOptions {
     pub low: f64,
     pub high: f64,
-    /// Debevec–Malik's smoothness weight λ (8-bit levels); default 30.
+    /// Weight λ of the smoothness term (the second derivative of the log curve in the
+    /// log level, over the level squared); default 3000.
     pub smoothness: f64,
-    /// Pixels sampled for the response recovery; default 400.
+    /// Pixels sampled for the response recovery; default 20000.
     pub samples: usize,
+    /// Readings within this many pixels (a square) of a saturated reading of the same
+    /// bracket are weighted out too; default 2. JPEG compression (and a camera's
+    /// sharpening) spreads a clipped highlight into its neighbours, so a clipped pixel
+    /// can read a few levels under saturation: as a radiance it is far too low, and in
+    /// the response recovery it bends the top of the curve (quality-95 JPEG brackets:
+    /// a 9% error in the recovered scale). 0 turns it off.
+    pub clip_margin: usize,
 }
 
 impl Default for MergeOptions {
@@ -46,8 +54,9 @@ impl Default for MergeOptions {
         MergeOptions {
             low: 0.02,
             high: 0.98,
-            smoothness: 30.0,
-            samples: 400,
+            smoothness: 3000.0,
+            samples: 20000,
+            clip_margin: 2,
         }
     }
 }
@@ -61,6 +70,38 @@ pub fn weight(z: u16, max_level: u16, options: &MergeOptions) -> f64 {
     let mid = 0.5 * (options.low + options.high);
     let half = 0.5 * (options.high - options.low);
     1.0 - ((x - mid) / half).abs() + 1e-3
+}
+
+/// Per pixel, whether some reading (any channel) within `options.clip_margin` pixels
+/// is at or above `options.high` of full scale: readings there get no weight.
+pub fn near_clipped(bracket: &Bracket, options: &MergeOptions) -> Vec<bool> {
+    let (w, h) = (bracket.width, bracket.height);
+    let limit = options.high * bracket.max_level as f64;
+    let clipped: Vec<bool> = bracket
+        .pixels
+        .iter()
+        .map(|p| p.iter().any(|&z| z as f64 >= limit))
+        .collect();
+    let r = options.clip_margin;
+    if r == 0 || !clipped.iter().any(|&c| c) {
+        return clipped;
+    }
+    // A square dilation, separably: rows, then columns.
+    let mut rows = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
+            rows[y * w + x] = clipped[y * w + x0..=y * w + x1].iter().any(|&c| c);
+        }
+    }
+    let mut out = vec![false; w * h];
+    for y in 0..h {
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
+        for x in 0..w {
+            out[y * w + x] = (y0..=y1).any(|yy| rows[yy * w + x]);
+        }
+    }
+    out
 }
 
 /// Check a set of brackets of one photograph: same size and bit depth, distinct
@@ -112,9 +153,11 @@ pub fn check_brackets(brackets: &[Bracket], names: &[String]) -> Result<(), Stri
 /// Recover an 8-bit camera's inverse response from sets of brackets (each set one
 /// scene, brackets of the same size): Debevec & Malik's least squares on the log exposure
 /// `g(z) = ln(E t)` of each level and the log radiance of sampled pixels, hat-weighted,
-/// with a second-difference smoothness prior, solved per channel; scaled so that the
-/// top level means `E t = 1`. The samples are spread over the sets and, within each, over
-/// pixels on a regular grid whose brackets are not all clipped.
+/// with a smoothness prior on the second derivative of `g` in `ln z` (JPEG brackets
+/// are noisy enough to need a strong prior, and one in `z` bends a power-law curve),
+/// solved per channel; scaled so that the top level means `E t = 1`. The samples are
+/// spread over the sets and, within each, over pixels on a regular grid whose brackets
+/// are not all clipped; readings near a clipped one are left out ([`near_clipped`]).
 pub fn recover_response(sets: &[Vec<Bracket>], options: &MergeOptions) -> Result<Response, String> {
     let max_level = sets
         .first()
@@ -127,6 +170,10 @@ pub fn recover_response(sets: &[Vec<Bracket>], options: &MergeOptions) -> Result
         ));
     }
     let levels = 256usize;
+    let near: Vec<Vec<Vec<bool>>> = sets
+        .iter()
+        .map(|set| set.iter().map(|b| near_clipped(b, options)).collect())
+        .collect();
     // (set, pixel) samples.
     let per_set = options.samples.div_ceil(sets.len()).max(1);
     let mut samples: Vec<(usize, usize)> = Vec::new();
@@ -134,10 +181,11 @@ pub fn recover_response(sets: &[Vec<Bracket>], options: &MergeOptions) -> Result
         let n = set[0].pixels.len();
         let useful: Vec<usize> = (0..n)
             .filter(|&p| {
-                set.iter().any(|b| {
-                    b.pixels[p]
-                        .iter()
-                        .all(|&z| weight(z, max_level, options) > 0.0)
+                set.iter().zip(&near[s]).any(|(b, near)| {
+                    !near[p]
+                        && b.pixels[p]
+                            .iter()
+                            .all(|&z| weight(z, max_level, options) > 0.0)
                 })
             })
             .collect();
@@ -150,46 +198,87 @@ pub fn recover_response(sets: &[Vec<Bracket>], options: &MergeOptions) -> Result
             samples.len()
         ));
     }
-    let unknowns = levels + samples.len();
     let mut inverse: [Vec<f64>; 3] = Default::default();
     for (c, out) in inverse.iter_mut().enumerate() {
-        // Normal equations of the weighted least squares, dense.
-        let mut ata = vec![0.0f64; unknowns * unknowns];
-        let mut atb = vec![0.0f64; unknowns];
+        // Normal equations of the weighted least squares in the curve alone: each
+        // sample's log radiance appears only in its own readings' residuals, so it is
+        // eliminated in closed form (its weighted mean estimate), which leaves a
+        // 256-unknown system however many pixels are sampled.
+        let mut ata = vec![0.0f64; levels * levels];
+        let mut atb = vec![0.0f64; levels];
         let mut add = |row: &[(usize, f64)], rhs: f64| {
             for &(i, a) in row {
                 atb[i] += a * rhs;
                 for &(j, b) in row {
-                    ata[i * unknowns + j] += a * b;
+                    ata[i * levels + j] += a * b;
                 }
             }
         };
-        let mut seen = vec![false; levels];
-        for (k, &(s, p)) in samples.iter().enumerate() {
-            for b in &sets[s] {
+        let mut seen = vec![0usize; levels];
+        let mut readings: Vec<(usize, f64, f64)> = Vec::new();
+        let mut row: Vec<(usize, f64)> = Vec::new();
+        for &(s, p) in &samples {
+            readings.clear();
+            for (b, near) in sets[s].iter().zip(&near[s]) {
                 let z = b.pixels[p][c];
                 let w = weight(z, max_level, options);
-                if w > 0.0 {
-                    seen[z as usize] = true;
-                    add(&[(z as usize, w), (levels + k, -w)], w * b.exposure.ln());
+                if w > 0.0 && !near[p] {
+                    seen[z as usize] += 1;
+                    readings.push((z as usize, w, b.exposure.ln()));
                 }
+            }
+            // Residuals w_j (g(z_j) - ln E - ln t_j) with ln E at its optimum
+            // sum_i a_i (g(z_i) - ln t_i), a_i = w_i^2 / sum w^2.
+            let total: f64 = readings.iter().map(|r| r.1 * r.1).sum();
+            if readings.len() < 2 {
+                continue;
+            }
+            let mean_log_t: f64 = readings.iter().map(|r| r.1 * r.1 * r.2).sum::<f64>() / total;
+            for &(z, w, log_t) in &readings {
+                row.clear();
+                row.push((z, w));
+                row.extend(
+                    readings
+                        .iter()
+                        .map(|&(zi, wi, _)| (zi, -w * wi * wi / total)),
+                );
+                add(&row, w * (log_t - mean_log_t));
             }
         }
         // The curve is fixed up to a constant: pin the middle level, shift afterwards.
         add(&[(levels / 2, 1.0)], 0.0);
         for z in 1..levels - 1 {
             let w = options.smoothness * weight(z as u16, max_level, options).max(1e-2);
-            add(&[(z - 1, w), (z, -2.0 * w), (z + 1, w)], 0.0);
+            if z == 1 {
+                add(&[(z - 1, w), (z, -2.0 * w), (z + 1, w)], 0.0);
+                continue;
+            }
+            // The second derivative of g in ln z (zero for a power law E t ∝ z^γ),
+            // over z^2: the same scale as the second difference in z at high levels.
+            let (hm, hp) = (
+                (z as f64 / (z - 1) as f64).ln(),
+                ((z + 1) as f64 / z as f64).ln(),
+            );
+            let k = 2.0 / (hm + hp) / (z * z) as f64 * w;
+            add(
+                &[
+                    (z - 1, k / hm),
+                    (z, -k * (1.0 / hm + 1.0 / hp)),
+                    (z + 1, k / hp),
+                ],
+                0.0,
+            );
         }
-        let all: Vec<usize> = (0..unknowns).collect();
-        let g = crate::math::linalg::solve_spd(&ata, &atb, unknowns, &all)
+        let all: Vec<usize> = (0..levels).collect();
+        let g = crate::math::linalg::solve_spd(&ata, &atb, levels, &all)
             .ok_or("the response's least squares is singular (too few distinct levels seen)")?;
-        if seen.iter().filter(|&&s| s).count() < 32 {
+        let distinct = seen.iter().filter(|&&n| n > 0).count();
+        if distinct < 32 {
             return Err(format!(
-                "only {} distinct well-exposed levels seen in channel {c}; cannot recover a response",
-                seen.iter().filter(|&&s| s).count()
+                "only {distinct} distinct well-exposed levels seen in channel {c}; cannot recover a response"
             ));
         }
+        let g = extend_top(g, &seen);
         let top = g[levels - 1];
         *out = (0..levels)
             .map(|z| if z == 0 { 0.0 } else { (g[z] - top).exp() })
@@ -202,6 +291,32 @@ pub fn recover_response(sets: &[Vec<Bracket>], options: &MergeOptions) -> Result
         }
     }
     Ok(Response { max_level, inverse })
+}
+
+/// Readings a level needs for its place on the recovered curve to count as measured.
+const MEASURED_LEVEL: usize = 10;
+
+/// The recovered log curve `g` above the highest measured level (`seen`: readings per
+/// level) continued as the power law of its last 15% (`g` linear in `ln z`). The top
+/// level sets the unit, and a channel that is never bright short of clipping (the green
+/// of a reddish object under white highlights) has its top only extrapolated: the
+/// smoothness term alone continues `g` as a straight line in `z`, which overstates a
+/// gamma-like curve's top (by 5% from level 200 for a gamma of 2.2).
+fn extend_top(mut g: Vec<f64>, seen: &[usize]) -> Vec<f64> {
+    let levels = g.len();
+    let Some(hi) = (1..levels).rev().find(|&z| seen[z] >= MEASURED_LEVEL) else {
+        return g;
+    };
+    let lo = ((hi as f64 * 0.85).round() as usize).max(1);
+    if hi + 1 >= levels || lo >= hi {
+        return g;
+    }
+    let slope = (g[hi] - g[lo]) / ((hi as f64).ln() - (lo as f64).ln());
+    let base = g[hi];
+    for (z, v) in g.iter_mut().enumerate().skip(hi + 1) {
+        *v = base + slope * (z as f64 / hi as f64).ln();
+    }
+    g
 }
 
 /// One merged photograph: linear radiance, and which pixels were saturated in every
@@ -230,18 +345,30 @@ pub fn merge(brackets: &[Bracket], response: &Response, options: &MergeOptions) 
         .max_by(|a, b| a.exposure.total_cmp(&b.exposure))
         .unwrap();
     let max_level = response.max_level;
+    let near: Vec<Vec<bool>> = brackets.iter().map(|b| near_clipped(b, options)).collect();
     let mut rgb = vec![[0.0f32; 3]; width * height];
     let mut saturated = vec![false; width * height];
     let (mut saturated_pixels, mut dark_pixels) = (0, 0);
     for p in 0..width * height {
         let (mut sat, mut dark) = (false, false);
         for c in 0..3 {
-            let (mut sum, mut wsum) = (0.0f64, 0.0f64);
-            for b in brackets {
-                let z = b.pixels[p][c];
-                let w = weight(z, max_level, options);
-                sum += w * response.inverse[c][z as usize] / b.exposure;
-                wsum += w;
+            // Readings near a clipped one count only where no bracket has another.
+            let estimate = |skip_near: bool| {
+                let (mut sum, mut wsum) = (0.0f64, 0.0f64);
+                for (b, near) in brackets.iter().zip(&near) {
+                    let z = b.pixels[p][c];
+                    if skip_near && near[p] {
+                        continue;
+                    }
+                    let w = weight(z, max_level, options);
+                    sum += w * response.inverse[c][z as usize] / b.exposure;
+                    wsum += w;
+                }
+                (sum, wsum)
+            };
+            let (mut sum, mut wsum) = estimate(true);
+            if wsum <= 0.0 {
+                (sum, wsum) = estimate(false);
             }
             let value = if wsum > 0.0 {
                 sum / wsum
