@@ -108,7 +108,7 @@ fn fetch_normal_sample(s: u32) -> NormalSample {
 
 // One lobe's value and its derivatives by cos_i and cos_o (through the footprint's
 // spread: lafortune.wgsl's blurred_lobe, src/model/lafortune.rs
-// blurred_lobe_geometry_gradient).
+// BlurredLobe::geometry_gradient).
 fn lobe_geometry(cxy: f32, cz: f32, n: f32, cos_i: f32, cos_o: f32, cos_io: f32, spread: f32) -> vec3<f32> {
     let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
     let positive = base > 0.0;

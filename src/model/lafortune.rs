@@ -68,6 +68,11 @@ pub fn lobe_value(cxy: f64, cz: f64, n: f64, g: &SampleGeometry) -> f64 {
 /// `k ρ^n (b/ρ)^(n k)`, `k = 1 / (1 + n s)`. With `σ² = 0` it is `b^n`.
 #[derive(Clone, Copy, Debug)]
 pub struct BlurredLobe {
+    /// The lobe `(cxy, cz, n)` and its positive base.
+    pub cxy: f64,
+    pub cz: f64,
+    pub n: f64,
+    pub base: f64,
     pub value: f64,
     /// `k`, `s`, `1 − k = n s k` (written so, without cancellation), `ln b`, `ln ρ`, `ρ²`.
     pub k: f64,
@@ -91,6 +96,10 @@ pub fn blurred_lobe(cxy: f64, cz: f64, n: f64, base: f64, g: &SampleGeometry) ->
     let ln_rho = 0.5 * rho2.ln();
     let ln_base = base.ln();
     BlurredLobe {
+        cxy,
+        cz,
+        n,
+        base,
         value: k * (n * (k * ln_base + one_minus_k * ln_rho)).exp(),
         k,
         s,
@@ -101,50 +110,41 @@ pub fn blurred_lobe(cxy: f64, cz: f64, n: f64, base: f64, g: &SampleGeometry) ->
     }
 }
 
-/// A blurred lobe's gradient by `(cxy, cz, n)` (of the lobe, not times `cos_i`).
-#[inline]
-pub fn blurred_lobe_gradient(
-    cxy: f64,
-    cz: f64,
-    n: f64,
-    base: f64,
-    g: &SampleGeometry,
-    b: &BlurredLobe,
-) -> [f64; 3] {
-    let tangential = g.cos_io - g.cos_i * g.cos_o;
-    let normal = g.cos_i * g.cos_o;
-    let c2 = g.cos_i * g.cos_i;
-    // d ln ρ / dcxy and / dcz (when ρ was floored at b these are the floor's, which only
-    // rounding reaches).
-    let dlr_x = cxy * (1.0 - c2) / b.rho2;
-    let dlr_z = cz * c2 / b.rho2;
-    [
-        b.value * n * (b.one_minus_k * dlr_x + b.k * tangential / base),
-        b.value * n * (b.one_minus_k * dlr_z + b.k * normal / base),
-        // d k / d n = −s k², and 1 − k² = (1 − k)(1 + k).
-        b.value * (-b.s * b.k + b.k * b.k * b.ln_base + b.one_minus_k * (1.0 + b.k) * b.ln_rho),
-    ]
-}
+impl BlurredLobe {
+    /// The gradient by `(cxy, cz, n)` (of the lobe, not times `cos_i`) at `g`, the geometry
+    /// it was made at.
+    #[inline]
+    pub fn gradient(&self, g: &SampleGeometry) -> [f64; 3] {
+        let (b, cxy, cz, n, base) = (self, self.cxy, self.cz, self.n, self.base);
+        let tangential = g.cos_io - g.cos_i * g.cos_o;
+        let normal = g.cos_i * g.cos_o;
+        let c2 = g.cos_i * g.cos_i;
+        // d ln ρ / dcxy and / dcz (when ρ was floored at b these are the floor's, which only
+        // rounding reaches).
+        let dlr_x = cxy * (1.0 - c2) / b.rho2;
+        let dlr_z = cz * c2 / b.rho2;
+        [
+            b.value * n * (b.one_minus_k * dlr_x + b.k * tangential / base),
+            b.value * n * (b.one_minus_k * dlr_z + b.k * normal / base),
+            // d k / d n = −s k², and 1 − k² = (1 − k)(1 + k).
+            b.value * (-b.s * b.k + b.k * b.k * b.ln_base + b.one_minus_k * (1.0 + b.k) * b.ln_rho),
+        ]
+    }
 
-/// A blurred lobe's derivatives by `cos_i` and `cos_o` with `cos_io` fixed.
-#[inline]
-pub fn blurred_lobe_geometry_gradient(
-    cxy: f64,
-    cz: f64,
-    n: f64,
-    base: f64,
-    g: &SampleGeometry,
-    b: &BlurredLobe,
-) -> [f64; 2] {
-    let db_dci = (cz - cxy) * g.cos_o;
-    let db_dco = (cz - cxy) * g.cos_i;
-    let dlr_dci = (cz * cz - cxy * cxy) * g.cos_i / b.rho2;
-    let dk_dci = -n * b.k * b.k * 4.0 * g.spread * g.cos_i;
-    let dln_dci = dk_dci / b.k
-        + n * b.one_minus_k * dlr_dci
-        + n * dk_dci * (b.ln_base - b.ln_rho)
-        + n * b.k * db_dci / base;
-    [b.value * dln_dci, b.value * n * b.k * db_dco / base]
+    /// The derivatives by `cos_i` and `cos_o` with `cos_io` fixed, at `g`.
+    #[inline]
+    pub fn geometry_gradient(&self, g: &SampleGeometry) -> [f64; 2] {
+        let (b, cxy, cz, n, base) = (self, self.cxy, self.cz, self.n, self.base);
+        let db_dci = (cz - cxy) * g.cos_o;
+        let db_dco = (cz - cxy) * g.cos_i;
+        let dlr_dci = (cz * cz - cxy * cxy) * g.cos_i / b.rho2;
+        let dk_dci = -n * b.k * b.k * 4.0 * g.spread * g.cos_i;
+        let dln_dci = dk_dci / b.k
+            + n * b.one_minus_k * dlr_dci
+            + n * dk_dci * (b.ln_base - b.ln_rho)
+            + n * b.k * db_dci / base;
+        [b.value * dln_dci, b.value * n * b.k * db_dco / base]
+    }
 }
 
 impl Lafortune {
@@ -578,7 +578,7 @@ pub fn model_and_gradient(
         let base = cxy * tangential + cz * normal;
         if base > 0.0 && g.spread > 0.0 {
             let b = blurred_lobe(cxy, cz, n, base, g);
-            let d = blurred_lobe_gradient(cxy, cz, n, base, g, &b);
+            let d = b.gradient(g);
             f += b.value;
             grad[1 + 3 * k] = g.cos_i * d[0];
             grad[2 + 3 * k] = g.cos_i * d[1];

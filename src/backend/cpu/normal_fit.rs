@@ -9,9 +9,7 @@ use crate::backend::normal_problems::{
     stop_code, NormalFitOptions, NormalProblems, NormalResult, NormalSample,
 };
 use crate::math::lm::StopReason;
-use crate::model::lafortune::{
-    blurred_lobe, blurred_lobe_geometry_gradient, ChannelParams, ClusterParams, SampleGeometry,
-};
+use crate::model::lafortune::{blurred_lobe, ChannelParams, ClusterParams, SampleGeometry};
 
 /// `w.z` of a packed direction from its tangent-plane part: the positive root (see
 /// [`NormalSample`]).
@@ -48,7 +46,7 @@ pub fn brdf_and_geometry_gradient(
         let base = cxy * (cos_io - cos_i * cos_o) + cz * cos_i * cos_o;
         if base > 0.0 && spread > 0.0 {
             let b = blurred_lobe(cxy, cz, n, base, &g);
-            let d = blurred_lobe_geometry_gradient(cxy, cz, n, base, &g, &b);
+            let d = b.geometry_gradient(&g);
             f += b.value;
             d_cos_i += d[0];
             d_cos_o += d[1];
