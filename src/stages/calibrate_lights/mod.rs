@@ -709,9 +709,41 @@ fn solve_lights(
     Ok((lights, outliers))
 }
 
+/// A light's position as LM parameters (three unbounded coordinates).
+#[derive(Clone, Copy, Debug)]
+struct LightPosition {
+    p: [f64; crate::math::lm::MAX_PARAMS],
+}
+
+impl LightPosition {
+    fn new(x: DVec3) -> Self {
+        let mut p = [0.0; crate::math::lm::MAX_PARAMS];
+        p[..3].copy_from_slice(&x.to_array());
+        LightPosition { p }
+    }
+    fn position(&self) -> DVec3 {
+        DVec3::new(self.p[0], self.p[1], self.p[2])
+    }
+}
+
+impl crate::math::lm::LmParameters for LightPosition {
+    fn count(&self) -> usize {
+        3
+    }
+    fn values(&self) -> &[f64; crate::math::lm::MAX_PARAMS] {
+        &self.p
+    }
+    fn values_mut(&mut self) -> &mut [f64; crate::math::lm::MAX_PARAMS] {
+        &mut self.p
+    }
+    fn bounds(&self, _: usize) -> (f64, f64) {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    }
+}
+
 /// A light's position fitted to its rays' highlights: the `x` whose specular point on
 /// each ray's sphere projects nearest (least squares, pixels) to the ray's `pixel` in its
-/// photograph, by damped Gauss–Newton from `x0` (central-difference Jacobian), with its
+/// photograph, by the project's LM (`math::lm`) from `x0` (central-difference Jacobian), with its
 /// covariance `s² (JᵀJ)⁻¹` (`s²` the squared residuals over `2n − 3`; zero with two
 /// rays that meet exactly) and the residuals' RMS. None when a specular point leaves
 /// its camera's view or the normal equations are singular.
@@ -777,34 +809,38 @@ pub(crate) fn refine_in_images(
         }
         Some((jtj, jte, e))
     };
-    let mut x = x0;
-    let (mut jtj, mut jte, mut e) = normal_equations(x)?;
-    let mut lambda = 1e-3;
-    for _ in 0..50 {
-        let damped = jtj
-            + DMat3::from_diagonal(DVec3::new(jtj.x_axis.x, jtj.y_axis.y, jtj.z_axis.z) * lambda);
-        if damped.determinant().abs() < 1e-300 {
-            return None;
-        }
-        let step = -(damped.inverse() * jte);
-        let trial = x + step;
-        match residuals(trial) {
-            Some(t) if cost(&t) < cost(&e) => {
-                x = trial;
-                (jtj, jte, e) = normal_equations(x)?;
-                lambda = (lambda * 0.1).max(1e-12);
-                if step.length() < 1e-12 * scale {
-                    break;
+    // The project's LM (`math::lm`) on the three coordinates; a position whose specular
+    // points do not all project has an infinite cost, a step the solver rejects.
+    normal_equations(x0)?;
+    let options = crate::math::lm::LmOptions {
+        max_iterations: 50,
+        ..Default::default()
+    };
+    let start = LightPosition::new(x0);
+    let (found, _) = crate::math::lm::solve(&options, &[start], |ps, _| {
+        ps.iter()
+            .map(|p| {
+                let mut ne = crate::math::lm::NormalEquations::default();
+                match normal_equations(p.position()) {
+                    Some((jtj, jte, e)) => {
+                        ne.cost = cost(&e);
+                        let (m, g) = (jtj.to_cols_array_2d(), jte.to_array());
+                        for a in 0..3 {
+                            ne.jtr[a] = g[a];
+                            for b in 0..3 {
+                                ne.jtj[a][b] = m[b][a];
+                            }
+                        }
+                        ne.samples = e.len() as u64;
+                    }
+                    None => ne.cost = f64::INFINITY,
                 }
-            }
-            _ => {
-                lambda *= 10.0;
-                if lambda > 1e12 {
-                    break;
-                }
-            }
-        }
-    }
+                ne
+            })
+            .collect()
+    });
+    let x = found[0].position();
+    let (jtj, _, e) = normal_equations(x)?;
     let (values, _) = crate::math::linalg::symmetric_eigen(&jtj.transpose().to_cols_array(), 3);
     if values[0].is_nan() || values[0] <= 1e-12 * values[2] {
         return None;
