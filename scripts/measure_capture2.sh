@@ -10,19 +10,7 @@ synth="--views 12 --lights 8 --width 320 --height 240 --atlas 128 --spp 4"
 
 # 1. HDR: 5 brackets 4x apart as 8-bit TIFF and JPEG (gamma 1/2.2, recovered; the JPEG's
 # exposure times in EXIF only) and 16-bit TIFF (linear), merged back.
-$lumifit --quiet synth --out "$work/hdr" $synth
-for spec in "8 tiff" "16 tiff" "8 jpeg"; do
-  set -- $spec
-  name="$2$1"
-  rm -rf "$work/hdr-b$name"
-  $lumifit --quiet synth --out "$work/hdr-src-$name" $synth --brackets "$1" --bracket-format "$2"
-  mv "$work/hdr-src-$name/brackets" "$work/hdr-b$name" && rm -rf "$work/hdr-src-$name"
-  d="$work/hdr-m$name"
-  rm -rf "$d" && cp -r "$work/hdr" "$d" && rm -rf "$d/images"
-  $lumifit hdr "$work/hdr-b$name/brackets.json" --scan "$d" --quiet
-  echo "== $name"
-  $lumifit --quiet bench images "$work/hdr" "$d"
-done
+FORMATS="8 tiff,16 tiff,8 jpeg" FITS="" LUMIFIT="$lumifit" "$(dirname "$0")/measure_capture3.sh" "$work"
 
 # 2. Spheres from the ring flash: the synth rig (6 cameras of 640x480, 4 spheres, 8
 # lights), noise-free and with 2% noise; lights with the true and with the found spheres.
