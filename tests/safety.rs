@@ -652,6 +652,34 @@ fn render_of_a_fit_with_nan_negative_or_huge_parameters_is_refused() {
 }
 
 #[test]
+fn rendering_a_scan_whose_images_lie_outside_it_never_writes_the_photographs() {
+    // With --allow-outside-paths an image may be named by its absolute path; its rendering
+    // goes inside --out, not onto the photograph (it once did: `out.join("/abs")` is
+    // "/abs").
+    let (dir, scan_path, fit_dir) = fit_folder();
+    let scan = load(&scan_path).unwrap();
+    edit_json(&scan_path, |v| {
+        for (k, entry) in scan.images.iter().enumerate() {
+            v["images"][k]["file"] = entry.path.to_str().unwrap().into();
+        }
+    });
+    let before = snapshot(&scan_path);
+    let out = dir.path().join("render");
+    let o = lumifit(&[
+        "render",
+        fit_dir.to_str().unwrap(),
+        scan_path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--allow-outside-paths",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(snapshot(&scan_path) == before, "a photograph was written");
+    let first = scan.images[0].path.strip_prefix("/").unwrap();
+    assert!(out.join("outside").join(first).is_file());
+}
+
+#[test]
 fn out_of_range_options_are_errors() {
     let dir = scan_dir();
     let scan = dir.path().join("scan");

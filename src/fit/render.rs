@@ -278,7 +278,7 @@ pub fn load_fit_for(fit_dir: &Path, scan: &Scan) -> Result<(Vec<Lafortune>, FitM
 }
 
 /// Render a fit (`materials.json`, `weights.exr`, `normals.exr` in `fit_dir`) for every
-/// image of `scan` into `out`, under the images' own file names.
+/// image of `scan` into `out`, under the images' own file names ([`crate::io::paths::inside_output`]).
 pub fn render_fit(
     fit_dir: &Path,
     scan: &Scan,
@@ -311,7 +311,7 @@ pub fn render_fit(
         let light = &scan.lights[entry.light];
         let pixels = renderer.render(camera, light, spp, PixelSampling::Stratified, 0.0);
         crate::io::exr::write_exr_rgb(
-            &set.dir().join(&entry.name),
+            &set.dir().join(crate::io::paths::inside_output(&entry.name)),
             camera.width as usize,
             camera.height as usize,
             &pixels,

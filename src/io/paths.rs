@@ -16,6 +16,30 @@ pub struct PathPolicy {
     pub allow_outside: bool,
 }
 
+/// Where an output set keeps the file it makes from the scan image named `name` (its path
+/// as scan.json gives it): the same path where it is a plain relative one, else — an
+/// absolute path or one with `..`, allowed by `--allow-outside-paths` — its normal
+/// components under `outside/`. Joined naively, `/data/cam01.exr` would put a rendering
+/// on the photograph it was made from.
+pub fn inside_output(name: &str) -> PathBuf {
+    let path = Path::new(name);
+    let plain = path
+        .components()
+        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    if plain {
+        return path.to_path_buf();
+    }
+    let mut inside = PathBuf::from("outside");
+    for c in path.components() {
+        match c {
+            Component::Normal(part) => inside.push(part),
+            Component::ParentDir => inside.push("up"),
+            Component::RootDir | Component::Prefix(_) | Component::CurDir => {}
+        }
+    }
+    inside
+}
+
 /// What a path that exists but is not a regular file is.
 pub fn special_kind(meta: &std::fs::Metadata) -> Option<&'static str> {
     let t = meta.file_type();
@@ -112,6 +136,30 @@ pub fn scan_file(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn outputs_of_images_outside_the_scan_stay_inside_the_output_set() {
+        use super::inside_output;
+        use std::path::PathBuf;
+        assert_eq!(inside_output("images/a.exr"), PathBuf::from("images/a.exr"));
+        assert_eq!(
+            inside_output("/work/scan/images/a.exr"),
+            PathBuf::from("outside/work/scan/images/a.exr")
+        );
+        assert_eq!(
+            inside_output("../other/a.exr"),
+            PathBuf::from("outside/up/other/a.exr")
+        );
+        for name in ["/a.exr", "../../a.exr", "images/../../a.exr"] {
+            let p = inside_output(name);
+            assert!(
+                p.is_relative()
+                    && p.components()
+                        .all(|c| matches!(c, std::path::Component::Normal(_))),
+                "{name}: {p:?}"
+            );
+        }
+    }
+
     use super::*;
 
     #[test]

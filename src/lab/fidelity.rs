@@ -95,7 +95,9 @@ pub fn novel_views(
     let (mut false_energy, mut photo_energy) = (0.0f64, 0.0f64);
     for (k, entry) in novel.images.iter().enumerate() {
         let photo = novel.load_photo(k)?;
-        let rendered = crate::io::exr::read_exr_rgb(&render_dir.join(&entry.name))?;
+        let rendered = crate::io::exr::read_exr_rgb(
+            &render_dir.join(crate::io::paths::inside_output(&entry.name)),
+        )?;
         let e = image_error(&rendered.rgb, &photo.rgb);
         let energy = |img: &[[f32; 3]]| img.iter().flatten().map(|&v| v as f64).sum::<f64>();
         let ratio = energy(&rendered.rgb) / energy(&photo.rgb).max(f64::MIN_POSITIVE);

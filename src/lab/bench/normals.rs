@@ -111,7 +111,8 @@ fn heldout_error(
     let mut pixels: Vec<(f32, f64, f64)> = Vec::new();
     for (k, entry) in held.images.iter().enumerate() {
         let photo = held.load_photo(k)?;
-        let rendered = crate::io::exr::read_exr_rgb(&out.join(&entry.name))?;
+        let rendered =
+            crate::io::exr::read_exr_rgb(&out.join(crate::io::paths::inside_output(&entry.name)))?;
         err.merge(&image_error(&rendered.rgb, &photo.rgb));
         for (a, b) in rendered.rgb.iter().zip(&photo.rgb) {
             let lum = b[0] + b[1] + b[2];
