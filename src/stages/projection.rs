@@ -119,15 +119,22 @@ pub fn project(
     }
 }
 
-/// Texels too sparse to project (1 to `min_samples - 1` samples) take the blend of a
-/// neighbour (`neighbours(t)`: its surface neighbours in the atlas window) that is well
-/// sampled, or was filled in an earlier pass: the fill grows inwards from the well-sampled
-/// texels, so a sparse region (the inside of a torus) takes the blend around it. Among the
-/// neighbours' blends and their mean, a texel takes the one its own few samples fit best:
-/// at a border between two materials a texel's one or two samples still tell orange from
-/// green, where the mean would hand it half of each, or the majority's. Texels no pass
-/// reaches keep their nearest cluster. Errors are those of the chosen weights. Returns how
-/// many texels were filled.
+/// Texels too sparse to project (1 to `min_samples - 1` samples) take a blend from their
+/// neighbours (`neighbours(t)`: its surface neighbours in the atlas window) that are well
+/// sampled, or were filled in an earlier pass: the fill grows inwards from the well-sampled
+/// texels, so a sparse region (the inside of a torus) takes the blend around it.
+///
+/// The candidates are each neighbour's blend and their mean; a texel takes their average
+/// weighted by how likely its own few samples make each (`exp(-Δ/2σ²)`, `Δ` a candidate's
+/// squared residual above the best one's, `σ²` the residual variance per equation of the
+/// well-sampled texels, at least 1% of their mean radiance). At a border between two
+/// materials one or two samples still tell orange from green, and the likelier blend
+/// takes all the weight, where the mean would hand the texel half of each; where the
+/// samples cannot tell the candidates apart they share it. An arg-min with a margin
+/// flipped such texels between two plastics on a change of 0.3% of the visibility
+/// decisions (docs/measurements.md, 2026-12-21); the weighted average moves with the
+/// samples continuously. Texels no pass reaches keep their nearest cluster. Errors are
+/// those of the chosen weights. Returns how many texels were filled.
 pub fn fill_sparse(
     projection: &mut Projection,
     backend: &dyn Backend,
@@ -163,6 +170,7 @@ pub fn fill_sparse(
         }
         sq.max(0.0)
     };
+    let sigma2 = residual_variance(projection, data, &known);
     let mut pending: Vec<u32> = projection.sparse.clone();
     let mut filled = 0;
     for _ in 0..MAX_PASSES {
@@ -184,17 +192,22 @@ pub fn fill_sparse(
                 }
             }
             let i = slot[&t];
-            // The mean first: it is kept unless a neighbour's blend is clearly better.
-            let mut best_sq = squared_residual(i, &mean);
-            let mut best = mean;
-            for &u in &sources {
-                let w = projection.of(u as usize);
-                let sq = squared_residual(i, w);
-                if sq < 0.99 * best_sq {
-                    best_sq = sq;
-                    best = w.to_vec();
+            let mut candidates: Vec<Vec<f32>> = vec![mean];
+            candidates.extend(sources.iter().map(|&u| projection.of(u as usize).to_vec()));
+            let residuals: Vec<f64> = candidates.iter().map(|w| squared_residual(i, w)).collect();
+            let least = residuals.iter().copied().fold(f64::INFINITY, f64::min);
+            let likelihood: Vec<f64> = residuals
+                .iter()
+                .map(|sq| (-(sq - least) / (2.0 * sigma2)).exp())
+                .collect();
+            let total: f64 = likelihood.iter().sum();
+            let mut best = vec![0.0f32; k];
+            for (w, l) in candidates.iter().zip(&likelihood) {
+                for (b, v) in best.iter_mut().zip(w) {
+                    *b += (l / total * *v as f64) as f32;
                 }
             }
+            let best_sq = squared_residual(i, &best);
             this_pass.push((t, best, best_sq));
         }
         if this_pass.is_empty() {
@@ -211,6 +224,27 @@ pub fn fill_sparse(
         pending = rest;
     }
     filled
+}
+
+/// The residual variance per equation (sample and channel) of the texels projected on
+/// their own samples, at least (1% of their mean radiance)²: the scale on which
+/// [`fill_sparse`] tells candidate blends apart.
+fn residual_variance(projection: &Projection, data: &Lumitexels, own: &[bool]) -> f64 {
+    let (mut residual, mut radiance, mut equations) = (0.0f64, 0.0f64, 0.0f64);
+    for t in (0..data.texel_count()).filter(|&t| own[t]) {
+        let n = data.samples_of(t);
+        residual += projection.error[t] * n as f64;
+        for s in data.range(t) {
+            radiance += data.r[s].iter().map(|&v| (v as f64).powi(2)).sum::<f64>();
+        }
+        equations += 3.0 * n as f64;
+    }
+    if equations == 0.0 {
+        return f64::MIN_POSITIVE;
+    }
+    (residual / equations)
+        .max(1e-4 * radiance / equations)
+        .max(f64::MIN_POSITIVE)
 }
 
 #[cfg(test)]
@@ -386,5 +420,104 @@ mod tests {
         let w = projection.of(3);
         assert!((w[0] - 1.0).abs() < 0.02 && w[1].abs() < 0.02, "{w:?}");
         assert!(projection.error[3] < 1e-6, "{}", projection.error[3]);
+    }
+
+    #[test]
+    fn a_sparse_texel_whose_samples_cannot_tell_two_blends_apart_moves_with_them_continuously() {
+        use crate::backend::cpu::CpuBackend;
+        use crate::model::lafortune::{ChannelParams, ClusterParams, MAX_PARAMS};
+        use crate::model::lumitexels::Lumitexels;
+        // Two materials with the same diffuse part; B adds a glossy lobe, which seen from
+        // straight above adds 1–3% to the diffuse part: one sample there hardly tells
+        // them apart.
+        let rho = [0.5f64, 0.3, 0.1];
+        let plain: ClusterParams = rho.map(|r| {
+            ChannelParams::lafortune(0, {
+                let mut p = [0.0; MAX_PARAMS];
+                p[0] = r;
+                p
+            })
+        });
+        let glossy: ClusterParams = rho.map(|r| {
+            let mut p = [0.0; MAX_PARAMS];
+            p[0] = r;
+            p[1] = -1.0;
+            p[2] = 1.0;
+            p[3] = 20.0;
+            ChannelParams::lafortune(1, p)
+        });
+        let basis = [plain, glossy];
+        let cos_i = 0.70710677f32;
+        let diffuse = rho.map(|r| (r / std::f64::consts::PI) as f32 * cos_i);
+        let fill = |scale: f32| -> Vec<f32> {
+            // Texel 0: 6 samples of A; texel 1: 6 of B (its highlight in one of them);
+            // texel 2: one sample off the highlight, scaled.
+            let mut lt = Lumitexels {
+                offsets: vec![0],
+                ..Default::default()
+            };
+            let push = |lt: &mut Lumitexels, w_o: [f32; 3], r: [f32; 3]| {
+                lt.image.push(0);
+                lt.w_i.push([0.70710677, 0.0, 0.70710677]);
+                lt.w_o.push(w_o);
+                lt.cos_i.push(cos_i);
+                lt.cos_o.push(w_o[2]);
+                lt.cos_io.push(0.70710677 * (w_o[0] + w_o[2]));
+                lt.r.push(r);
+            };
+            for _ in 0..6 {
+                push(&mut lt, [0.0, 0.0, 1.0], diffuse);
+            }
+            lt.offsets.push(lt.image.len() as u32);
+            let peak = crate::model::lafortune::Lafortune::from_channels(&glossy).eval(
+                &crate::model::geometry::SampleGeometry::from_directions(
+                    [0.0, 0.0, 1.0],
+                    [0.70710677, 0.0, 0.70710677],
+                    [-0.70710677, 0.0, 0.70710677],
+                ),
+            );
+            push(
+                &mut lt,
+                [-0.70710677, 0.0, 0.70710677],
+                peak.map(|v| (v * 0.70710677) as f32),
+            );
+            for _ in 0..5 {
+                push(&mut lt, [0.0, 0.0, 1.0], diffuse);
+            }
+            lt.offsets.push(lt.image.len() as u32);
+            push(&mut lt, [0.0, 0.0, 1.0], diffuse.map(|v| v * scale));
+            lt.offsets.push(lt.image.len() as u32);
+            let mut projection = super::project(&CpuBackend, &lt, &basis, 3, 0.0);
+            assert_eq!(projection.sparse, vec![2]);
+            super::fill_sparse(&mut projection, &CpuBackend, &lt, &basis, |t| {
+                if t == 2 {
+                    vec![0, 1]
+                } else {
+                    vec![]
+                }
+            });
+            projection.of(2).to_vec()
+        };
+        // Sweep the sparse sample across both materials' predictions: the weights move
+        // with it a little at a time, never from one blend to another at a threshold
+        // (an arg-min with a margin jumps by at least 0.5 somewhere on this sweep).
+        let sweep: Vec<Vec<f32>> = (0..=30).map(|i| fill(0.98 + 0.002 * i as f32)).collect();
+        let first = &sweep[0];
+        let last = &sweep[30];
+        assert!(
+            first[0] > last[0] + 0.2,
+            "no move towards B: {first:?} -> {last:?}"
+        );
+        for pair in sweep.windows(2) {
+            let step = (pair[0][0] - pair[1][0])
+                .abs()
+                .max((pair[0][1] - pair[1][1]).abs());
+            assert!(
+                step < 0.1,
+                "a jump of {step}: {:?} -> {:?}",
+                pair[0],
+                pair[1]
+            );
+        }
     }
 }
