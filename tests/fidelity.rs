@@ -111,18 +111,28 @@ fn fit_holds_out_cameras_chooses_the_lobe_count_and_reports_the_error() {
         "--quiet",
     ]));
     assert!(
-        text.contains("validation: 2 held-out photographs"),
+        text.contains("validation: 6 held-out photographs in 3 set(s)"),
         "{text}"
     );
     let report = json(&fit.join("report.json"));
     let v = &report["validation"];
     assert_eq!(v["fraction"].as_f64(), Some(0.1), "{report}");
-    assert_eq!(v["images"].as_u64(), Some(2), "{v}");
-    assert_eq!(v["cameras"].as_array().unwrap().len(), 1, "{v}");
-    // The GGX model, Lafortune with 1–3 lobes, then the chosen one on the mesh's normals
-    // and with the sparsity prior.
+    assert_eq!(v["images"].as_u64(), Some(6), "{v}");
+    // Three folds of one camera each, all different.
+    let mut cameras: Vec<&str> = v["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    cameras.sort_unstable();
+    cameras.dedup();
+    assert_eq!(cameras.len(), 3, "{v}");
+    assert_eq!(v["folds"].as_array().unwrap().len(), 3, "{v}");
+    // The GGX model, Lafortune with 1–3 lobes, then the chosen one on the mesh's normals,
+    // with the sparsity prior, with shared lobe shapes, and with a cluster count.
     let candidates = v["candidates"].as_array().unwrap();
-    assert_eq!(candidates.len(), 6, "{v}");
+    assert!((8..=9).contains(&candidates.len()), "{v}");
     let models: Vec<&str> = candidates
         .iter()
         .map(|c| c["model"].as_str().unwrap())
@@ -137,16 +147,20 @@ fn fit_holds_out_cameras_chooses_the_lobe_count_and_reports_the_error() {
         candidates[5]["projection_sparsity"].as_f64().unwrap() > 0.0,
         "{v}"
     );
+    assert_eq!(candidates[6]["shared_shape"].as_bool(), Some(true), "{v}");
+    assert!(candidates[7]["fixed_clusters"].as_u64().is_some(), "{v}");
     let chosen = v["chosen_lobes"].as_u64().unwrap();
     let rel = v["rel_rmse"].as_f64().unwrap();
     // This tiny scan (32² atlas, 96x72 pictures) re-renders poorly; the figure must be
-    // a real, finite error of the chosen candidate.
+    // a real, finite error of the chosen candidate over the three folds.
     assert!(rel.is_finite() && rel > 0.0 && rel < 1.5, "{v}");
     let best = candidates
         .iter()
         .map(|c| c["rel_rmse"].as_f64().unwrap())
         .fold(f64::INFINITY, f64::min);
-    assert!(rel <= best * 1.01, "{v}");
+    let choice = v["choice_rel_rmse"].as_f64().unwrap();
+    assert!(choice <= best * 1.01, "{v}");
+    assert_eq!(v["folds"][0]["rel_rmse"].as_f64(), Some(choice), "{v}");
     // The final fit is on every photograph, with the chosen lobe count.
     assert_eq!(report["counts"]["images"].as_u64(), Some(20), "{report}");
     let materials = json(&fit.join("materials.json"));

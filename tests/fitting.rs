@@ -395,3 +395,51 @@ fn a_scan_where_no_texel_has_enough_samples_is_a_clear_error() {
         "{m}"
     );
 }
+
+#[test]
+fn shared_lobe_shapes_recover_a_coloured_two_lobe_material_with_one_shape() {
+    use lumifit::lab::synth::samples::synthetic_lumitexels;
+    use lumifit::model::lafortune::Lobe;
+    use lumifit::stages::cluster::{fit_clusters, initial_guesses};
+    // One shape per lobe, coloured by its magnitude per channel (a gold-like highlight):
+    // the family `--lobe-shapes shared` fits, 13 unknowns in one LM problem.
+    let scale: [f64; 3] = [1.0, 0.93, 0.8];
+    let truth = Lafortune {
+        rho_d: [0.25, 0.15, 0.05],
+        lobes: vec![
+            Lobe {
+                cxy: scale.map(|s| -1.0 * s),
+                cz: scale,
+                n: [40.0; 3],
+            },
+            Lobe {
+                cxy: [-0.5 * 0.6; 3],
+                cz: [0.6; 3],
+                n: [3.0; 3],
+            },
+        ],
+        ggx: None,
+    };
+    let data = synthetic_lumitexels(&[truth.clone()], 40, 50, 0.0, 11);
+    let members = vec![(0..40u32).collect::<Vec<_>>()];
+    let starts = initial_guesses(&CpuBackend, &data, &members, BasisModel::Lafortune, 2, 3);
+    let lm = lumifit::math::lm::LmOptions::default();
+    let shared = fit_clusters(&CpuBackend, &data, &members, &starts, &lm, true);
+    let fitted = Lafortune::from_channels(&shared.params[0]);
+    for lobe in &fitted.lobes {
+        assert!(
+            lobe.n[0] == lobe.n[1] && lobe.n[1] == lobe.n[2],
+            "one exponent per lobe: {fitted:?}"
+        );
+        let ratio = |c: usize| lobe.cxy[c] / lobe.cz[c];
+        assert!((ratio(0) - ratio(2)).abs() < 1e-12, "{fitted:?}");
+    }
+    let d = brdf_distance(&fitted, &truth);
+    println!("shared fit: {d:.5} against the truth; {fitted:?}");
+    assert!(d < 0.01, "{d}: {fitted:?}");
+    let separate = fit_clusters(&CpuBackend, &data, &members, &starts, &lm, false);
+    println!(
+        "cost shared {:.3e}, per channel {:.3e}",
+        shared.costs[0], separate.costs[0]
+    );
+}

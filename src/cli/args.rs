@@ -28,6 +28,12 @@ pub struct FitArgs {
     /// both (Lafortune without validation).
     #[arg(long, value_enum, default_value = "auto")]
     pub model: ModelChoice,
+    /// Each basis BRDF's lobe shapes (Lafortune: exponent and direction of each lobe;
+    /// GGX: roughness) per colour channel, or shared by the three channels with only
+    /// magnitudes and diffuse colour per channel; auto: chosen by validation (per channel
+    /// without it).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub lobe_shapes: LobeShapes,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: BackendChoice,
     /// Keep the mesh normals: skip the per-texel normal fit.
@@ -61,6 +67,7 @@ impl FitArgs {
         if self.model == ModelChoice::Ggx {
             options.cluster.model = BasisModel::Ggx;
         }
+        options.cluster.shared_shape = self.lobe_shapes == LobeShapes::Shared;
         if let Some(s) = self.projection_sparsity {
             if !(0.0..=1.0).contains(&s) {
                 anyhow::bail!("--projection-sparsity is {s}; it must be from 0 to 1");
@@ -83,6 +90,8 @@ impl FitArgs {
             lafortune: self.model != ModelChoice::Ggx,
             ggx: self.model != ModelChoice::Lafortune,
             try_sparsity: self.projection_sparsity.is_none(),
+            try_shared_shape: self.lobe_shapes == LobeShapes::Auto,
+            try_cluster_counts: self.clusters.is_none(),
             ..defaults
         })
     }
@@ -165,6 +174,14 @@ pub enum ModelChoice {
     Auto,
     Lafortune,
     Ggx,
+}
+
+/// `fit --lobe-shapes`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LobeShapes {
+    Auto,
+    PerChannel,
+    Shared,
 }
 
 /// `fit-samples --model` (one fit, nothing to choose by).

@@ -418,10 +418,16 @@ pub fn scan_work(
         } else {
             0
         };
+        // Models, mesh normals, sparsity, shared shapes, one cluster count (fewer or
+        // else more: at least one, at most two), the other folds, the refit.
         let fits = lobe_counts
             + usize::from(validation.ggx)
             + 1
             + usize::from(validation.try_sparsity)
+            + usize::from(validation.try_shared_shape)
+            + usize::from(validation.try_cluster_counts)
+            + validation.folds.max(1)
+            - 1
             + 1;
         (fits, if lafortune { hi } else { 1 })
     } else {

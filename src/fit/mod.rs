@@ -485,7 +485,7 @@ pub fn fit_prepared(
                 tilts,
                 options.min_fit_samples,
                 options.cluster.purity,
-                &options.cluster.lm,
+                &options.cluster,
                 &crate::backend::normal_problems::NormalFitOptions {
                     rounds,
                     ..options.normals
@@ -692,7 +692,7 @@ impl FitOutcome {
                 .iter()
                 .map(|c| {
                     format!(
-                        "{}{}{}, {} clusters: {}",
+                        "{}{}{}{}, {} clusters{}: {}",
                         model_label(c.model, c.lobes),
                         if c.normal_fit {
                             ""
@@ -704,7 +704,17 @@ impl FitOutcome {
                         } else {
                             String::new()
                         },
+                        if c.shared_shape {
+                            ", lobe shapes shared"
+                        } else {
+                            ""
+                        },
                         c.clusters,
+                        if c.fixed_clusters.is_some() {
+                            " (fixed)"
+                        } else {
+                            ""
+                        },
                         // f64::MAX marks a rendering that was not finite (excluded).
                         if c.rel_rmse == f64::MAX {
                             "rendering not finite, excluded".to_string()
@@ -714,18 +724,40 @@ impl FitOutcome {
                     )
                 })
                 .collect();
+            let folds: Vec<String> = v
+                .folds
+                .iter()
+                .map(|f| {
+                    format!(
+                        "{} {:.2}%{}",
+                        if f.cameras.is_empty() {
+                            format!("{} photographs", f.images)
+                        } else {
+                            f.cameras.join("+")
+                        },
+                        100.0 * f.rel_rmse,
+                        if f.unobserved > 0.0005 {
+                            format!(
+                                " ({:.1}% of its pixels unobserved, left out)",
+                                100.0 * f.unobserved
+                            )
+                        } else {
+                            String::new()
+                        }
+                    )
+                })
+                .collect();
             text += &format!(
-                "validation: {} held-out photographs ({}), re-rendering error {:.2}% with {}{}{} [{}]\n",
+                "validation: {} held-out photographs in {} set(s) ({}), re-rendering error {:.2}% with {}{}{}{}{}\n  chosen by the first set [{}]\n",
                 v.images,
-                if v.cameras.is_empty() {
-                    "single photographs".to_string()
-                } else {
-                    format!("cameras {}", v.cameras.join(", "))
-                },
+                v.folds.len(),
+                folds.join(", "),
                 100.0 * v.rel_rmse,
                 model_label(v.chosen_model, v.chosen_lobes),
                 if v.chosen_normal_fit { ", normals fitted" } else { " on the mesh's normals" },
                 if v.chosen_projection_sparsity > 0.0 { format!(", projection sparsity {}", v.chosen_projection_sparsity) } else { String::new() },
+                if v.chosen_shared_shape { ", lobe shapes shared" } else { "" },
+                v.chosen_fixed_clusters.map_or(String::new(), |k| format!(", {k} clusters")),
                 tried.join("; ")
             );
         }

@@ -15,7 +15,6 @@ use glam::Vec3;
 
 use crate::backend::normal_problems::{median_square, NormalFitOptions, NormalProblems};
 use crate::backend::Backend;
-use crate::math::lm::LmOptions;
 use crate::model::atlas::Atlas;
 use crate::model::lafortune::ClusterParams;
 use crate::model::lumitexels::Lumitexels;
@@ -47,7 +46,7 @@ pub(crate) fn refit_pure(
     params: &mut [ClusterParams],
     min_fit_samples: usize,
     purity: f64,
-    cluster_lm: &LmOptions,
+    cluster: &crate::stages::cluster::ClusterOptions,
 ) {
     let k = params.len();
     let mut members = vec![Vec::new(); k];
@@ -67,7 +66,14 @@ pub(crate) fn refit_pure(
     }
     let subset: Vec<Vec<u32>> = occupied.iter().map(|&c| members[c].clone()).collect();
     let starts: Vec<Vec<ClusterParams>> = occupied.iter().map(|&c| vec![params[c]]).collect();
-    let fit = crate::stages::cluster::fit_clusters(backend, data, &subset, &starts, cluster_lm);
+    let fit = crate::stages::cluster::fit_clusters(
+        backend,
+        data,
+        &subset,
+        &starts,
+        &cluster.lm,
+        cluster.shared_shape,
+    );
     for (j, &c) in occupied.iter().enumerate() {
         params[c] = fit.params[j];
     }
@@ -85,7 +91,7 @@ pub fn refine(
     start_tilts: Vec<[f32; 2]>,
     min_fit_samples: usize,
     purity: f64,
-    cluster_lm: &LmOptions,
+    cluster: &crate::stages::cluster::ClusterOptions,
     options: &NormalFitOptions,
     project: impl Fn(&Lumitexels, &[ClusterParams]) -> Projection,
     mut progress: impl FnMut(&str),
@@ -163,7 +169,7 @@ pub fn refine(
                 &mut params,
                 min_fit_samples,
                 purity,
-                cluster_lm,
+                cluster,
             );
         }
         progress(&format!("normal fit round {}: projecting", round + 1));

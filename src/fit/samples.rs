@@ -85,7 +85,7 @@ pub fn fit_samples_model(
     let (guesses, start_samples, start_evaluations) = if starts > 1 && n > 2 * START_SUBSAMPLE {
         let sub = strided_subsample(data, START_SUBSAMPLE);
         let guesses = initial_guesses(backend, &sub, &members, model, lobes, starts);
-        let fit = fit_clusters(backend, &sub, &members, &guesses, options);
+        let fit = fit_clusters(backend, &sub, &members, &guesses, options, false);
         (
             vec![vec![fit.params[0]]],
             sub.sample_count(),
@@ -98,7 +98,7 @@ pub fn fit_samples_model(
             0,
         )
     };
-    let fit = fit_clusters(backend, data, &members, &guesses, options);
+    let fit = fit_clusters(backend, data, &members, &guesses, options, false);
     SamplesFit {
         material: Lafortune::from_channels(&fit.params[0]),
         cost: fit.costs[0],

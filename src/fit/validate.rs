@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use crate::backend::Device;
 use crate::fit::pipeline::{prepare, Prepared};
-use crate::fit::render::{FitAppearance, PixelSampling, Renderer};
+use crate::fit::render::{Appearance, FitAppearance, PixelSampling, Renderer};
 use crate::fit::{fit_prepared, FitError, FitOptions, FitOutcome};
 use crate::io::scan::Scan;
 use crate::model::lafortune::BasisModel;
@@ -34,6 +34,17 @@ pub struct ValidationOptions {
     /// Whether the projection's sparsity prior ([`SPARSITY`]) is a candidate for the
     /// chosen model. Default true (`fit --projection-sparsity` fixes it instead).
     pub try_sparsity: bool,
+    /// Whether lobe shapes shared across the colour channels are a candidate for the
+    /// chosen model. Default true (`fit --lobe-shapes` fixes it instead).
+    pub try_shared_shape: bool,
+    /// Whether one cluster fewer and one more than the chosen fit found are candidates.
+    /// Default true (`fit --clusters` fixes the count instead).
+    pub try_cluster_counts: bool,
+    /// Disjoint sets of held-out cameras the chosen model's error is measured on (the
+    /// first also chooses). Default 3: one set of two or three cameras says more about
+    /// which cameras were held out than about the fit (one camera alone saw part of the
+    /// Mitsuba `ggx` scene's sphere, and its set's error was five times another's).
+    pub folds: usize,
     /// Samples per pixel of the held-out renderings. Default 4.
     pub spp: usize,
 }
@@ -46,6 +57,9 @@ impl Default for ValidationOptions {
             lafortune: true,
             ggx: true,
             try_sparsity: true,
+            try_shared_shape: true,
+            try_cluster_counts: true,
+            folds: 3,
             spp: 4,
         }
     }
@@ -71,10 +85,26 @@ pub struct Candidate {
     pub normal_fit: bool,
     /// The final projection's sparsity prior.
     pub projection_sparsity: f64,
+    /// Lobe shapes shared across the colour channels.
+    pub shared_shape: bool,
+    /// The cluster count it was given (None: found by the split criterion).
+    pub fixed_clusters: Option<usize>,
     pub clusters: usize,
     /// `f64::MAX` when its rendering was not finite.
     pub rel_rmse: f64,
     pub seconds: f64,
+}
+
+/// One held-out set the chosen model was measured on.
+#[derive(Clone, Debug, Serialize)]
+pub struct Fold {
+    /// The cameras held out (empty when single photographs were).
+    pub cameras: Vec<String>,
+    pub images: usize,
+    pub rel_rmse: f64,
+    /// Share of the held-out photographs' object pixels left out because the surface they
+    /// show had no sample in the kept photographs.
+    pub unobserved: f64,
 }
 
 /// `report.json`'s `"validation"` (docs/format.md).
@@ -86,8 +116,14 @@ pub struct ValidationReport {
     /// The cameras held out (empty when single photographs were).
     pub cameras: Vec<String>,
     /// `sqrt(sum (render - photo)² / sum photo²)` over the held-out photographs' usable
-    /// pixels, of the chosen model fitted without them.
+    /// pixels of every fold, each fold's photographs re-rendered by the chosen model
+    /// fitted without them. Pixels of surface no kept photograph sampled are left out:
+    /// no model could know them, and the fit on all photographs has them.
     pub rel_rmse: f64,
+    /// The first fold's error, the one the candidates were chosen by (biased low by
+    /// the choice).
+    pub choice_rel_rmse: f64,
+    pub folds: Vec<Fold>,
     pub chosen_model: BasisModel,
     pub chosen_lobes: usize,
     /// Whether the chosen model fits per-texel normals: the mesh's normals are a candidate
@@ -97,12 +133,22 @@ pub struct ValidationReport {
     /// The chosen projection sparsity: [`SPARSITY`] when it re-rendered the held-out
     /// photographs better than none.
     pub chosen_projection_sparsity: f64,
+    pub chosen_shared_shape: bool,
+    /// The cluster count validation fixed, or None when the split criterion's count won.
+    pub chosen_fixed_clusters: Option<usize>,
     pub candidates: Vec<Candidate>,
 }
 
 /// The photographs to hold out: `(kept, held out, cameras held out)`, or None when the
-/// scan is too small to spare any.
-pub fn split(scan: &Scan, fraction: f64) -> Option<(Scan, Scan, Vec<String>)> {
+/// scan is too small to spare any. Fold 0 holds out the middle camera of each of `k`
+/// equal runs; fold `f` the cameras `f · s` further on (`s` = the run length over
+/// `folds`), so the folds are disjoint while there are cameras enough.
+pub fn split(
+    scan: &Scan,
+    fraction: f64,
+    fold: usize,
+    folds: usize,
+) -> Option<(Scan, Scan, Vec<String>)> {
     let n = scan.images.len();
     if fraction.is_nan() || fraction <= 0.0 || n < MIN_IMAGES_TO_VALIDATE {
         return None;
@@ -110,20 +156,23 @@ pub fn split(scan: &Scan, fraction: f64) -> Option<(Scan, Scan, Vec<String>)> {
     let mut cameras: Vec<usize> = scan.images.iter().map(|e| e.camera).collect();
     cameras.sort_unstable();
     cameras.dedup();
+    let folds = folds.max(1);
     let held: Vec<bool> = if cameras.len() >= MIN_CAMERAS_TO_HOLD_OUT {
         let k = ((fraction * cameras.len() as f64).round() as usize).clamp(1, cameras.len() / 2);
-        // Evenly spread: the middle camera of each of k equal runs.
+        let shift = fold * (cameras.len() / (k * folds)).max(1);
+        // Evenly spread: the middle camera of each of k equal runs (shifted per fold).
         let chosen: Vec<usize> = (0..k)
-            .map(|i| cameras[(2 * i + 1) * cameras.len() / (2 * k)])
+            .map(|i| cameras[((2 * i + 1) * cameras.len() / (2 * k) + shift) % cameras.len()])
             .collect();
         scan.images
             .iter()
             .map(|e| chosen.contains(&e.camera))
             .collect()
     } else {
-        // Every m-th photograph, from the middle of the first run.
+        // Every m-th photograph, from the middle of the first run (shifted per fold).
         let m = ((1.0 / fraction).round() as usize).clamp(2, n);
-        (0..n).map(|i| i % m == m / 2).collect()
+        let shift = fold * (m / folds).max(1);
+        (0..n).map(|i| i % m == (m / 2 + shift) % m).collect()
     };
     if !held.iter().any(|&h| h) || held.iter().all(|&h| h) {
         return None;
@@ -156,13 +205,40 @@ pub fn split(scan: &Scan, fraction: f64) -> Option<(Scan, Scan, Vec<String>)> {
     Some((kept, out, names))
 }
 
-/// Relative RMS error of a fit re-rendering the photographs of `held` (usable pixels).
+/// A fit's re-rendering of the photographs of `held`, summed over their usable pixels.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HeldOutSums {
+    /// `Σ (render − photo)²` and `Σ photo²`.
+    pub squared_error: f64,
+    pub squared_photo: f64,
+    /// Object pixels, and those left out: the surface they show (at the pixel centre)
+    /// has no weight in the fit, because no kept photograph sampled it.
+    pub object_pixels: usize,
+    pub unobserved_pixels: usize,
+}
+
+impl HeldOutSums {
+    pub fn rel_rmse(&self) -> f64 {
+        (self.squared_error / self.squared_photo.max(f64::MIN_POSITIVE)).sqrt()
+    }
+    pub fn unobserved(&self) -> f64 {
+        self.unobserved_pixels as f64 / self.object_pixels.max(1) as f64
+    }
+    fn add(&mut self, o: &HeldOutSums) {
+        self.squared_error += o.squared_error;
+        self.squared_photo += o.squared_photo;
+        self.object_pixels += o.object_pixels;
+        self.unobserved_pixels += o.unobserved_pixels;
+    }
+}
+
+/// How a fit re-renders the photographs of `held` (usable pixels of observed surface).
 pub fn held_out_error(
     held: &Scan,
     outcome: &FitOutcome,
     prepared: &Prepared,
     spp: usize,
-) -> Result<f64, FitError> {
+) -> Result<HeldOutSums, FitError> {
     let appearance = FitAppearance {
         materials: &outcome.materials,
         maps: &outcome.maps,
@@ -172,23 +248,85 @@ pub fn held_out_error(
         bvh: &prepared.bvh,
         appearance: &appearance,
     };
-    let (mut num, mut den) = (0.0f64, 0.0f64);
+    let mut sums = HeldOutSums::default();
     for (k, entry) in held.images.iter().enumerate() {
         let photo = held.load_photo(k)?;
         let camera = &held.cameras[entry.camera];
         let light = &held.lights[entry.light];
         let rendered = renderer.render(camera, light, spp, PixelSampling::Stratified, 0.0);
-        for ((r, p), status) in rendered.iter().zip(&photo.rgb).zip(&photo.status) {
+        let width = camera.width as usize;
+        for (i, ((r, p), status)) in rendered
+            .iter()
+            .zip(&photo.rgb)
+            .zip(&photo.status)
+            .enumerate()
+        {
             if *status != PixelStatus::Ok {
                 continue;
             }
+            let centre = glam::Vec2::new((i % width) as f32 + 0.5, (i / width) as f32 + 0.5);
+            if let Some(hit) = renderer.trace(camera, light, centre) {
+                sums.object_pixels += 1;
+                let (weights, _) = appearance.shading(&hit);
+                if weights.iter().all(|&w| w <= 0.0) {
+                    sums.unobserved_pixels += 1;
+                    continue;
+                }
+            }
             for c in 0..3 {
-                num += (r[c] as f64 - p[c] as f64).powi(2);
-                den += (p[c] as f64).powi(2);
+                sums.squared_error += (r[c] as f64 - p[c] as f64).powi(2);
+                sums.squared_photo += (p[c] as f64).powi(2);
             }
         }
     }
-    Ok((num / den.max(f64::MIN_POSITIVE)).sqrt())
+    Ok(sums)
+}
+
+/// One candidate configuration.
+#[derive(Clone, Copy, Debug)]
+struct Config {
+    model: BasisModel,
+    lobes: usize,
+    normal_fit: bool,
+    sparsity: f64,
+    shared_shape: bool,
+    clusters: Option<usize>,
+}
+
+impl Config {
+    fn apply(&self, options: &FitOptions) -> FitOptions {
+        let mut o = *options;
+        o.cluster.model = self.model;
+        o.cluster.lobes = self.lobes;
+        o.cluster.shared_shape = self.shared_shape;
+        o.cluster.clusters = self.clusters;
+        o.normal_fit = self.normal_fit;
+        o.projection_sparsity = self.sparsity;
+        o
+    }
+}
+
+/// Fit `config` on `kept` and re-render `held`.
+fn fit_and_render(
+    kept: &Scan,
+    held: &Scan,
+    prepared: &Prepared,
+    device: Device<'_>,
+    options: &FitOptions,
+    config: &Config,
+    spp: usize,
+    progress: &dyn crate::progress::Progress,
+) -> Result<(FitOutcome, HeldOutSums), FitError> {
+    let outcome = fit_prepared(
+        kept,
+        prepared,
+        device.backend,
+        &config.apply(options),
+        0.0,
+        progress,
+    )?;
+    let sums = held_out_error(held, &outcome, prepared, spp)?;
+    Ok((outcome, sums))
 }
 
 /// The fit of `scan` with validation: candidates fitted on the kept photographs and
@@ -205,7 +343,8 @@ pub fn fit_validated(
     let (lo, hi) = validation.lobes;
     let mut chosen_options = *options;
     let mut report = None;
-    if let Some((kept, held, cameras)) = split(scan, validation.fraction) {
+    let folds = validation.folds.max(1);
+    if let Some((kept, held, cameras)) = split(scan, validation.fraction, 0, folds) {
         let prepared = prepare(&kept, device.resampler, &options.resample, progress)?;
         let mut candidates = Vec::new();
         // In order of parameters per channel: GGX 3, then Lafortune 1 + 3 per lobe.
@@ -219,93 +358,197 @@ pub fn fit_validated(
                 tried.push((BasisModel::Lafortune, lobes));
             }
         }
-        let score = |model: BasisModel, lobes: usize, normal_fit: bool, sparsity: f64| {
+        let mut first_fold = HeldOutSums::default();
+        let score = |config: Config| {
             let t = Instant::now();
-            let mut candidate_options = *options;
-            candidate_options.cluster.model = model;
-            candidate_options.cluster.lobes = lobes;
-            candidate_options.normal_fit = normal_fit;
-            candidate_options.projection_sparsity = sparsity;
-            let outcome = fit_prepared(
+            let (outcome, sums) = fit_and_render(
                 &kept,
+                &held,
                 &prepared,
-                device.backend,
-                &candidate_options,
-                0.0,
+                device,
+                options,
+                &config,
+                validation.spp,
                 progress,
             )?;
             // A candidate whose rendering overflows is out of the running (and no
             // non-finite number goes into report.json).
-            let rel_rmse = held_out_error(&held, &outcome, &prepared, validation.spp)?;
+            let rel_rmse = sums.rel_rmse();
             let rel_rmse = if rel_rmse.is_finite() {
                 rel_rmse
             } else {
                 f64::MAX
             };
-            Ok::<Candidate, FitError>(Candidate {
-                model,
-                lobes,
-                normal_fit,
-                projection_sparsity: sparsity,
-                clusters: outcome.materials.len(),
-                rel_rmse,
-                seconds: t.elapsed().as_secs_f64(),
-            })
+            Ok::<(Candidate, HeldOutSums), FitError>((
+                Candidate {
+                    model: config.model,
+                    lobes: config.lobes,
+                    normal_fit: config.normal_fit,
+                    projection_sparsity: config.sparsity,
+                    shared_shape: config.shared_shape,
+                    fixed_clusters: config.clusters,
+                    clusters: outcome.materials.len(),
+                    rel_rmse,
+                    seconds: t.elapsed().as_secs_f64(),
+                },
+                sums,
+            ))
         };
+        let base = Config {
+            model: BasisModel::Lafortune,
+            lobes: 1,
+            normal_fit: options.normal_fit,
+            sparsity: options.projection_sparsity,
+            shared_shape: options.cluster.shared_shape,
+            clusters: options.cluster.clusters,
+        };
+        let mut scored: Vec<(Config, Candidate, HeldOutSums)> = Vec::new();
         for (model, lobes) in tried {
-            candidates.push(score(
+            let config = Config {
                 model,
                 lobes,
-                options.normal_fit,
-                options.projection_sparsity,
-            )?);
+                ..base
+            };
+            let (c, sums) = score(config)?;
+            scored.push((config, c, sums));
         }
         // The fewest parameters within 1% of the best: more must earn their keep.
-        let best = candidates
+        let best = scored
             .iter()
-            .map(|c| c.rel_rmse)
+            .map(|c| c.1.rel_rmse)
             .fold(f64::INFINITY, f64::min);
-        let mut chosen = candidates
+        let mut chosen = scored
             .iter()
-            .find(|c| c.rel_rmse <= best * 1.01)
+            .find(|c| c.1.rel_rmse <= best * 1.01)
             .expect("at least one candidate")
             .clone();
+        candidates.extend(scored.iter().map(|c| c.1.clone()));
+        let keep = |candidates: &mut Vec<Candidate>,
+                    chosen: &mut (Config, Candidate, HeldOutSums),
+                    config: Config,
+                    better: &dyn Fn(f64, f64) -> bool|
+         -> Result<bool, FitError> {
+            let (c, sums) = score(config)?;
+            candidates.push(c.clone());
+            if better(c.rel_rmse, chosen.1.rel_rmse) {
+                *chosen = (config, c, sums);
+                return Ok(true);
+            }
+            Ok(false)
+        };
         // The chosen model with the mesh's normals: kept when clearly better (by more
         // than 1%); a tie goes to normal fitting, the product's default.
         if options.normal_fit {
-            let plain = score(
-                chosen.model,
-                chosen.lobes,
-                false,
-                options.projection_sparsity,
-            )?;
-            candidates.push(plain.clone());
-            if plain.rel_rmse < chosen.rel_rmse / 1.01 {
-                chosen = plain;
-            }
+            let config = Config {
+                normal_fit: false,
+                ..chosen.0
+            };
+            keep(&mut candidates, &mut chosen, config, &|new, old| {
+                new < old / 1.01
+            })?;
         }
         // And with the sparsity prior: kept only when better (it is a prior, not fewer
         // unknowns; genuine blends lose by it).
         if validation.try_sparsity {
-            let sparse = score(chosen.model, chosen.lobes, chosen.normal_fit, SPARSITY)?;
-            candidates.push(sparse.clone());
-            if sparse.rel_rmse < chosen.rel_rmse {
-                chosen = sparse;
+            let config = Config {
+                sparsity: SPARSITY,
+                ..chosen.0
+            };
+            keep(&mut candidates, &mut chosen, config, &|new, old| new < old)?;
+        }
+        // Lobe shapes shared across the channels: fewer unknowns, so kept within 1%.
+        if validation.try_shared_shape && !chosen.0.shared_shape {
+            let config = Config {
+                shared_shape: true,
+                ..chosen.0
+            };
+            keep(&mut candidates, &mut chosen, config, &|new, old| {
+                new <= old * 1.01
+            })?;
+        }
+        // One cluster fewer (kept within 1%), else one more (kept when better by 1%).
+        if validation.try_cluster_counts && chosen.0.clusters.is_none() {
+            let k = chosen.1.clusters;
+            let config = Config {
+                clusters: Some(k.saturating_sub(1)),
+                ..chosen.0
+            };
+            let fewer = k > 1
+                && keep(&mut candidates, &mut chosen, config, &|new, old| {
+                    new <= old * 1.01
+                })?;
+            if !fewer && k < options.cluster.max_clusters {
+                let config = Config {
+                    clusters: Some(k + 1),
+                    ..chosen.0
+                };
+                keep(&mut candidates, &mut chosen, config, &|new, old| {
+                    new < old / 1.01
+                })?;
             }
         }
-        chosen_options.cluster.model = chosen.model;
-        chosen_options.cluster.lobes = chosen.lobes;
-        chosen_options.normal_fit = chosen.normal_fit;
-        chosen_options.projection_sparsity = chosen.projection_sparsity;
+        first_fold.add(&chosen.2);
+        let mut fold_reports = vec![Fold {
+            cameras: cameras.clone(),
+            images: held.images.len(),
+            rel_rmse: chosen.2.rel_rmse(),
+            unobserved: chosen.2.unobserved(),
+        }];
+        // The chosen model on the other folds: the error reported is theirs together.
+        let mut pooled = first_fold;
+        for fold in 1..folds {
+            let Some((kept_f, held_f, cameras_f)) = split(scan, validation.fraction, fold, folds)
+            else {
+                break;
+            };
+            if fold_reports
+                .iter()
+                .any(|f| f.cameras == cameras_f && !f.cameras.is_empty())
+            {
+                break;
+            }
+            let prepared_f = prepare(&kept_f, device.resampler, &options.resample, progress)?;
+            let (_, sums) = fit_and_render(
+                &kept_f,
+                &held_f,
+                &prepared_f,
+                device,
+                options,
+                &chosen.0,
+                validation.spp,
+                progress,
+            )?;
+            pooled.add(&sums);
+            fold_reports.push(Fold {
+                cameras: cameras_f,
+                images: held_f.images.len(),
+                rel_rmse: sums.rel_rmse(),
+                unobserved: sums.unobserved(),
+            });
+        }
+        let rel_rmse = pooled.rel_rmse();
+        let rel_rmse = if rel_rmse.is_finite() {
+            rel_rmse
+        } else {
+            f64::MAX
+        };
+        chosen_options = chosen.0.apply(options);
         report = Some(ValidationReport {
             fraction: validation.fraction,
-            images: held.images.len(),
-            cameras,
-            rel_rmse: chosen.rel_rmse,
-            chosen_model: chosen.model,
-            chosen_lobes: chosen.lobes,
-            chosen_normal_fit: chosen.normal_fit,
-            chosen_projection_sparsity: chosen.projection_sparsity,
+            images: fold_reports.iter().map(|f| f.images).sum(),
+            cameras: fold_reports
+                .iter()
+                .flat_map(|f| f.cameras.clone())
+                .collect(),
+            rel_rmse,
+            choice_rel_rmse: chosen.1.rel_rmse,
+            folds: fold_reports,
+            chosen_model: chosen.0.model,
+            chosen_lobes: chosen.0.lobes,
+            chosen_normal_fit: chosen.0.normal_fit,
+            chosen_projection_sparsity: chosen.0.sparsity,
+            chosen_shared_shape: chosen.0.shared_shape,
+            chosen_fixed_clusters: chosen.0.clusters,
             candidates,
         });
     }

@@ -13,15 +13,18 @@
 //! in their box (`LmParameters::bounds`) by projecting every step, as Gpufit does.
 
 /// Most parameters of one problem: the normal equations are fixed-size arrays of this
-/// side, so a step costs no allocation (a three-lobe Lafortune channel has 10).
-pub const MAX_PARAMS: usize = 10;
+/// side, so a step costs no allocation. A three-lobe Lafortune channel has 10; the three
+/// channels of a three-lobe basis BRDF with its lobes' shapes shared across channels
+/// (`model::shared`) have 18.
+pub const MAX_PARAMS: usize = 18;
 
 /// A parameter vector the solver can step: at most [`MAX_PARAMS`] values, each in a box.
 /// Lafortune channels (`ChannelParams`, in the model) are one; camera poses (`register`) another.
 pub trait LmParameters: Copy {
     fn count(&self) -> usize;
-    fn values(&self) -> &[f64; MAX_PARAMS];
-    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS];
+    /// The values, at least [`LmParameters::count`] of them (at most [`MAX_PARAMS`]).
+    fn values(&self) -> &[f64];
+    fn values_mut(&mut self) -> &mut [f64];
     /// Lower and upper bound of parameter `i`.
     fn bounds(&self, i: usize) -> (f64, f64);
     /// Project onto the box.
@@ -522,12 +525,13 @@ impl NormalEquations {
 mod tests {
     use super::*;
     use crate::model::lafortune::ChannelParams;
+    use crate::model::lafortune::MAX_PARAMS as CHANNEL;
     use crate::model::lafortune::{model_and_gradient, SampleGeometry};
 
     /// Normal equations of a problem given as (geometry, target) pairs, weight 1.
     fn sums(p: &ChannelParams, data: &[(SampleGeometry, f64)]) -> NormalEquations {
         let mut ne = NormalEquations::default();
-        let mut grad = [0.0; MAX_PARAMS];
+        let mut grad = [0.0; CHANNEL];
         let n = p.count();
         for (g, r) in data {
             let e = model_and_gradient(p, g, &mut grad) - r;
@@ -564,7 +568,7 @@ mod tests {
         let mut truth = ChannelParams {
             ggx: false,
             lobes: 1,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         truth.p[..4].copy_from_slice(&[0.4, -1.02, 0.98, 30.0]);
         let data = dataset(&truth);
@@ -591,7 +595,7 @@ mod tests {
         let mut truth = ChannelParams {
             ggx: false,
             lobes: 1,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         truth.p[..4].copy_from_slice(&[0.4, -1.02, 0.98, 30.0]);
         // Noisy targets: the minimum cost is not zero, so near it the predicted decrease
@@ -631,7 +635,7 @@ mod tests {
         let mut truth = ChannelParams {
             ggx: false,
             lobes: 1,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         // Peak 1.2^400 ≈ 3e31, albedo far above 1.
         truth.p[1] = -1.2;
@@ -668,7 +672,7 @@ mod tests {
         let mut truth = ChannelParams {
             ggx: false,
             lobes: 0,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         truth.p[0] = -0.3;
         let data = dataset(&truth);
@@ -685,7 +689,7 @@ mod tests {
         let mut truth = ChannelParams {
             ggx: false,
             lobes: 0,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         truth.p[0] = 0.8;
         let data = dataset(&truth);
@@ -716,14 +720,14 @@ mod tests {
         let mut truth = ChannelParams {
             ggx: false,
             lobes: 0,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         truth.p[0] = 0.5;
         let data = dataset(&truth);
         let mut start = ChannelParams {
             ggx: false,
             lobes: 1,
-            p: [0.0; MAX_PARAMS],
+            p: [0.0; CHANNEL],
         };
         start.p[..4].copy_from_slice(&[0.1, 1.0, -1.0, 5.0]); // base < 0 for all samples
         let (found, summary) = solve(&LmOptions::default(), &[start], |ps, _| {

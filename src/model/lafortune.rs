@@ -287,7 +287,7 @@ pub const MAX_LOBES: usize = 3;
 
 /// Most parameters of one channel: rho_d, then (cxy, cz, n) per lobe.
 pub const MAX_PARAMS: usize = 1 + 3 * MAX_LOBES;
-const _: () = assert!(MAX_PARAMS == crate::math::lm::MAX_PARAMS);
+const _: () = assert!(MAX_PARAMS <= crate::math::lm::MAX_PARAMS);
 
 /// The exponent is kept in this range during the fit: below 1 a lobe is no longer a
 /// lobe, above 10000 it is a mirror the photographs cannot resolve.
@@ -631,10 +631,10 @@ impl LmParameters for ChannelParams {
     fn count(&self) -> usize {
         ChannelParams::count(self)
     }
-    fn values(&self) -> &[f64; MAX_PARAMS] {
+    fn values(&self) -> &[f64] {
         &self.p
     }
-    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS] {
+    fn values_mut(&mut self) -> &mut [f64] {
         &mut self.p
     }
     fn bounds(&self, i: usize) -> (f64, f64) {

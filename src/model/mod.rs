@@ -13,5 +13,6 @@ pub mod mask;
 pub mod mesh;
 pub mod metal_rough;
 pub mod photo;
+pub mod shared;
 pub mod tangents;
 pub mod visibility;

@@ -18,6 +18,7 @@ use crate::math::lm::cholesky_solve;
 use crate::math::lm::{LmOptions, NormalEquations, Summary};
 use crate::model::lafortune::{BasisModel, ChannelParams, ClusterParams, MAX_PARAMS};
 use crate::model::lumitexels::Lumitexels;
+use crate::model::shared::SharedParams;
 
 /// The GGX model's starts `(f0, α)`: a rough plastic, a glossy metal-like lobe, a sharp
 /// plastic (LM moves f0 freely; α's basins are what several starts cover).
@@ -42,13 +43,17 @@ pub struct ClusterFit {
 }
 
 /// Fit each cluster (its member texels) from each of its starts; keep, per channel, the
-/// start with the lowest final cost.
+/// start with the lowest final cost. With `shared_shape` every cluster's three channels
+/// are one problem with their lobe shapes shared ([`SharedParams`]; starts are mapped
+/// into that family first), and the start with the lowest summed cost is kept; each
+/// channel's summary is then the joint problem's.
 pub fn fit_clusters(
     backend: &dyn Backend,
     data: &Lumitexels,
     members: &[Vec<u32>],
     starts: &[Vec<ClusterParams>],
     options: &LmOptions,
+    shared_shape: bool,
 ) -> ClusterFit {
     let options = &LmOptions {
         cost_precision: options.cost_precision.max(backend.cost_precision()),
@@ -56,29 +61,29 @@ pub fn fit_clusters(
     };
     // Virtual clusters: one per (cluster, start).
     let mut owner = Vec::new();
-    let mut initial = Vec::new();
+    let mut initial: Vec<ClusterParams> = Vec::new();
     for (c, list) in starts.iter().enumerate() {
         for start in list {
             owner.push(c);
-            initial.extend_from_slice(start);
+            initial.push(*start);
         }
     }
     let virtual_count = owner.len();
     let mut evaluations = 0;
-    let (found, summaries) = crate::math::lm::solve(options, &initial, |params, active| {
+    // The backend's sums of every virtual cluster with an active channel.
+    let mut channel_sums = |params: &[ClusterParams], active: &[bool]| {
         evaluations += 1;
-        // Only clusters with an active channel go to the backend.
         let mut job_params = Vec::new();
         let mut job_of_virtual = vec![usize::MAX; virtual_count];
         let mut texels = Vec::new();
         let mut cluster = Vec::new();
         for v in 0..virtual_count {
-            if active[3 * v..3 * v + 3].iter().any(|&a| a) {
+            if active[v] {
                 job_of_virtual[v] = job_params.len();
-                let mut cp = [params[3 * v], params[3 * v + 1], params[3 * v + 2]];
+                let mut cp = params[v];
                 for ch in &mut cp {
-                    ch.lobes = params[3 * v].lobes;
-                    ch.ggx = params[3 * v].ggx;
+                    ch.lobes = params[v][0].lobes;
+                    ch.ggx = params[v][0].ggx;
                 }
                 job_params.push(cp);
                 let m = &members[owner[v]];
@@ -99,12 +104,12 @@ pub fn fit_clusters(
             )
         };
         (0..virtual_count)
-            .flat_map(|v| match job_of_virtual[v] {
+            .map(|v| match job_of_virtual[v] {
                 usize::MAX => [NormalEquations::default(); 3],
                 j => sums[j],
             })
-            .collect()
-    });
+            .collect::<Vec<_>>()
+    };
     let clusters = members.len();
     let mut params = vec![
         [ChannelParams {
@@ -116,14 +121,40 @@ pub fn fit_clusters(
     ];
     let mut best = vec![[f64::INFINITY; 3]; clusters];
     let mut best_summary: Vec<[Option<Summary>; 3]> = vec![[None; 3]; clusters];
-    for v in 0..virtual_count {
-        let c = owner[v];
-        for ch in 0..3 {
-            let s = summaries[3 * v + ch];
-            if s.final_cost < best[c][ch] || best_summary[c][ch].is_none() {
-                best[c][ch] = s.final_cost;
-                params[c][ch] = found[3 * v + ch];
-                best_summary[c][ch] = Some(s);
+    if shared_shape {
+        let shared: Vec<SharedParams> = initial.iter().map(SharedParams::from_channels).collect();
+        let (found, summaries) = crate::math::lm::solve(options, &shared, |ps, active| {
+            let expanded: Vec<ClusterParams> = ps.iter().map(|p| p.channels()).collect();
+            let sums = channel_sums(&expanded, active);
+            ps.iter().zip(&sums).map(|(p, ne)| p.chain(ne)).collect()
+        });
+        for v in 0..virtual_count {
+            let c = owner[v];
+            let s = summaries[v];
+            let total: f64 = best[c].iter().sum();
+            if s.final_cost < total || best_summary[c][0].is_none() {
+                best[c] = [s.final_cost, 0.0, 0.0];
+                params[c] = found[v].channels();
+                best_summary[c] = [Some(s); 3];
+            }
+        }
+    } else {
+        let flat: Vec<ChannelParams> = initial.iter().flatten().copied().collect();
+        let (found, summaries) = crate::math::lm::solve(options, &flat, |params, active| {
+            let grouped: Vec<ClusterParams> =
+                params.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+            let any: Vec<bool> = active.chunks(3).map(|a| a.iter().any(|&x| x)).collect();
+            channel_sums(&grouped, &any).into_iter().flatten().collect()
+        });
+        for v in 0..virtual_count {
+            let c = owner[v];
+            for ch in 0..3 {
+                let s = summaries[3 * v + ch];
+                if s.final_cost < best[c][ch] || best_summary[c][ch].is_none() {
+                    best[c][ch] = s.final_cost;
+                    params[c][ch] = found[3 * v + ch];
+                    best_summary[c][ch] = Some(s);
+                }
             }
         }
     }
@@ -229,6 +260,11 @@ pub struct ClusterOptions {
     pub purity: f64,
     /// Exponent starts for the first fit (1–3). Default 3.
     pub starts: usize,
+    /// Each basis BRDF's lobe shapes (Lafortune: each lobe's exponent and `cxy : cz`;
+    /// GGX: α) shared across the colour channels, only magnitudes and diffuse parts per
+    /// channel ([`SharedParams`]). Default false (`fit --shared-shape`; a validation
+    /// candidate).
+    pub shared_shape: bool,
     /// Reassign–refit rounds after a split and globally. Default 8.
     pub max_rounds: usize,
     /// A round is stable when fewer than this share of lumitexels change cluster.
@@ -248,6 +284,7 @@ impl Default for ClusterOptions {
             min_cluster_texels: 16,
             purity: 0.95,
             starts: 3,
+            shared_shape: false,
             max_rounds: 8,
             stable_share: 0.002,
             lm: LmOptions::default(),
@@ -458,7 +495,14 @@ pub fn split_recluster_fit(
     let all = vec![texels.clone()];
     let starts = initial_guesses(backend, data, &all, options.model, lobes, options.starts);
     evaluations += 1;
-    let first = fit_clusters(backend, data, &all, &starts, &options.lm);
+    let first = fit_clusters(
+        backend,
+        data,
+        &all,
+        &starts,
+        &options.lm,
+        options.shared_shape,
+    );
     evaluations += first.evaluations;
     let mut params = first.params.clone();
     let mut summaries = first.summaries.clone();
@@ -531,7 +575,14 @@ pub fn split_recluster_fit(
             } else {
                 vec![vec![pair[0]], vec![pair[1]]]
             };
-            let fit = fit_clusters(backend, data, &m, &starts, &options.lm);
+            let fit = fit_clusters(
+                backend,
+                data,
+                &m,
+                &starts,
+                &options.lm,
+                options.shared_shape,
+            );
             evaluations += fit.evaluations;
             pair = [fit.params[0], fit.params[1]];
             pair_summaries = [fit.summaries[0], fit.summaries[1]];
@@ -671,7 +722,14 @@ fn purify(
             break;
         }
         let starts: Vec<Vec<ClusterParams>> = params.iter().map(|p| vec![*p]).collect();
-        let fit = fit_clusters(backend, data, &members, &starts, &options.lm);
+        let fit = fit_clusters(
+            backend,
+            data,
+            &members,
+            &starts,
+            &options.lm,
+            options.shared_shape,
+        );
         evaluations += fit.evaluations;
         params = fit.params;
         summaries = fit.summaries;
@@ -725,7 +783,14 @@ fn refine_globally(
         }
         let m = members_of(texels, &assignment, k);
         let starts: Vec<Vec<ClusterParams>> = params.iter().map(|p| vec![*p]).collect();
-        let fit = fit_clusters(backend, data, &m, &starts, &options.lm);
+        let fit = fit_clusters(
+            backend,
+            data,
+            &m,
+            &starts,
+            &options.lm,
+            options.shared_shape,
+        );
         evaluations += fit.evaluations;
         params = fit.params;
         summaries = fit.summaries;

@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use crate::backend::cpu::{accumulate_samples, work_items};
+use crate::backend::cpu::{accumulate_samples, work_items, ChannelSums};
 use crate::backend::ClusterJob;
 use crate::math::lm::NormalEquations;
 use crate::model::lumitexels::Lumitexels;
@@ -11,10 +11,10 @@ use crate::model::lumitexels::Lumitexels;
 /// CPU reference of the `lm_normal_equations` kernel.
 pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEquations; 3]> {
     let clusters = job.params.len();
-    let partials: Vec<Vec<[NormalEquations; 3]>> = work_items(data, job.texels)
+    let partials: Vec<Vec<[ChannelSums; 3]>> = work_items(data, job.texels)
         .par_iter()
         .map(|item| {
-            let mut local = vec![[NormalEquations::default(); 3]; clusters];
+            let mut local = vec![[ChannelSums::default(); 3]; clusters];
             for piece in item {
                 let t = job.texels[piece.entry] as usize;
                 let c = job.cluster[piece.entry] as usize;
@@ -30,7 +30,7 @@ pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEq
             local
         })
         .collect();
-    let mut total = vec![[NormalEquations::default(); 3]; clusters];
+    let mut total = vec![[ChannelSums::default(); 3]; clusters];
     for part in &partials {
         for (sum, p) in total.iter_mut().zip(part) {
             for c in 0..3 {
@@ -38,10 +38,8 @@ pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEq
             }
         }
     }
-    for t in &mut total {
-        for ne in t.iter_mut() {
-            ne.symmetrise();
-        }
-    }
     total
+        .iter()
+        .map(|t| t.map(|c| c.normal_equations()))
+        .collect()
 }

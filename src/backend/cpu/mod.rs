@@ -77,13 +77,65 @@ pub(crate) fn work_items(data: &Lumitexels, texels: &[u32]) -> Vec<Vec<Piece>> {
     items
 }
 
+/// One channel's Gauss–Newton sums at the size of a channel's parameters (the solver's
+/// [`NormalEquations`] are sized for joint problems, `math::lm::MAX_PARAMS`): the
+/// kernel's per-work-item partials stay small.
+#[derive(Clone, Copy)]
+pub(crate) struct ChannelSums {
+    cost: f64,
+    jtj: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    jtr: [f64; MAX_PARAMS],
+    samples: u64,
+}
+
+impl Default for ChannelSums {
+    fn default() -> Self {
+        ChannelSums {
+            cost: 0.0,
+            jtj: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            jtr: [0.0; MAX_PARAMS],
+            samples: 0,
+        }
+    }
+}
+
+impl ChannelSums {
+    pub(crate) fn add(&mut self, other: &ChannelSums) {
+        self.cost += other.cost;
+        self.samples += other.samples;
+        for i in 0..MAX_PARAMS {
+            self.jtr[i] += other.jtr[i];
+            for j in 0..MAX_PARAMS {
+                self.jtj[i][j] += other.jtj[i][j];
+            }
+        }
+    }
+
+    /// The solver's normal equations (upper triangle mirrored).
+    pub(crate) fn normal_equations(&self) -> NormalEquations {
+        let mut ne = NormalEquations {
+            cost: self.cost,
+            samples: self.samples,
+            ..Default::default()
+        };
+        for i in 0..MAX_PARAMS {
+            ne.jtr[i] = self.jtr[i];
+            for j in 0..MAX_PARAMS {
+                ne.jtj[i][j] = self.jtj[i][j];
+            }
+        }
+        ne.symmetrise();
+        ne
+    }
+}
+
 /// Accumulate samples of one texel (each of weight `weight`) into `ne` (three channels).
 pub(crate) fn accumulate_samples(
     data: &Lumitexels,
     samples: std::ops::Range<usize>,
     weight: f64,
     params: &ClusterParams,
-    ne: &mut [NormalEquations; 3],
+    ne: &mut [ChannelSums; 3],
 ) {
     let mut grad = [0.0; MAX_PARAMS];
     for s in samples {

@@ -730,10 +730,10 @@ impl crate::math::lm::LmParameters for LightPosition {
     fn count(&self) -> usize {
         3
     }
-    fn values(&self) -> &[f64; crate::math::lm::MAX_PARAMS] {
+    fn values(&self) -> &[f64] {
         &self.p
     }
-    fn values_mut(&mut self) -> &mut [f64; crate::math::lm::MAX_PARAMS] {
+    fn values_mut(&mut self) -> &mut [f64] {
         &mut self.p
     }
     fn bounds(&self, _: usize) -> (f64, f64) {
