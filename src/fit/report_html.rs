@@ -308,11 +308,32 @@ td.l,th.l{text-align:left}.maps{display:flex;flex-wrap:wrap;gap:18px}.map{width:
             let num = |k: &str| v.get(k).and_then(|x| x.as_f64());
             let _ = write!(
                 html,
-                "<p>Re-rendering error of {} held-out photographs ({}% of the scan, not fitted): <b>{}</b> relative RMS over object pixels.</p>",
+                "<p>Re-rendering error of {} held-out photographs in {} sets ({}% of the scan each, not fitted): <b>{}</b> relative RMS over the object pixels of observed surface.</p>",
                 num("images").map_or("?".into(), trim),
+                v.get("folds").and_then(|f| f.as_array()).map_or(1, |f| f.len()),
                 num("fraction").map_or("?".into(), |f| trim(100.0 * f)),
                 num("rel_rmse").map_or("?".into(), |e| format!("{:.2}%", 100.0 * e)),
             );
+            if let Some(folds) = v.get("folds").and_then(|f| f.as_array()) {
+                html += "<table><tr><th>held-out cameras</th><th>photographs</th><th>error</th><th>pixels of unobserved surface</th></tr>";
+                for f in folds {
+                    let cameras: Vec<&str> = f
+                        .get("cameras")
+                        .and_then(|c| c.as_array())
+                        .map(|c| c.iter().filter_map(|x| x.as_str()).collect())
+                        .unwrap_or_default();
+                    let get = |k: &str| f.get(k).and_then(|x| x.as_f64());
+                    let _ = write!(
+                        html,
+                        "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                        esc(&if cameras.is_empty() { "single photographs".to_string() } else { cameras.join(", ") }),
+                        get("images").map_or("?".into(), trim),
+                        get("rel_rmse").map_or("?".into(), |e| format!("{:.2}%", 100.0 * e)),
+                        get("unobserved").map_or("?".into(), |e| format!("{:.1}%", 100.0 * e)),
+                    );
+                }
+                html += "</table>";
+            }
         }
         _ => html += "<p>This fit held out no photographs (report.json has no <code>validation</code>); the re-renderings below are of fitted photographs.</p>",
     }
