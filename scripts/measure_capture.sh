@@ -3,9 +3,12 @@
 # distortion, COLMAP import (pycolmap), HDR brackets. Needs a release build and, for the
 # COLMAP part, a venv with pycolmap (VENV, default /work/venv-colmap).
 # Usage: scripts/measure_capture.sh WORK_DIR [BACKEND]
+# PARTS (default 123) picks the parts to run: 1 distortion, 2 COLMAP (needs part 1's
+# scans in WORK_DIR), 3 HDR.
 set -euo pipefail
 work=${1:?work dir}
 backend=${2:-cpu}
+parts=${PARTS:-123}
 venv=${VENV:-/work/venv-colmap}
 lumifit=${LUMIFIT:-target/release/lumifit}
 mkdir -p "$work"
@@ -13,6 +16,7 @@ synth="--views 12 --lights 8 --width 320 --height 240 --atlas 128 --spp 4"
 
 # 1. Distortion: the same scene without and with a k1 = -0.1 lens, and the lens scan with
 # its "distortion" deleted (what a reader that ignored the field would fit).
+if [[ $parts == *1* ]]; then
 $lumifit --quiet synth --out "$work/plain" $synth
 $lumifit --quiet synth --out "$work/lens" $synth --distortion-k1 -0.1
 rm -rf "$work/lens-ignored" && cp -r "$work/lens" "$work/lens-ignored"
@@ -26,9 +30,11 @@ PY
 for s in plain lens lens-ignored; do
   $lumifit --quiet bench truth "$work/$s" --backend "$backend"
 done
+fi
 
 # 2. COLMAP: models written by pycolmap from the lens scan's true cameras (OPENCV), and
 # from the plain scan's (PINHOLE); imported into copies whose cameras were spoiled.
+if [[ $parts == *2* ]]; then
 for s in plain lens; do
   "$venv/bin/python" scripts/colmap_from_scan.py "$work/$s" "$work/$s-colmap"
   for kind in txt bin; do
@@ -65,9 +71,11 @@ PY
   done
   $lumifit --quiet bench truth "$work/$s-imported-bin" --backend "$backend"
 done
+fi
 
 # 3. HDR: 5 brackets 4x apart, 8-bit (gamma 1/2.2, recovered) and 16-bit (linear), merged
 # back into copies of the plain scan.
+if [[ $parts == *3* ]]; then
 $lumifit --quiet synth --out "$work/hdr" $synth --brackets 8
 mv "$work/hdr/brackets" "$work/hdr-brackets8"
 $lumifit --quiet synth --out "$work/hdr" $synth --brackets 16
@@ -82,3 +90,4 @@ $lumifit --quiet bench truth "$work/hdr" --backend "$backend"
 for bits in 8 16; do
   $lumifit --quiet bench truth "$work/hdr-merged$bits" --backend "$backend"
 done
+fi

@@ -7,8 +7,10 @@ use glam::DVec3;
 use lumifit::lab::synth::calibration::{write_mirror_spheres, MirrorRig};
 use lumifit::lab::synth::ring_flash::write_flash_photographs;
 use lumifit::lab::synth::{SynthOptions, SynthScene};
-use lumifit::stages::calibrate_lights::spheres::{as_sphere_files, find_spheres, SphereOptions};
-use lumifit::stages::calibrate_lights::{calibrate_lights, load_calibration};
+use lumifit::stages::calibrate_lights::load_calibration;
+use lumifit::stages::calibrate_lights::spheres::{
+    calibrate_from_flash, find_spheres, SphereOptions,
+};
 
 fn options() -> SynthOptions {
     SynthOptions {
@@ -24,8 +26,9 @@ fn options() -> SynthOptions {
 }
 
 /// Largest centre error (fraction of the rig's size), largest radius error (fraction)
-/// and largest light error (fraction of its distance) with the spheres found.
-fn rig_errors(noise: f32) -> (f64, f64, f64) {
+/// and the lights' mean and largest error (fraction of the distance) with the spheres
+/// found, refined with the lights `rounds` times.
+fn rig_errors(noise: f32, rounds: usize) -> (f64, f64, f64, f64) {
     let dir = tempfile::tempdir().unwrap();
     let scene = SynthScene::build(&options()).unwrap();
     let rig = MirrorRig {
@@ -38,13 +41,21 @@ fn rig_errors(noise: f32) -> (f64, f64, f64) {
     let json = dir.path().join("calibration_flash.json");
     std::fs::write(&json, serde_json::to_string(&flash).unwrap()).unwrap();
     let (mut file, base) = load_calibration(&json).unwrap();
-    let found = find_spheres(
-        &file.cameras,
-        &file.flash_images,
+    let (found, cal, summaries) = calibrate_from_flash(
+        &mut file,
         &base,
-        &SphereOptions::default(),
+        &Default::default(),
+        &SphereOptions {
+            refine_rounds: rounds,
+            ..Default::default()
+        },
+        |_, _, _| {},
     )
     .unwrap();
+    assert_eq!(summaries.len(), rounds);
+    for f in &found {
+        assert_eq!(f.refined.is_some(), rounds > 0, "{f:?}");
+    }
     assert_eq!(found.len(), truth.spheres.len(), "{found:?}");
     let centroid = truth
         .spheres
@@ -74,37 +85,61 @@ fn rig_errors(noise: f32) -> (f64, f64, f64) {
         radius_error = radius_error.max((f.radius - t.radius).abs() / t.radius);
         assert!(f.residual_rms.is_finite() && f.views >= 2);
     }
-    file.spheres = as_sphere_files(&found);
-    let cal = calibrate_lights(&file, &base, &Default::default(), |_, _| {}).unwrap();
-    let light_error = cal
+    let errors: Vec<f64> = cal
         .lights
         .iter()
         .map(|l| {
             let t = DVec3::from_array(scene.scan.lights[&l.light].position);
             DVec3::from_array(l.position).distance(t) / t.distance(centroid)
         })
-        .fold(0.0, f64::max);
-    (centre_error, radius_error, light_error)
+        .collect();
+    (
+        centre_error,
+        radius_error,
+        errors.iter().sum::<f64>() / errors.len() as f64,
+        errors.iter().copied().fold(0.0, f64::max),
+    )
 }
 
 #[test]
 fn spheres_from_the_ring_flash_noise_free_and_with_2_percent_noise() {
     for noise in [0.0, 0.02] {
-        let (c, r, l) = rig_errors(noise);
-        eprintln!(
-            "noise {noise}: centres within {:.4}% of the rig, radii within {:.3}%, lights within {:.3}%",
-            100.0 * c,
-            100.0 * r,
-            100.0 * l
-        );
+        let mut runs = Vec::new();
+        for rounds in [0, 1] {
+            let (c, r, mean, max) = rig_errors(noise, rounds);
+            eprintln!(
+                "noise {noise}, {rounds} refinement round(s): centres within {:.4}% of the rig, radii within {:.3}%, lights {:.3}% mean, {:.3}% max",
+                100.0 * c,
+                100.0 * r,
+                100.0 * mean,
+                100.0 * max
+            );
+            runs.push((c, r, mean, max));
+        }
+        let ((_, r0, mean0, _), (c, r, mean, max)) = (runs[0], runs[1]);
         assert!(
             c < 0.002,
             "noise {noise}: centre error {:.4}% of the rig",
             100.0 * c
         );
         assert!(r < 0.01, "noise {noise}: radius error {:.3}%", 100.0 * r);
-        // Four lights only (as tests/calibration.rs with the true spheres): 1%.
-        assert!(l < 0.01, "noise {noise}: light error {:.3}%", 100.0 * l);
+        // The outline alone reads the radius 0.4-0.8% off on this rig; the lights'
+        // highlights bring it within a few hundredths.
+        assert!(
+            r < 0.002 && r < 0.5 * r0,
+            "noise {noise}: radius error {:.3}% refined, {:.3}% from the outline",
+            100.0 * r,
+            100.0 * r0
+        );
+        // Four lights only (as tests/calibration.rs with the true spheres): 1% each,
+        // 0.5% mean, and better than with the outline's radii.
+        assert!(
+            max < 0.01 && mean < 0.005 && mean < mean0,
+            "noise {noise}: light error {:.3}% mean ({:.3}% unrefined), {:.3}% max",
+            100.0 * mean,
+            100.0 * mean0,
+            100.0 * max
+        );
     }
 }
 

@@ -26,6 +26,11 @@ pub struct CalibrateLightsCommand {
     /// the view at the sphere) are left out (default 0.3, as for blob centroids).
     #[arg(long)]
     min_cos_view_model: Option<f64>,
+    /// With spheres found from flash photographs: rounds of refining them with the
+    /// lights' highlights, each followed by the calibration again (0: the flash centres
+    /// and outline radii stand).
+    #[arg(long, default_value_t = 1)]
+    sphere_rounds: usize,
 }
 
 impl CalibrateLightsCommand {
@@ -41,6 +46,7 @@ impl CalibrateLightsCommand {
                 ),
                 ..Default::default()
             },
+            self.sphere_rounds,
             &Bars::new(global.quiet),
         )
     }
@@ -51,42 +57,89 @@ fn calibrate_lights_command(
     scan: Option<&Path>,
     report: Option<&Path>,
     options: &crate::stages::calibrate_lights::HighlightOptions,
+    sphere_rounds: usize,
     progress: &dyn Progress,
 ) -> Result<()> {
     let (mut file, dir) = crate::stages::calibrate_lights::load_calibration(calibration)?;
-    // No spheres given: found from the flash photographs.
-    let found = if file.spheres.is_empty() {
+    // No spheres given: found from the flash photographs (and refined with the lights).
+    let (found, cal) = if file.spheres.is_empty() {
         use crate::stages::calibrate_lights::spheres;
-        let found = spheres::find_spheres(
-            &file.cameras,
-            &file.flash_images,
+        let mut bar: Option<(usize, Box<dyn crate::progress::Bar>)> = None;
+        let (found, cal, rounds) = spheres::calibrate_from_flash(
+            &mut file,
             &dir,
-            &spheres::SphereOptions::default(),
+            options,
+            &spheres::SphereOptions {
+                refine_rounds: sphere_rounds,
+                ..Default::default()
+            },
+            |round, done, total| {
+                if bar.as_ref().is_none_or(|(r, _)| *r != round) {
+                    if let Some((_, b)) = bar.take() {
+                        b.finish_and_clear();
+                    }
+                    let what = if round == 0 {
+                        "finding highlights".to_string()
+                    } else {
+                        format!("finding highlights (refined spheres, round {round})")
+                    };
+                    bar = Some((round, progress.bar(total as u64, &what)));
+                }
+                if let Some((_, b)) = &bar {
+                    b.set_position(done as u64);
+                }
+            },
         )?;
+        if let Some((_, b)) = bar.take() {
+            b.finish_and_clear();
+        }
         for (i, s) in found.iter().enumerate() {
             println!(
-                "sphere {i}: centre [{:.5}, {:.5}, {:.5}] from {} flash highlights (residual RMS {:.5}), radius {:.5} (spread {:.5} over {} outlines)",
-                s.centre[0],
-                s.centre[1],
-                s.centre[2],
+                "sphere {i}: flash centre [{:.5}, {:.5}, {:.5}] from {} flash highlights (residual RMS {:.5}), outline radius {:.5} (spread {:.5} over {} outlines)",
+                s.flash_centre[0],
+                s.flash_centre[1],
+                s.flash_centre[2],
                 s.views,
                 s.residual_rms,
-                s.radius,
+                s.outline_radius,
                 s.radius_spread,
                 s.radii.len()
             );
+            if let Some(r) = &s.refined {
+                println!(
+                    "          refined with {} highlights of {} lights: centre [{:.5}, {:.5}, {:.5}] (±{:.5}, moved {:.5}), radius {:.5} (±{:.5})",
+                    r.rays,
+                    r.lights,
+                    s.centre[0],
+                    s.centre[1],
+                    s.centre[2],
+                    r.centre_sd,
+                    glam::DVec3::from_array(s.centre)
+                        .distance(glam::DVec3::from_array(s.flash_centre)),
+                    s.radius,
+                    r.radius_sd
+                );
+            }
         }
-        file.spheres = spheres::as_sphere_files(&found);
-        Some(found)
+        for (i, r) in rounds.iter().enumerate() {
+            println!(
+                "sphere refinement round {}: {} sweeps, residuals {:.4} px RMS -> {:.4} px",
+                i + 1,
+                r.sweeps,
+                r.rms_px_before,
+                r.rms_px_after
+            );
+        }
+        (Some(found), cal)
     } else {
-        None
+        let bar = progress.bar(file.images.len() as u64, "finding highlights");
+        let cal =
+            crate::stages::calibrate_lights::calibrate_lights(&file, &dir, options, |done, _| {
+                bar.set_position(done as u64)
+            })?;
+        bar.finish_and_clear();
+        (None, cal)
     };
-    let bar = progress.bar(file.images.len() as u64, "finding highlights");
-    let cal =
-        crate::stages::calibrate_lights::calibrate_lights(&file, &dir, options, |done, _| {
-            bar.set_position(done as u64)
-        })?;
-    bar.finish_and_clear();
     for l in &cal.lights {
         println!(
             "{:<10} position [{:.5}, {:.5}, {:.5}] from {} rays, residual RMS {:.5}, max {:.5}{}; expected error ±{:.5} ({:.3}% of its distance)",

@@ -156,6 +156,8 @@ pub struct LightRay {
     pub direction: [f64; 3],
     /// Cosine between the sphere's normal and the direction to the camera.
     pub cos_view: f64,
+    /// Whether its light's solution used it (false: left out as an outlier).
+    pub used: bool,
 }
 
 /// Per light: the solution and how well its rays agree.
@@ -459,7 +461,7 @@ pub fn calibrate_lights(
     for _ in 0..=options.model_passes {
         let mut counts = skipped;
         let rays = reflected_rays(file, &detections, estimate.as_ref(), options, &mut counts);
-        let (lights, outliers) = solve_lights(file, dir, &light_ids, &rays, options)?;
+        let (lights, outliers, used) = solve_lights(file, dir, &light_ids, &rays, options)?;
         counts.outliers = outliers;
         estimate = Some(
             lights
@@ -469,7 +471,11 @@ pub fn calibrate_lights(
         );
         result = Some(Calibration {
             lights,
-            rays: rays.into_iter().map(|(_, r)| r).collect(),
+            rays: rays
+                .into_iter()
+                .zip(used)
+                .map(|((_, r), used)| LightRay { used, ..r })
+                .collect(),
             skipped: counts,
         });
     }
@@ -580,6 +586,7 @@ fn reflected_rays(
                     direction: direction.to_array(),
                     cos_view,
                     fit,
+                    used: false,
                 },
                 failed,
             ))
@@ -598,14 +605,15 @@ fn reflected_rays(
     rays
 }
 
-/// Triangulate every light from its rays (outliers removed, counted).
+/// Triangulate every light from its rays (outliers removed, counted); also which rays
+/// the solutions used.
 fn solve_lights(
     file: &CalibrationFile,
     dir: &Path,
     light_ids: &[String],
     rays: &[(String, LightRay)],
     options: &HighlightOptions,
-) -> Result<(Vec<LightSolution>, usize), CalibrateError> {
+) -> Result<(Vec<LightSolution>, usize, Vec<bool>), CalibrateError> {
     let centroid = file
         .spheres
         .iter()
@@ -614,12 +622,10 @@ fn solve_lights(
         / file.spheres.len() as f64;
     let mut outliers = 0;
     let mut lights = Vec::new();
+    let mut used_rays = vec![false; rays.len()];
     for light in light_ids {
-        let list: Vec<&LightRay> = rays
-            .iter()
-            .filter(|(l, _)| l == light)
-            .map(|(_, r)| r)
-            .collect();
+        let indexed: Vec<usize> = (0..rays.len()).filter(|&i| rays[i].0 == *light).collect();
+        let list: Vec<&LightRay> = indexed.iter().map(|&i| &rays[i].1).collect();
         // Towards the limb the sphere compresses the highlight: a pixel of centroid error
         // turns the normal by about 1/cos more, so rays weigh cos².
         let mut lines: Vec<(DVec3, DVec3, f64)> = list
@@ -634,14 +640,19 @@ fn solve_lights(
             .collect();
         let (position, kept) = robust_nearest_point(&lines, options.outlier_factor);
         outliers += lines.len() - kept.len();
-        let mut used = list.clone();
+        let mut used_here = indexed.clone();
         if position.is_some() {
-            used.retain(|r| {
+            used_here.retain(|&i| {
+                let r = &rays[i].1;
                 let (o, d) = (DVec3::from_array(r.origin), DVec3::from_array(r.direction));
                 kept.iter().any(|(ko, kd, _)| *ko == o && *kd == d)
             });
             lines = kept;
         }
+        for &i in &used_here {
+            used_rays[i] = true;
+        }
+        let used: Vec<&LightRay> = used_here.iter().map(|&i| &rays[i].1).collect();
         // The lines' nearest point weighs every ray alike in its normal plane; the
         // highlights' errors are in pixels, and a pixel turns a reflected ray more
         // towards the limb (radially, not along it) and by more the farther the light.
@@ -706,7 +717,7 @@ fn solve_lights(
             advice,
         });
     }
-    Ok((lights, outliers))
+    Ok((lights, outliers, used_rays))
 }
 
 /// A light's position as LM parameters (three unbounded coordinates).
@@ -752,36 +763,57 @@ pub(crate) fn refine_in_images(
     rays: &[&LightRay],
     x0: DVec3,
 ) -> Option<(DVec3, DMat3, f64)> {
-    if rays.len() < 2 {
-        return None;
-    }
-    let views: Vec<(Intrinsics, Pose, DVec3, f64, DVec2)> = rays
+    let views: Vec<HighlightView> = rays
         .iter()
         .map(|r| {
             let cam = &file.cameras[&file.images[r.image].camera];
             let sphere = &file.spheres[r.sphere];
-            (
-                Intrinsics::from_camera(cam),
-                Pose::from_rows(&cam.world_to_camera),
-                DVec3::from_array(sphere.centre),
-                sphere.radius,
-                DVec2::from_array(r.pixel),
-            )
+            HighlightView {
+                k: Intrinsics::from_camera(cam),
+                pose: Pose::from_rows(&cam.world_to_camera),
+                centre: DVec3::from_array(sphere.centre),
+                radius: sphere.radius,
+                pixel: DVec2::from_array(r.pixel),
+            }
         })
         .collect();
-    let residuals = |x: DVec3| -> Option<Vec<DVec2>> {
-        views
-            .iter()
-            .map(|(k, pose, c, radius, pixel)| {
-                let p = highlight::specular_point(pose.centre(), x, *c, *radius);
-                k.project(pose, p).map(|q| q - *pixel)
-            })
-            .collect()
-    };
+    refine_to_highlights(&views, x0)
+}
+
+/// One highlight as a light's image-space refinement sees it: its camera, its sphere
+/// and its specular point's pixel.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct HighlightView {
+    pub k: Intrinsics,
+    pub pose: Pose,
+    pub centre: DVec3,
+    pub radius: f64,
+    pub pixel: DVec2,
+}
+
+impl HighlightView {
+    /// The image of the specular point of a light at `x` minus the highlight's pixel;
+    /// None where it does not project.
+    pub fn residual(&self, x: DVec3) -> Option<DVec2> {
+        let p = highlight::specular_point(self.pose.centre(), x, self.centre, self.radius);
+        self.k.project(&self.pose, p).map(|q| q - self.pixel)
+    }
+}
+
+/// [`refine_in_images`] on highlights given with their geometry.
+pub(crate) fn refine_to_highlights(
+    views: &[HighlightView],
+    x0: DVec3,
+) -> Option<(DVec3, DMat3, f64)> {
+    if views.len() < 2 {
+        return None;
+    }
+    let residuals =
+        |x: DVec3| -> Option<Vec<DVec2>> { views.iter().map(|v| v.residual(x)).collect() };
     let cost = |e: &[DVec2]| e.iter().map(|v| v.length_squared()).sum::<f64>();
     let scale = views
         .iter()
-        .map(|v| x0.distance(v.2))
+        .map(|v| x0.distance(v.centre))
         .fold(0.0, f64::max)
         .max(1e-9);
     let h = 1e-6 * scale;
@@ -845,12 +877,12 @@ pub(crate) fn refine_in_images(
     if values[0].is_nan() || values[0] <= 1e-12 * values[2] {
         return None;
     }
-    let dof = (2 * rays.len()).saturating_sub(3).max(1);
+    let dof = (2 * views.len()).saturating_sub(3).max(1);
     let squared = cost(&e);
     Some((
         x,
         jtj.inverse() * (squared / dof as f64),
-        (squared / rays.len() as f64).sqrt(),
+        (squared / views.len() as f64).sqrt(),
     ))
 }
 
@@ -1049,6 +1081,30 @@ mod tests {
         assert!(nearest_point(&parallel).is_none());
     }
 
+    /// A 640x480 camera at `eye` looking at the origin, y down.
+    pub(super) fn camera_at(eye: DVec3) -> CameraFile {
+        let z = (-eye).normalize();
+        let x = z.cross(DVec3::Y).normalize();
+        let y = z.cross(x);
+        let r = DMat3::from_cols(x, y, z).transpose();
+        let t = -(r * eye);
+        CameraFile {
+            width: 640,
+            height: 480,
+            fx: 900.0,
+            fy: 900.0,
+            cx: 321.0,
+            cy: 238.5,
+            world_to_camera: [
+                [r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x],
+                [r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y],
+                [r.x_axis.z, r.y_axis.z, r.z_axis.z, t.z],
+                [0.0, 0.0, 0.0, 1.0],
+            ],
+            distortion: None,
+        }
+    }
+
     /// A rig of three cameras and two spheres, and the rays of a light at `light` whose
     /// highlights are its exact specular points moved by `noise` pixels (a fixed
     /// pseudo-random pattern).
@@ -1073,32 +1129,8 @@ mod tests {
         .iter()
         .enumerate()
         {
-            // Looking at the origin, y down.
-            let z = (-*eye).normalize();
-            let x = z.cross(DVec3::Y).normalize();
-            let y = z.cross(x);
-            let r = DMat3::from_cols(x, y, z).transpose();
-            let t = -(r * *eye);
-            let rows = [
-                [r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x],
-                [r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y],
-                [r.x_axis.z, r.y_axis.z, r.z_axis.z, t.z],
-                [0.0, 0.0, 0.0, 1.0],
-            ];
             let id = format!("cam{i}");
-            cameras.insert(
-                id.clone(),
-                CameraFile {
-                    width: 640,
-                    height: 480,
-                    fx: 900.0,
-                    fy: 900.0,
-                    cx: 321.0,
-                    cy: 238.5,
-                    world_to_camera: rows,
-                    distortion: None,
-                },
-            );
+            cameras.insert(id.clone(), camera_at(*eye));
             images.push(CalibrationImage {
                 file: format!("{id}.exr"),
                 camera: id,
@@ -1137,6 +1169,7 @@ mod tests {
                     origin: p.to_array(),
                     direction: (light - p).normalize().to_array(),
                     cos_view: n.dot((pose.centre() - p).normalize()),
+                    used: true,
                 });
             }
         }
