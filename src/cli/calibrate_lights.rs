@@ -62,7 +62,7 @@ fn calibrate_lights_command(
 ) -> Result<()> {
     let (mut file, dir) = crate::stages::calibrate_lights::load_calibration(calibration)?;
     // No spheres given: found from the flash photographs (and refined with the lights).
-    let (found, cal) = if file.spheres.is_empty() {
+    let (found, rounds, cal) = if file.spheres.is_empty() {
         use crate::stages::calibrate_lights::spheres;
         let mut bar: Option<(usize, Box<dyn crate::progress::Bar>)> = None;
         let (found, cal, rounds) = spheres::calibrate_from_flash(
@@ -130,7 +130,7 @@ fn calibrate_lights_command(
                 r.rms_px_after
             );
         }
-        (Some(found), cal)
+        (Some(found), Some(rounds), cal)
     } else {
         let bar = progress.bar(file.images.len() as u64, "finding highlights");
         let cal =
@@ -138,7 +138,7 @@ fn calibrate_lights_command(
                 bar.set_position(done as u64)
             })?;
         bar.finish_and_clear();
-        (None, cal)
+        (None, None, cal)
     };
     for l in &cal.lights {
         println!(
@@ -186,6 +186,9 @@ fn calibrate_lights_command(
         struct Report<'a> {
             #[serde(skip_serializing_if = "Option::is_none")]
             spheres_found: Option<&'a [crate::stages::calibrate_lights::spheres::FoundSphere]>,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            sphere_refinement:
+                Option<&'a [crate::stages::calibrate_lights::spheres::RefineSummary]>,
             #[serde(flatten)]
             calibration: &'a crate::stages::calibrate_lights::Calibration,
         }
@@ -193,6 +196,7 @@ fn calibrate_lights_command(
             path,
             &Report {
                 spheres_found: found.as_deref(),
+                sphere_refinement: rounds.as_deref(),
                 calibration: &cal,
             },
         )?;
