@@ -93,6 +93,7 @@ fn calibrate_lights_command(
         if let Some((_, b)) = bar.take() {
             b.finish_and_clear();
         }
+        let sd = |v: Option<f64>| v.map_or("?".to_string(), |v| format!("{v:.5}"));
         for (i, s) in found.iter().enumerate() {
             println!(
                 "sphere {i}: flash centre [{:.5}, {:.5}, {:.5}] from {} flash highlights (residual RMS {:.5}), outline radius {:.5} (spread {:.5} over {} outlines)",
@@ -107,17 +108,17 @@ fn calibrate_lights_command(
             );
             if let Some(r) = &s.refined {
                 println!(
-                    "          refined with {} highlights of {} lights: centre [{:.5}, {:.5}, {:.5}] (±{:.5}, moved {:.5}), radius {:.5} (±{:.5})",
+                    "          refined with {} highlights of {} lights: centre [{:.5}, {:.5}, {:.5}] (±{}, moved {:.5}), radius {:.5} (±{})",
                     r.rays,
                     r.lights,
                     s.centre[0],
                     s.centre[1],
                     s.centre[2],
-                    r.centre_sd,
+                    sd(r.centre_sd),
                     glam::DVec3::from_array(s.centre)
                         .distance(glam::DVec3::from_array(s.flash_centre)),
                     s.radius,
-                    r.radius_sd
+                    sd(r.radius_sd)
                 );
             }
         }

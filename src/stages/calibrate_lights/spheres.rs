@@ -109,9 +109,10 @@ pub struct SphereRefinement {
     pub rays: usize,
     pub lights: usize,
     /// Expected errors (RMS) of the centre and of the radius, scene units: `s² (JᵀJ)⁻¹`
-    /// of this sphere's parameters with the lights eliminated (the other spheres held).
-    pub centre_sd: f64,
-    pub radius_sd: f64,
+    /// of this sphere's parameters with the lights eliminated (the other spheres held);
+    /// None where `JᵀJ` is singular.
+    pub centre_sd: Option<f64>,
+    pub radius_sd: Option<f64>,
 }
 
 /// A flash photograph's camera and luminance.
@@ -846,12 +847,13 @@ pub fn refine_spheres(
     for (s, f) in found.iter_mut().enumerate() {
         let Some(ne) = &normal[s] else { continue };
         // (JᵀJ)⁻¹'s diagonal, column by column.
-        let mut cov = [0.0; 4];
-        for (i, v) in cov.iter_mut().enumerate() {
-            let mut unit = [0.0; 4];
-            unit[i] = 1.0;
-            *v = crate::math::lm::cholesky_solve(&ne.jtj, &unit, 4).map_or(f64::NAN, |x| x[i]);
-        }
+        let cov: Option<Vec<f64>> = (0..4)
+            .map(|i| {
+                let mut unit = [0.0; 4];
+                unit[i] = 1.0;
+                crate::math::lm::cholesky_solve(&ne.jtj, &unit, 4).map(|x| x[i].max(0.0))
+            })
+            .collect();
         f.centre = spheres[s].0.to_array();
         f.radius = spheres[s].1;
         f.refined = Some(SphereRefinement {
@@ -860,8 +862,8 @@ pub fn refine_spheres(
                 .map(|&l| rays[l].iter().filter(|o| o.sphere == s).count())
                 .sum(),
             lights: seen_in[s].len(),
-            centre_sd: (s2 * (cov[0] + cov[1] + cov[2])).max(0.0).sqrt(),
-            radius_sd: (s2 * cov[3]).max(0.0).sqrt(),
+            centre_sd: cov.as_ref().map(|c| (s2 * (c[0] + c[1] + c[2])).sqrt()),
+            radius_sd: cov.as_ref().map(|c| (s2 * c[3]).sqrt()),
         });
     }
     Some(RefineSummary {
@@ -1111,15 +1113,16 @@ mod tests {
         refine_spheres(&file, &calibration, &mut found).unwrap();
         for (f, (c, r)) in found.iter().zip(&truth) {
             let refined = f.refined.unwrap();
+            let (centre_sd, radius_sd) = (refined.centre_sd.unwrap(), refined.radius_sd.unwrap());
             let (ec, er) = (
                 DVec3::from_array(f.centre).distance(*c),
                 (f.radius - r).abs(),
             );
             assert!(
-                ec < 4.0 * refined.centre_sd && er < 4.0 * refined.radius_sd,
+                ec < 4.0 * centre_sd && er < 4.0 * radius_sd,
                 "centre off {ec} (±{}), radius off {er} (±{})",
-                refined.centre_sd,
-                refined.radius_sd
+                centre_sd,
+                radius_sd
             );
             // The spoiling was 0.3% of the radius; the noise leaves much less.
             assert!(er < 5e-4 * r, "radius off {:.4}%", 100.0 * er / r);
