@@ -252,6 +252,7 @@ fn silhouette_registration_undoes_a_known_perturbation() {
         false,
         &MaskSource::default(),
         &renderer,
+        None,
         &SilhouetteOptions::default(),
         |_, _| {},
     )
@@ -295,6 +296,7 @@ fn register_bad_input_names_the_problem() {
             false,
             &MaskSource::default(),
             &renderer,
+            None,
             &SilhouetteOptions::default(),
             |_, _| {},
         )
@@ -494,6 +496,7 @@ fn registration_keeps_a_backup_and_refuses_a_partial_mask() {
             false,
             masks,
             &renderer,
+            None,
             &SilhouetteOptions::default(),
             |_, _| {},
         )

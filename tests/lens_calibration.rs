@@ -148,6 +148,7 @@ fn silhouette_registration_through_a_lens_undoes_a_perturbation() {
         false,
         &MaskSource::default(),
         &renderer,
+        None,
         &SilhouetteOptions::default(),
         |_, _| {},
     )

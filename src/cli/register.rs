@@ -86,6 +86,12 @@ pub struct RegisterCommand {
     /// `--photometry` alone), `never`.
     #[arg(long, value_enum, default_value = "auto", num_args = 0..=1, default_missing_value = "always")]
     photometry: PhotometryArg,
+    /// Method silhouette: render the mesh for the photometric term with the materials,
+    /// weights and normals of this `lumifit fit` output folder (made for this scan)
+    /// instead of Lambertian shading, so glossy and textured objects are predicted from
+    /// every view; one gain per photograph stays, as its exposure.
+    #[arg(long, value_name = "FIT_DIR")]
+    fit: Option<PathBuf>,
     /// Where the per-camera report goes as JSON.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -105,11 +111,24 @@ impl RegisterCommand {
             backend: choice,
             dry_run,
             photometry,
+            fit,
             report,
             load,
         } = self;
         let method = Method::from(method);
+        if fit.is_some() && (method != Method::Silhouette || photometry == PhotometryArg::Never) {
+            anyhow::bail!(
+                "--fit renders the photometric term of --method silhouette; it needs --method silhouette and --photometry auto or always"
+            );
+        }
         let scan = Scan::load(&scan, load.options()).context("loading the scan")?;
+        let reflectance = match &fit {
+            Some(dir) => Some(
+                crate::fit::render::FitReflectance::load(dir, &scan)
+                    .with_context(|| format!("reading the fit for --fit {}", dir.display()))?,
+            ),
+            None => None,
+        };
         let ctx = if method == Method::Points && choice == BackendChoice::Auto {
             // Silhouettes only report the mismatch here: no warning without a GPU.
             crate::backend::gpu::device::GpuContext::new(global.adapter.as_deref())
@@ -130,6 +149,9 @@ impl RegisterCommand {
                 threshold,
             },
             renderer.as_ref(),
+            reflectance
+                .as_ref()
+                .map(|r| r as &dyn crate::stages::register::photometric::Reflectance),
             &crate::stages::register::silhouette::SilhouetteOptions {
                 photometry: photometry.into(),
                 ..Default::default()
@@ -172,7 +194,12 @@ impl RegisterCommand {
                 });
                 let photometry = match (fit.photometric_residual, fit.photometric_points) {
                     (Some(e), Some(n)) => format!(
-                        "; with the shading of {n} vertices (residual {:.2}% of the photographs' energy)",
+                        "; with the {} shading of {n} vertices (residual {:.2}% of the photographs' energy)",
+                        if fit.photometric_model.as_deref().is_some_and(|m| m != "lambertian") {
+                            "fit's"
+                        } else {
+                            "Lambertian"
+                        },
                         100.0 * e
                     ),
                     _ => String::new(),

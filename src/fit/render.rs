@@ -95,21 +95,15 @@ impl<A: Appearance + ?Sized> Renderer<'_, A> {
         if hit.shadowed {
             return [0.0; 3];
         }
-        let to_light = light.position - hit.position;
-        let d2 = to_light.length_squared();
-        let w_i = to_light / d2.sqrt();
-        let w_o = (camera.centre - hit.position).normalize();
         let (weights, normal) = self.appearance.shading(hit);
-        let g = SampleGeometry::from_directions(
-            normal.as_dvec3().to_array(),
-            w_i.as_dvec3().to_array(),
-            w_o.as_dvec3().to_array(),
-        );
-        if g.cos_i <= 0.0 || g.cos_o <= 0.0 {
-            return [0.0; 3];
-        }
-        let f = eval_blend(self.appearance.materials(), &weights, &g);
-        [0, 1, 2].map(|c| (f[c] * g.cos_i) as f32 * light.intensity[c] / d2)
+        radiance(
+            self.appearance.materials(),
+            &weights,
+            normal,
+            hit.position,
+            camera.centre,
+            light,
+        )
     }
 
     /// Render one image: `spp` samples per pixel (rounded to a square grid) placed by
@@ -168,6 +162,137 @@ impl<A: Appearance + ?Sized> Renderer<'_, A> {
             }
         });
         pixels
+    }
+}
+
+/// Radiance towards `eye` from a point at `position` with blend weights `weights` of
+/// `materials` and unit shading normal `normal`, under `light` taken as unblocked: 0 where
+/// the light or the eye is below the normal. [`Renderer::shade`] and the registration's
+/// [`FitReflectance`] both shade with it.
+fn radiance(
+    materials: &[Lafortune],
+    weights: &[f32],
+    normal: Vec3,
+    position: Vec3,
+    eye: Vec3,
+    light: &Light,
+) -> [f32; 3] {
+    let to_light = light.position - position;
+    let d2 = to_light.length_squared();
+    let w_i = to_light / d2.sqrt();
+    let w_o = (eye - position).normalize();
+    let g = SampleGeometry::from_directions(
+        normal.as_dvec3().to_array(),
+        w_i.as_dvec3().to_array(),
+        w_o.as_dvec3().to_array(),
+    );
+    if g.cos_i <= 0.0 || g.cos_o <= 0.0 {
+        return [0.0; 3];
+    }
+    let f = eval_blend(materials, weights, &g);
+    [0, 1, 2].map(|c| (f[c] * g.cos_i) as f32 * light.intensity[c] / d2)
+}
+
+/// A fit folder as the registration's photometric term sees it (`register --fit`): the
+/// fit's materials, weights and normals at mesh vertices, shaded like [`Renderer::shade`]
+/// (the weights and normal interpolated as [`FitAppearance`] does at the vertex's UV).
+pub struct FitReflectance {
+    pub materials: Vec<Lafortune>,
+    pub maps: FitMaps,
+    /// The folder it was read from (for the report).
+    pub dir: std::path::PathBuf,
+}
+
+impl FitReflectance {
+    /// Read a fit folder made for `scan` ([`load_fit_for`]: materials.json, weights.exr,
+    /// normals.exr, checked, at the scan's texture size).
+    pub fn load(fit_dir: &Path, scan: &Scan) -> Result<FitReflectance, FitError> {
+        if !fit_dir.is_dir() {
+            return Err(ScanError::Invalid {
+                path: fit_dir.to_path_buf(),
+                problem: "is not a folder; --fit takes the output folder of `lumifit fit`".into(),
+            }
+            .into());
+        }
+        if !fit_dir.join("materials.json").is_file() {
+            return Err(ScanError::Invalid {
+                path: fit_dir.join("materials.json"),
+                problem: "does not exist: the folder is not a fit (--fit takes the output folder of `lumifit fit`)".into(),
+            }
+            .into());
+        }
+        let (materials, maps) = load_fit_for(fit_dir, scan)?;
+        Ok(FitReflectance {
+            materials,
+            maps,
+            dir: fit_dir.to_path_buf(),
+        })
+    }
+}
+
+/// [`FitReflectance`] at chosen vertices: per vertex its position, blend weights and
+/// shading normal.
+struct FitAtVertices<'a> {
+    materials: &'a [Lafortune],
+    clusters: usize,
+    positions: Vec<Vec3>,
+    weights: Vec<f32>,
+    normals: Vec<Vec3>,
+}
+
+impl crate::stages::register::photometric::Reflectance for FitReflectance {
+    fn at_vertices<'s>(
+        &'s self,
+        mesh: &Mesh,
+        vertices: &[usize],
+    ) -> Box<dyn crate::stages::register::photometric::PointReflectance + 's> {
+        let appearance = FitAppearance {
+            materials: &self.materials,
+            maps: &self.maps,
+        };
+        let clusters = self.maps.clusters;
+        let mut at = FitAtVertices {
+            materials: &self.materials,
+            clusters,
+            positions: Vec::with_capacity(vertices.len()),
+            weights: Vec::with_capacity(vertices.len() * clusters),
+            normals: Vec::with_capacity(vertices.len()),
+        };
+        for &v in vertices {
+            // The vertex as a traced point: FitAppearance reads only its UV and normal.
+            let hit = PixelTrace {
+                triangle: 0,
+                t: 0.0,
+                position: mesh.positions[v],
+                barycentric: [1.0, 0.0, 0.0],
+                normal: mesh.normals[v],
+                uv: mesh.uvs[v],
+                shadowed: false,
+            };
+            let (weights, normal) = appearance.shading(&hit);
+            at.positions.push(mesh.positions[v]);
+            at.weights.extend_from_slice(&weights);
+            at.normals.push(normal);
+        }
+        Box::new(at)
+    }
+
+    fn name(&self) -> String {
+        format!("fit {}", self.dir.display())
+    }
+}
+
+impl crate::stages::register::photometric::PointReflectance for FitAtVertices<'_> {
+    fn radiance(&self, i: usize, eye: Vec3, light: &Light) -> [f32; 3] {
+        let k = self.clusters;
+        radiance(
+            self.materials,
+            &self.weights[i * k..(i + 1) * k],
+            self.normals[i],
+            self.positions[i],
+            eye,
+            light,
+        )
     }
 }
 
@@ -325,3 +450,220 @@ pub fn render_fit(
 
 /// Most samples per pixel of `render` (a 32x32 grid); more only costs time.
 pub const MAX_SPP: usize = 1024;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::cpu::silhouette::CpuSilhouette;
+    use crate::backend::SilhouetteRenderer;
+    use crate::model::atlas::{Atlas, AtlasOptions};
+    use crate::model::camera::{Intrinsics, Pose};
+    use crate::model::lafortune::Lobe;
+    use crate::model::photo::{Photo, PixelStatus};
+    use crate::stages::register::photometric::{refine_with_photometry, Photometry, Scene};
+    use crate::stages::register::silhouette::{
+        pose_at, register_silhouette, SilhouetteFit, SilhouetteOptions,
+    };
+    use glam::{DVec3, Mat4};
+
+    /// A unit sphere (its outline is the same from everywhere: only the shading can pin
+    /// an orbit), with a glossy checkerboard fit on the bumpy scene's lat-long atlas.
+    fn glossy_checker_sphere() -> (Mesh, Vec<Lafortune>, FitMaps) {
+        let mut mesh = crate::lab::synth::scenes::bumpy_sphere(96, 48);
+        for (p, n) in mesh.positions.iter_mut().zip(mesh.normals.iter_mut()) {
+            *p = p.normalize();
+            *n = *p;
+        }
+        let (w, h) = (64u32, 32u32);
+        let atlas = Atlas::build(&mesh, w, h, AtlasOptions::default());
+        let mut maps = FitMaps {
+            width: w as usize,
+            height: h as usize,
+            clusters: 2,
+            weights: vec![0.0; (w * h * 2) as usize],
+            normals: vec![[0.0; 3]; (w * h) as usize],
+            error: vec![0.0; (w * h) as usize],
+            displacement: None,
+        };
+        for t in &atlas.texels {
+            let cell = atlas.cell(t);
+            maps.normals[cell] = t.normal.to_array();
+            // Squares of 8x8 texels.
+            let k = ((t.column / 8 + t.row / 8) % 2) as usize;
+            maps.weights[cell * 2 + k] = 1.0;
+        }
+        let glossy = Lafortune {
+            rho_d: [0.55, 0.45, 0.35],
+            lobes: vec![Lobe {
+                cxy: [-0.9; 3],
+                cz: [0.9; 3],
+                n: [40.0; 3],
+            }],
+            ggx: None,
+        };
+        let dark = Lafortune {
+            rho_d: [0.08, 0.1, 0.12],
+            lobes: vec![Lobe {
+                cxy: [-0.8; 3],
+                cz: [0.8; 3],
+                n: [15.0; 3],
+            }],
+            ggx: None,
+        };
+        (mesh, vec![glossy, dark], maps)
+    }
+
+    fn mean_vertex_error(mesh: &Mesh, k: &Intrinsics, a: &Pose, b: &Pose) -> f64 {
+        let sum: f64 = mesh
+            .positions
+            .iter()
+            .map(|p| {
+                let (pa, pb) = (k.project(a, p.as_dvec3()), k.project(b, p.as_dvec3()));
+                pa.unwrap().distance(pb.unwrap())
+            })
+            .sum();
+        sum / mesh.positions.len() as f64
+    }
+
+    /// On a glossy, textured sphere the Lambertian term (one gain per photograph) is
+    /// wrong and pulls the orbit off; the fit's rendering explains the photographs and
+    /// pins it.
+    #[test]
+    fn the_fits_shading_pins_the_orbit_where_lambert_is_wrong() {
+        let (mesh, materials, maps) = glossy_checker_sphere();
+        maps.check_renderable(Path::new("test")).unwrap();
+        let bvh = MeshBvh::build(&mesh);
+        let k = Intrinsics {
+            width: 120,
+            height: 90,
+            fx: 150.0,
+            fy: 150.0,
+            cx: 60.3,
+            cy: 44.8,
+            lens: None,
+        };
+        let truth = Pose {
+            rotation: crate::model::camera::rotation_exp(DVec3::new(0.3, -0.4, 0.1)),
+            translation: DVec3::new(0.0, 0.0, 4.0),
+        };
+        let rows = truth.to_rows().map(|r| r.map(|v| v as f32));
+        let camera = Camera {
+            id: "c".into(),
+            width: k.width,
+            height: k.height,
+            fx: k.fx as f32,
+            fy: k.fy as f32,
+            cx: k.cx as f32,
+            cy: k.cy as f32,
+            world_to_camera: Mat4::from_cols_array_2d(&rows).transpose(),
+            centre: truth.centre().as_vec3(),
+            lens: None,
+        };
+        // Two lights (one leaves a turn about the axis through it free), near the camera's
+        // side so the highlights are on the visible half.
+        let eye = truth.centre().as_vec3();
+        let side = (truth.rotation.transpose() * DVec3::X).as_vec3();
+        let up = (truth.rotation.transpose() * DVec3::Y).as_vec3();
+        let lights = [
+            Light {
+                id: "l".into(),
+                position: eye + side * 2.5 - up * 1.5,
+                intensity: [20.0; 3],
+            },
+            Light {
+                id: "m".into(),
+                position: eye - side * 2.0 + up * 2.0,
+                intensity: [20.0; 3],
+            },
+        ];
+        let appearance = FitAppearance {
+            materials: &materials,
+            maps: &maps,
+        };
+        let renderer = Renderer {
+            mesh: &mesh,
+            bvh: &bvh,
+            appearance: &appearance,
+        };
+        let (w, h) = (k.width as usize, k.height as usize);
+        let photos: Vec<(Photo, &Light)> = lights
+            .iter()
+            .map(|l| {
+                let rgb = renderer.render(&camera, l, 9, PixelSampling::Stratified, 0.0);
+                let photo = Photo {
+                    width: w,
+                    height: h,
+                    status: vec![PixelStatus::Ok; w * h],
+                    rgb,
+                    bad_pixels: 0,
+                    masked_pixels: 0,
+                };
+                (photo, l)
+            })
+            .collect();
+        let fit = FitReflectance {
+            materials: materials.clone(),
+            maps: maps.clone(),
+            dir: "fit".into(),
+        };
+        let silhouettes = CpuSilhouette(&mesh);
+        let mask = silhouettes.coverage(&k, &truth, 4);
+        let start = pose_at(
+            &truth,
+            &k,
+            DVec3::ZERO,
+            4.0,
+            1.0,
+            &[2.0, -1.5, 1.0, 3.0, -3.0, 1.0],
+        );
+        let options = SilhouetteOptions::default();
+        let outline = register_silhouette(&silhouettes, &mesh, &k, &start, &mask, None, &options);
+        let scene = Scene::new(&mesh, &bvh);
+        let refine = |reflectance: Option<
+            &dyn crate::stages::register::photometric::Reflectance,
+        >|
+         -> (SilhouetteFit, f64, f64) {
+            let term =
+                Photometry::from_photographs(&scene, &photos, &k, &outline.pose, reflectance)
+                    .unwrap();
+            let fit = refine_with_photometry(
+                &silhouettes,
+                &mesh,
+                &k,
+                &mask,
+                None,
+                &term,
+                &outline,
+                &options,
+            );
+            let at_truth = term.cost(&k, &truth);
+            (fit, at_truth, term.cost(&k, &outline.pose))
+        };
+        let (lambert, lambert_truth, lambert_outline) = refine(None);
+        let (with_fit, fit_truth, fit_outline) = refine(Some(&fit));
+        let e = |p: &Pose| mean_vertex_error(&mesh, &k, p, &truth);
+        eprintln!(
+            "start {:.2} px, outline {:.2} px, Lambertian {:.3} px, fit {:.3} px; cost at truth / outline: Lambert {lambert_truth:.3e} / {lambert_outline:.3e}, fit {fit_truth:.3e} / {fit_outline:.3e}",
+            e(&start),
+            e(&outline.pose),
+            e(&lambert.pose),
+            e(&with_fit.pose)
+        );
+        // The fit's rendering is the photographs' (up to the pixel integration); the
+        // Lambertian shading is not.
+        assert!(fit_truth < 1e-3, "{fit_truth}");
+        assert!(
+            lambert_truth > 30.0 * fit_truth,
+            "{lambert_truth} vs {fit_truth}"
+        );
+        assert!(e(&with_fit.pose) < 0.3, "{}", e(&with_fit.pose));
+        assert!(
+            e(&lambert.pose) > 2.0 * e(&with_fit.pose),
+            "Lambertian {} px, fit {} px",
+            e(&lambert.pose),
+            e(&with_fit.pose)
+        );
+        assert_eq!(with_fit.photometric_model.as_deref(), Some("fit fit"));
+        assert_eq!(lambert.photometric_model.as_deref(), Some("lambertian"));
+    }
+}

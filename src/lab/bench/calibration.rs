@@ -262,6 +262,7 @@ pub fn run(
         false,
         &MaskSource::default(),
         renderer.as_ref(),
+        None,
         &SilhouetteOptions::default(),
         |_, _| {},
     )?;

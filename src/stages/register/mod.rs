@@ -108,7 +108,9 @@ pub struct CameraReport {
 }
 
 /// Register every camera of a scan; `renderer` renders the scan's mesh (needed for
-/// `silhouette`, and for the mismatch report of the others where masks exist).
+/// `silhouette`, and for the mismatch report of the others where masks exist);
+/// `reflectance`, where given, is what the photometric term renders the mesh with (a
+/// previous fit's materials) instead of Lambertian shading.
 #[allow(clippy::too_many_arguments)]
 pub fn register_scan(
     scan: &crate::io::scan::Scan,
@@ -117,6 +119,7 @@ pub fn register_scan(
     focal_free: bool,
     masks: &MaskSource,
     renderer: &dyn SilhouetteRenderer,
+    reflectance: Option<&dyn photometric::Reflectance>,
     options: &SilhouetteOptions,
     mut on_camera: impl FnMut(usize, usize),
 ) -> Result<Vec<CameraReport>, RegisterError> {
@@ -285,9 +288,14 @@ pub fn register_scan(
                         options,
                     );
                     if options.photometry.wanted(&fit, options) {
-                        if let Some(term) =
-                            photometric::Photometry::build(scan, &scene, index, &k, &fit.pose)?
-                        {
+                        if let Some(term) = photometric::Photometry::build(
+                            scan,
+                            &scene,
+                            index,
+                            &k,
+                            &fit.pose,
+                            reflectance,
+                        )? {
                             fit = photometric::refine_with_photometry(
                                 renderer,
                                 &scan.mesh,

@@ -4,11 +4,15 @@
 //! moves the lit side of the object across the image. Two things come from that:
 //!
 //! - [`Photometry`]: the camera's photographs against a rendering of the mesh under the
-//!   scan's lights. The rendering is Lambertian with one gain per photograph (fitted in
-//!   closed form at every pose: it absorbs albedo and exposure), evaluated at mesh
-//!   vertices the camera sees; a vertex's predicted value depends only on where it is and
-//!   where the light is, not on the camera, so a pose only moves where each vertex reads
-//!   the photograph (bilinear, so the cost is smooth in the pose).
+//!   scan's lights, evaluated at mesh vertices the camera sees, with one gain per
+//!   photograph (fitted in closed form at every pose). Without a fit the rendering is
+//!   Lambertian: the gain absorbs albedo and exposure, a vertex's predicted value depends
+//!   only on where it is and where the light is, and a pose only moves where each vertex
+//!   reads the photograph (bilinear, so the cost is smooth in the pose). With a
+//!   [`Reflectance`] (a previous fit's materials, weights and normals: `register --fit`)
+//!   the prediction is that fit's rendering, which depends on the view direction too, so
+//!   it is recomputed at every pose; the gain stays as the photographs' exposure (1 for
+//!   the photographs the fit was made from).
 //! - [`known_region`]: a mask thresholded from photographs loses the object's unlit part.
 //!   The mesh at the current pose says which pixels would be unlit in every photograph of
 //!   the camera; near them a dark pixel may be unlit object or background, so the outline
@@ -23,7 +27,7 @@ use glam::{DVec3, Vec2, Vec3};
 use crate::backend::SilhouetteRenderer;
 use crate::io::scan::Scan;
 use crate::math::simplex::downhill_simplex;
-use crate::model::camera::{Intrinsics, Pose};
+use crate::model::camera::{Intrinsics, Light, Pose};
 use crate::model::mask::Coverage;
 use crate::model::mesh::Mesh;
 use crate::model::photo::{bilinear_taps, PixelStatus};
@@ -42,19 +46,45 @@ const MIN_COS_VIEW: f32 = 0.3;
 /// At most this many vertices (evenly strided) carry the photometric term.
 const MAX_POINTS: usize = 4000;
 
-/// One photograph of the camera: luminance, usable pixels, predicted shading per point.
+/// One photograph of the camera: luminance, usable pixels, its light, and per point the
+/// Lambertian shading (without a fit) or 1 where the light reaches the point and 0 in a
+/// cast shadow (with one: the fit's BRDF and normal give the rest).
 struct ImageTerm {
     width: usize,
     height: usize,
     luminance: Vec<f32>,
     usable: Vec<bool>,
+    light: Light,
     shade: Vec<f32>,
 }
 
+/// A surface the photometric term can render: what a previous fit says the object's
+/// materials are (`register --fit`; the fit layer implements it with the renderer's own
+/// shading). Without one the term is Lambertian.
+pub trait Reflectance: Sync {
+    /// The surface at mesh vertices `vertices` (what does not change with the pose:
+    /// blend weights, shading normal), prepared once per camera.
+    fn at_vertices<'s>(&'s self, mesh: &Mesh, vertices: &[usize])
+        -> Box<dyn PointReflectance + 's>;
+    /// What the report calls it.
+    fn name(&self) -> String;
+}
+
+/// [`Reflectance::at_vertices`]' answer.
+pub trait PointReflectance: Sync {
+    /// Radiance (RGB, SPEC radiometry: BRDF × cos × intensity / d²) towards `eye` from
+    /// prepared vertex `i` under `light`, the light taken as unblocked (the term tests
+    /// cast shadows itself).
+    fn radiance(&self, i: usize, eye: Vec3, light: &Light) -> [f32; 3];
+}
+
 /// The photometric residual of one camera's photographs (see the module docs).
-pub struct Photometry {
+pub struct Photometry<'r> {
     points: Vec<DVec3>,
     images: Vec<ImageTerm>,
+    /// The fit's surface at the points; None: Lambertian.
+    surface: Option<Box<dyn PointReflectance + 'r>>,
+    model: String,
     /// Σ y² over the points and photographs at the pose it was built at: the unit of
     /// [`Photometry::cost`].
     scale: f64,
@@ -78,7 +108,7 @@ impl<'a> Scene<'a> {
 
     /// Lambertian shading of point `p` with normal `n` under light `l`: cos / d² times
     /// the light's luminance, 0 in its own or a cast shadow.
-    fn shade(&self, p: Vec3, n: Vec3, light: &crate::model::camera::Light) -> f32 {
+    fn shade(&self, p: Vec3, n: Vec3, light: &Light) -> f32 {
         let to = light.position - p;
         let d2 = to.length_squared().max(1e-12);
         let cos = n.dot(to) / d2.sqrt();
@@ -101,18 +131,19 @@ fn luminance_of(photo: &crate::model::photo::Photo) -> (Vec<f32>, Vec<bool>) {
     )
 }
 
-impl Photometry {
+impl<'r> Photometry<'r> {
     /// The term for camera `camera` of `scan` at `pose`: the vertices it sees there
     /// (facing it, unoccluded, inside the image) and their shading in each of its
-    /// photographs. None when it has no photograph or sees no vertex.
+    /// photographs, Lambertian or `reflectance`'s. None when it has no photograph or sees
+    /// no vertex.
     pub fn build(
         scan: &Scan,
         scene: &Scene,
         camera: usize,
         k: &Intrinsics,
         pose: &Pose,
-    ) -> Result<Option<Photometry>, RegisterError> {
-        let chosen = seen_vertices(scene, k, pose);
+        reflectance: Option<&'r dyn Reflectance>,
+    ) -> Result<Option<Photometry<'r>>, RegisterError> {
         let photos: Vec<usize> = (0..scan.images.len())
             .filter(|&i| scan.images[i].camera == camera)
             .collect();
@@ -120,7 +151,26 @@ impl Photometry {
         for &i in &photos {
             loaded.push((scan.load_photo(i)?, &scan.lights[scan.images[i].light]));
         }
-        Ok(Photometry::from_photos(scene, &chosen, &loaded, k, pose))
+        Ok(Photometry::from_photographs(
+            scene,
+            &loaded,
+            k,
+            pose,
+            reflectance,
+        ))
+    }
+
+    /// The term for photographs already loaded, each with the light it was taken under,
+    /// over the vertices the camera sees at `pose`. None without vertices or photographs.
+    pub fn from_photographs(
+        scene: &Scene,
+        photos: &[(crate::model::photo::Photo, &Light)],
+        k: &Intrinsics,
+        pose: &Pose,
+        reflectance: Option<&'r dyn Reflectance>,
+    ) -> Option<Photometry<'r>> {
+        let chosen = seen_vertices(scene, k, pose);
+        Photometry::from_photos(scene, &chosen, photos, k, pose, reflectance)
     }
 }
 
@@ -155,16 +205,17 @@ fn seen_vertices(scene: &Scene, k: &Intrinsics, pose: &Pose) -> Vec<usize> {
     chosen
 }
 
-impl Photometry {
+impl<'r> Photometry<'r> {
     /// The term over vertices `chosen` of the scene's mesh, from photographs and the
     /// light each was taken under. None without vertices or photographs.
     fn from_photos(
         scene: &Scene,
         chosen: &[usize],
-        photos: &[(crate::model::photo::Photo, &crate::model::camera::Light)],
+        photos: &[(crate::model::photo::Photo, &Light)],
         k: &Intrinsics,
         pose: &Pose,
-    ) -> Option<Photometry> {
+        reflectance: Option<&'r dyn Reflectance>,
+    ) -> Option<Photometry<'r>> {
         if chosen.is_empty() || photos.is_empty() {
             return None;
         }
@@ -173,15 +224,29 @@ impl Photometry {
             .iter()
             .map(|(photo, light)| {
                 let (luminance, usable) = luminance_of(photo);
+                let shade = chosen
+                    .iter()
+                    .map(|&v| {
+                        let (p, n) = (mesh.positions[v], mesh.normals[v]);
+                        match reflectance {
+                            None => scene.shade(p, n, light),
+                            // Lifted off the surface along the mesh normal like the
+                            // Lambertian test; the fit's normal decides the rest.
+                            Some(_) => f32::from(u8::from(scene.bvh.segment_clear(
+                                p + n * scene.epsilon,
+                                light.position,
+                                scene.epsilon,
+                            ))),
+                        }
+                    })
+                    .collect();
                 ImageTerm {
                     width: photo.width,
                     height: photo.height,
                     luminance,
                     usable,
-                    shade: chosen
-                        .iter()
-                        .map(|&v| scene.shade(mesh.positions[v], mesh.normals[v], light))
-                        .collect(),
+                    light: (*light).clone(),
+                    shade,
                 }
             })
             .collect();
@@ -191,6 +256,8 @@ impl Photometry {
                 .map(|&v| mesh.positions[v].as_dvec3())
                 .collect(),
             images,
+            surface: reflectance.map(|r| r.at_vertices(mesh, chosen)),
+            model: reflectance.map_or_else(|| "lambertian".to_string(), |r| r.name()),
             scale: 1.0,
         };
         let (_, energy) = term.residual(k, pose);
@@ -203,18 +270,49 @@ impl Photometry {
         self.points.len()
     }
 
+    /// Per photograph, the predicted luminance of every point seen from `pose`: the
+    /// Lambertian shading, or the fit's rendering from the camera's centre.
+    pub fn predicted(&self, pose: &Pose) -> Vec<Vec<f32>> {
+        let eye = pose.centre().as_vec3();
+        self.images
+            .iter()
+            .map(|img| match &self.surface {
+                None => img.shade.clone(),
+                Some(surface) => img
+                    .shade
+                    .iter()
+                    .enumerate()
+                    .map(|(i, lit)| {
+                        if *lit > 0.0 {
+                            let l = surface.radiance(i, eye, &img.light);
+                            LUMA[0] * l[0] + LUMA[1] * l[1] + LUMA[2] * l[2]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect(),
+            })
+            .collect()
+    }
+
+    /// The points' positions (world).
+    pub fn positions(&self) -> &[DVec3] {
+        &self.points
+    }
+
     /// Σ over photographs of `min_g Σ (y − g·s)²` and Σ y², where `y` is the photograph
-    /// read (bilinear) where `pose` projects a point and `s` its shading.
+    /// read (bilinear) where `pose` projects a point and `s` its predicted value.
     fn residual(&self, k: &Intrinsics, pose: &Pose) -> (f64, f64) {
         let pixels: Vec<Option<Vec2>> = self
             .points
             .iter()
             .map(|p| k.project(pose, *p).map(|v| v.as_vec2()))
             .collect();
+        let predicted = self.predicted(pose);
         let (mut cost, mut energy) = (0.0, 0.0);
-        for img in &self.images {
+        for (img, shade) in self.images.iter().zip(&predicted) {
             let (mut yy, mut ys, mut ss) = (0.0f64, 0.0f64, 0.0f64);
-            for (px, s) in pixels.iter().zip(&img.shade) {
+            for (px, s) in pixels.iter().zip(shade) {
                 // Behind the camera or off the image: the point reads nothing.
                 let y = match px {
                     Some(px)
@@ -246,9 +344,14 @@ impl Photometry {
     }
 
     /// The residual as a fraction of the photographs' energy at the pose it was built
-    /// at (dimensionless; 0 where the Lambertian rendering explains them exactly).
+    /// at (dimensionless; 0 where the rendering explains them exactly).
     pub fn cost(&self, k: &Intrinsics, pose: &Pose) -> f64 {
         self.residual(k, pose).0 / self.scale
+    }
+
+    /// What predicts the photographs: "lambertian" or the reflectance's name.
+    pub fn model(&self) -> &str {
+        &self.model
     }
 }
 
@@ -266,7 +369,7 @@ pub fn known_region(
     mask: &Coverage,
     margin_px: f64,
 ) -> (Coverage, f64) {
-    let lights: Vec<&crate::model::camera::Light> = scan
+    let lights: Vec<&Light> = scan
         .images
         .iter()
         .filter(|e| e.camera == camera)
@@ -423,6 +526,7 @@ pub fn refine_with_photometry(
         weakest_motion: weakest,
         photometric_residual: Some(photometry.cost(k, &pose)),
         photometric_points: Some(photometry.points()),
+        photometric_model: Some(photometry.model().to_string()),
     }
 }
 
@@ -560,7 +664,7 @@ mod tests {
         let before = mean_vertex_error(&mesh, &k, &start, &truth);
         assert!(before > 3.0, "{before}");
         let chosen = seen_vertices(&scene, &k, &start);
-        let term = Photometry::from_photos(&scene, &chosen, &photos, &k, &start).unwrap();
+        let term = Photometry::from_photos(&scene, &chosen, &photos, &k, &start, None).unwrap();
         // The rendering explains the photograph at the true pose, not at an orbited one.
         let at_truth = term.cost(&k, &truth);
         let orbited = pose_at(

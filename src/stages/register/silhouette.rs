@@ -131,6 +131,9 @@ pub struct SilhouetteFit {
     /// and how many vertices it read.
     pub photometric_residual: Option<f64>,
     pub photometric_points: Option<usize>,
+    /// With photometry: what predicted the photographs, "lambertian" or the fit's
+    /// rendering (`register --fit`: "fit FIT_DIR").
+    pub photometric_model: Option<String>,
 }
 
 /// A list of numbers with the non-finite ones as null (JSON has no infinity, and the
@@ -262,6 +265,7 @@ pub fn register_silhouette(
         weakest_motion: weakest,
         photometric_residual: None,
         photometric_points: None,
+        photometric_model: None,
     }
 }
 
