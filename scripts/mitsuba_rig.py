@@ -18,7 +18,8 @@
       radius errors (%).
   mitsuba_rig.py silhouettes --scan SCAN [--masks]
       re-renders a `lumifit synth --perturb-poses` scan's photographs (and with --masks its
-      object masks, from the film's alpha) at the true poses.
+      object masks, from ray coverage) at the true poses; --material glossy-checker
+      renders a checkerboard under a GGX coat instead of white diffuse.
   mitsuba_rig.py pose-error --scan SCAN
       mean vertex reprojection error of scan.json's poses against the true ones.
 
@@ -382,13 +383,24 @@ def silhouettes(a):
         sensor = sensor_dict(mi, cam, spp)
         sensor["film"]["pixel_format"] = "rgba"
         s["sensor"] = sensor
-        s["object"] = {"type": "obj", "filename": mesh, "face_normals": False,
-                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.7, 0.7]}}}
+        s["object"] = {"type": "obj", "filename": mesh, "face_normals": False, "bsdf": bsdf}
         if light is not None:
             s["light"] = {"type": "point", "position": light["position"],
                           "intensity": {"type": "rgb", "value": light["intensity"]}}
         return s
 
+    if a.material == "diffuse":
+        bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.7, 0.7]}}
+    else:
+        # Glossy and textured (issue 21's `register --fit`): a checkerboard in the mesh's
+        # UVs under a GGX coat, where a Lambertian rendering with one gain per photograph
+        # is wrong twice (the texture and the highlights).
+        bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": a.alpha, "int_ior": 1.5,
+                "nonlinear": False,
+                "diffuse_reflectance": {"type": "checkerboard",
+                                        "color0": {"type": "rgb", "value": [0.75, 0.6, 0.45]},
+                                        "color1": {"type": "rgb", "value": [0.2, 0.25, 0.3]},
+                                        "to_uv": mi.ScalarTransform4f().scale([a.checks, a.checks, 1.0])}}
     geometry = mi.load_dict({"type": "scene", "object": {"type": "obj", "filename": mesh}})
     for cid, cam in scan["cameras"].items():
         true_cam = dict(cam, world_to_camera=truth[cid]["world_to_camera"])
@@ -488,6 +500,10 @@ def main():
     m.add_argument("--photo-spp", type=int, default=16)
     m.add_argument("--masks", action="store_true", help="also write silhouettes/ID.png")
     m.add_argument("--grid", type=int, default=8, help="rays per pixel side of the masks' coverage")
+    m.add_argument("--material", choices=["diffuse", "glossy-checker"], default="diffuse",
+                   help="white diffuse, or a checkerboard (in UV) under a GGX coat (roughplastic)")
+    m.add_argument("--alpha", type=float, default=0.1, help="GGX roughness of the glossy coat")
+    m.add_argument("--checks", type=float, default=8.0, help="checkerboard squares per UV unit / 2")
     q = sub.add_parser("pose-error")
     q.add_argument("--scan", required=True)
     q.add_argument("--report", help="take the poses of a `register --report` file instead")
