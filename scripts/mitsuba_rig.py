@@ -369,9 +369,10 @@ def evaluate(a):
 
 
 def silhouettes(a):
-    """Re-render a lumifit scan's object masks (film alpha: exact box-filtered coverage)
-    and photographs (a white diffuse object under each image's point light) at the true
-    poses of ground_truth/cameras.json, with Mitsuba."""
+    """Re-render a lumifit scan's object masks (ray coverage) and photographs (a white
+    diffuse object, or with --material glossy-checker a UV checkerboard under a GGX coat,
+    under each image's point light) at the true poses of ground_truth/cameras.json, with
+    Mitsuba."""
     mi = mitsuba()
     scan = json.load(open(os.path.join(a.scan, "scan.json")))
     truth = json.load(open(os.path.join(a.scan, "ground_truth", "cameras.json")))["cameras"]
