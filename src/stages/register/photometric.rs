@@ -230,8 +230,9 @@ impl<'r> Photometry<'r> {
                         let (p, n) = (mesh.positions[v], mesh.normals[v]);
                         match reflectance {
                             None => scene.shade(p, n, light),
-                            // Lifted off the surface along the mesh normal like the
-                            // Lambertian test; the fit's normal decides the rest.
+                            // Lifted off the surface along the mesh normal (no
+                            // self-hit at a grazing light); the fit's own normal decides
+                            // whether the point faces the light.
                             Some(_) => f32::from(u8::from(scene.bvh.segment_clear(
                                 p + n * scene.epsilon,
                                 light.position,
