@@ -306,11 +306,16 @@ impl Config {
     }
 }
 
-/// Fit `config` on `kept` and re-render `held`.
+/// One split of the scan: the kept photographs (resampled) and the held-out ones.
+struct Split<'a> {
+    kept: &'a Scan,
+    held: &'a Scan,
+    prepared: &'a Prepared,
+}
+
+/// Fit `config` on the kept photographs and re-render the held-out ones.
 fn fit_and_render(
-    kept: &Scan,
-    held: &Scan,
-    prepared: &Prepared,
+    split: &Split<'_>,
     device: Device<'_>,
     options: &FitOptions,
     config: &Config,
@@ -318,14 +323,14 @@ fn fit_and_render(
     progress: &dyn crate::progress::Progress,
 ) -> Result<(FitOutcome, HeldOutSums), FitError> {
     let outcome = fit_prepared(
-        kept,
-        prepared,
+        split.kept,
+        split.prepared,
         device.backend,
         &config.apply(options),
         0.0,
         progress,
     )?;
-    let sums = held_out_error(held, &outcome, prepared, spp)?;
+    let sums = held_out_error(split.held, &outcome, split.prepared, spp)?;
     Ok((outcome, sums))
 }
 
@@ -361,16 +366,13 @@ pub fn fit_validated(
         let mut first_fold = HeldOutSums::default();
         let score = |config: Config| {
             let t = Instant::now();
-            let (outcome, sums) = fit_and_render(
-                &kept,
-                &held,
-                &prepared,
-                device,
-                options,
-                &config,
-                validation.spp,
-                progress,
-            )?;
+            let split = Split {
+                kept: &kept,
+                held: &held,
+                prepared: &prepared,
+            };
+            let (outcome, sums) =
+                fit_and_render(&split, device, options, &config, validation.spp, progress)?;
             // A candidate whose rendering overflows is out of the running (and no
             // non-finite number goes into report.json).
             let rel_rmse = sums.rel_rmse();
@@ -508,16 +510,13 @@ pub fn fit_validated(
                 break;
             }
             let prepared_f = prepare(&kept_f, device.resampler, &options.resample, progress)?;
-            let (_, sums) = fit_and_render(
-                &kept_f,
-                &held_f,
-                &prepared_f,
-                device,
-                options,
-                &chosen.0,
-                validation.spp,
-                progress,
-            )?;
+            let split = Split {
+                kept: &kept_f,
+                held: &held_f,
+                prepared: &prepared_f,
+            };
+            let (_, sums) =
+                fit_and_render(&split, device, options, &chosen.0, validation.spp, progress)?;
             pooled.add(&sums);
             fold_reports.push(Fold {
                 cameras: cameras_f,
