@@ -575,10 +575,10 @@ impl LmParameters for SphereParams {
     fn count(&self) -> usize {
         4
     }
-    fn values(&self) -> &[f64; MAX_PARAMS] {
+    fn values(&self) -> &[f64] {
         &self.p
     }
-    fn values_mut(&mut self) -> &mut [f64; MAX_PARAMS] {
+    fn values_mut(&mut self) -> &mut [f64] {
         &mut self.p
     }
     fn bounds(&self, i: usize) -> (f64, f64) {
