@@ -408,7 +408,7 @@ fn shared_lobe_shapes_recover_a_coloured_two_lobe_material_with_one_shape() {
         rho_d: [0.25, 0.15, 0.05],
         lobes: vec![
             Lobe {
-                cxy: scale.map(|s| -1.0 * s),
+                cxy: scale.map(|s| -s),
                 cz: scale,
                 n: [40.0; 3],
             },
@@ -420,7 +420,7 @@ fn shared_lobe_shapes_recover_a_coloured_two_lobe_material_with_one_shape() {
         ],
         ggx: None,
     };
-    let data = synthetic_lumitexels(&[truth.clone()], 40, 50, 0.0, 11);
+    let data = synthetic_lumitexels(std::slice::from_ref(&truth), 40, 50, 0.0, 11);
     let members = vec![(0..40u32).collect::<Vec<_>>()];
     let starts = initial_guesses(&CpuBackend, &data, &members, BasisModel::Lafortune, 2, 3);
     let lm = lumifit::math::lm::LmOptions::default();

@@ -307,6 +307,7 @@ impl Config {
 }
 
 /// Fit `config` on `kept` and re-render `held`.
+#[allow(clippy::too_many_arguments)]
 fn fit_and_render(
     kept: &Scan,
     held: &Scan,
