@@ -1,6 +1,7 @@
 //! Cameras from other tools: COLMAP models written by COLMAP's own library (pycolmap 4.2.1,
 //! `scripts/colmap_from_scan.py`, committed under tests/data/colmap), Metashape XML written
-//! here in its documented layout, and every bad input named with its file and problem.
+//! here and by `scripts/metashape_from_scan.py` (committed under tests/data/metashape) in
+//! its documented layout, and every bad input named with its file and problem.
 
 mod common;
 
@@ -639,4 +640,32 @@ fn metashape_inputs_it_cannot_represent_or_parse_are_refused_by_file_and_line() 
         .unwrap_err()
         .to_string();
     assert!(e.contains("has no <chunk>"), "{e}");
+}
+
+/// An export written by `scripts/metashape_from_scan.py` (plain Python, not this file's
+/// writer) from the `scan_lens` fixture's scan, its cameras in a chunk that a similarity of
+/// scale 1.7 takes to the mesh: `python3 scripts/metashape_from_scan.py SCAN
+/// tests/data/metashape/scan_lens_similarity.xml --chunk similarity`, SCAN from `lumifit
+/// synth` with `common::tiny_options()` and the fixture lens. Read in the world frame the
+/// cameras are the truth; in the chunk's frame they are not.
+#[test]
+fn a_metashape_export_from_the_python_writer_gives_back_the_true_cameras() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = spoiled_scan(dir.path(), &fixture_lens());
+    let xml = data("metashape/scan_lens_similarity.xml");
+    let read = import_metashape(&xml, MetashapeFrame::World).unwrap();
+    assert_eq!(read.unaligned, vec!["never_aligned".to_string()]);
+    let report = import_cameras(dir.path(), &xml, &read.cameras, None).unwrap();
+    assert_eq!(report.matched.len(), truth.images.len());
+    assert_true_cameras(dir.path(), &truth, 1e-6, "world frame");
+    let local = import_metashape(&xml, MetashapeFrame::Chunk).unwrap();
+    for c in &local.cameras {
+        let img = truth
+            .images
+            .iter()
+            .find(|i| lumifit::io::import::stem(&i.file) == c.name)
+            .unwrap();
+        let diff = camera_difference(&c.camera, &truth.cameras[&img.camera]);
+        assert!(diff > 0.1, "{}: chunk frame within {diff:.2e}", c.name);
+    }
 }
