@@ -142,9 +142,9 @@ fn fit_counts_follow_validation() {
         max_lobes,
     };
     // Lafortune 1–3, GGX, the mesh's normals, the sparsity prior, shared lobe shapes,
-    // a cluster count, two more folds, the refit.
-    assert_eq!(work(0.1, (1, 3), 1), scan_of(11, 3));
-    assert_eq!(work(0.1, (2, 2), 2), scan_of(9, 2));
+    // two more folds, two cluster counts on three folds each, the refit.
+    assert_eq!(work(0.1, (1, 3), 1), scan_of(16, 3));
+    assert_eq!(work(0.1, (2, 2), 2), scan_of(14, 2));
     assert_eq!(work(0.0, (1, 3), 2), scan_of(1, 2));
 }
 

@@ -418,16 +418,20 @@ pub fn scan_work(
         } else {
             0
         };
-        // Models, mesh normals, sparsity, shared shapes, one cluster count (fewer or
-        // else more: at least one, at most two), the other folds, the refit.
+        // Models, mesh normals, sparsity, shared shapes, the other folds, at most two
+        // cluster counts on every fold, the refit.
+        let folds = validation.folds.max(1);
         let fits = lobe_counts
             + usize::from(validation.ggx)
             + 1
             + usize::from(validation.try_sparsity)
             + usize::from(validation.try_shared_shape)
-            + usize::from(validation.try_cluster_counts)
-            + validation.folds.max(1)
-            - 1
+            + (folds - 1)
+            + if validation.try_cluster_counts {
+                2 * folds
+            } else {
+                0
+            }
             + 1;
         (fits, if lafortune { hi } else { 1 })
     } else {

@@ -92,6 +92,8 @@ pub struct Candidate {
     pub clusters: usize,
     /// `f64::MAX` when its rendering was not finite.
     pub rel_rmse: f64,
+    /// For a cluster count: the error over all folds, by which it was judged.
+    pub all_folds_rel_rmse: Option<f64>,
     pub seconds: f64,
 }
 
@@ -363,7 +365,6 @@ pub fn fit_validated(
                 tried.push((BasisModel::Lafortune, lobes));
             }
         }
-        let mut first_fold = HeldOutSums::default();
         let score = |config: Config| {
             let t = Instant::now();
             let split = Split {
@@ -391,6 +392,7 @@ pub fn fit_validated(
                     fixed_clusters: config.clusters,
                     clusters: outcome.materials.len(),
                     rel_rmse,
+                    all_folds_rel_rmse: None,
                     seconds: t.elapsed().as_secs_f64(),
                 },
                 sums,
@@ -468,63 +470,101 @@ pub fn fit_validated(
                 new <= old * 1.01
             })?;
         }
-        // One cluster fewer (kept within 1%), else one more (kept when better by 1%).
+        // The other folds, resampled once: the chosen model is measured on them, and
+        // a cluster count is judged on all of them (on one fold a fourth cluster of the
+        // Mitsuba `ggx` scene scored 10% better and re-rendered novel views twice as badly).
+        let mut others = Vec::new();
+        for fold in 1..folds {
+            let Some((kept_f, held_f, cameras_f)) = split(scan, validation.fraction, fold, folds)
+            else {
+                break;
+            };
+            // Folds repeat once the shifts wrap around (few cameras, large fractions).
+            let names =
+                |h: &Scan| -> Vec<String> { h.images.iter().map(|e| e.name.clone()).collect() };
+            if names(&held_f) == names(&held)
+                || others
+                    .iter()
+                    .any(|o: &(Scan, Scan, Vec<String>, Prepared)| names(&o.1) == names(&held_f))
+            {
+                break;
+            }
+            let prepared_f = prepare(&kept_f, device.resampler, &options.resample, progress)?;
+            others.push((kept_f, held_f, cameras_f, prepared_f));
+        }
+        let on_other_folds = |config: &Config| -> Result<Vec<HeldOutSums>, FitError> {
+            others
+                .iter()
+                .map(|(kept_f, held_f, _, prepared_f)| {
+                    let split = Split {
+                        kept: kept_f,
+                        held: held_f,
+                        prepared: prepared_f,
+                    };
+                    fit_and_render(&split, device, options, config, validation.spp, progress)
+                        .map(|(_, sums)| sums)
+                })
+                .collect()
+        };
+        let pooled_of = |first: &HeldOutSums, rest: &[HeldOutSums]| {
+            let mut p = *first;
+            for r in rest {
+                p.add(r);
+            }
+            p
+        };
+        let mut chosen_others = on_other_folds(&chosen.0)?;
+        // One cluster fewer (kept within 1%), else one more (kept when better by 1%), by
+        // the error over all folds.
         if validation.try_cluster_counts && chosen.0.clusters.is_none() {
             let k = chosen.1.clusters;
-            let config = Config {
-                clusters: Some(k.saturating_sub(1)),
-                ..chosen.0
-            };
-            let fewer = k > 1
-                && keep(&mut candidates, &mut chosen, config, &|new, old| {
-                    new <= old * 1.01
-                })?;
-            if !fewer && k < options.cluster.max_clusters {
+            let mut tries: Vec<(usize, bool)> = Vec::new();
+            if k > 1 {
+                tries.push((k - 1, true));
+            }
+            if k < options.cluster.max_clusters {
+                tries.push((k + 1, false));
+            }
+            for (count, fewer) in tries {
                 let config = Config {
-                    clusters: Some(k + 1),
+                    clusters: Some(count),
                     ..chosen.0
                 };
-                keep(&mut candidates, &mut chosen, config, &|new, old| {
-                    new < old / 1.01
-                })?;
+                let (mut c, sums) = score(config)?;
+                let rest = on_other_folds(&config)?;
+                let all = pooled_of(&sums, &rest).rel_rmse();
+                let current = pooled_of(&chosen.2, &chosen_others).rel_rmse();
+                c.all_folds_rel_rmse = Some(all);
+                candidates.push(c.clone());
+                let better = if fewer {
+                    all <= current * 1.01
+                } else {
+                    all < current / 1.01
+                };
+                if better {
+                    chosen = (config, c, sums);
+                    chosen_others = rest;
+                }
+                if better && fewer {
+                    break;
+                }
             }
         }
-        first_fold.add(&chosen.2);
         let mut fold_reports = vec![Fold {
             cameras: cameras.clone(),
             images: held.images.len(),
             rel_rmse: chosen.2.rel_rmse(),
             unobserved: chosen.2.unobserved(),
         }];
-        // The chosen model on the other folds: the error reported is theirs together.
-        let mut pooled = first_fold;
-        for fold in 1..folds {
-            let Some((kept_f, held_f, cameras_f)) = split(scan, validation.fraction, fold, folds)
-            else {
-                break;
-            };
-            if fold_reports
-                .iter()
-                .any(|f| f.cameras == cameras_f && !f.cameras.is_empty())
-            {
-                break;
-            }
-            let prepared_f = prepare(&kept_f, device.resampler, &options.resample, progress)?;
-            let split = Split {
-                kept: &kept_f,
-                held: &held_f,
-                prepared: &prepared_f,
-            };
-            let (_, sums) =
-                fit_and_render(&split, device, options, &chosen.0, validation.spp, progress)?;
-            pooled.add(&sums);
+        for ((_, held_f, cameras_f, _), sums) in others.iter().zip(&chosen_others) {
             fold_reports.push(Fold {
-                cameras: cameras_f,
+                cameras: cameras_f.clone(),
                 images: held_f.images.len(),
                 rel_rmse: sums.rel_rmse(),
                 unobserved: sums.unobserved(),
             });
         }
+        let pooled = pooled_of(&chosen.2, &chosen_others);
         let rel_rmse = pooled.rel_rmse();
         let rel_rmse = if rel_rmse.is_finite() {
             rel_rmse
