@@ -119,6 +119,10 @@ pub fn project(
     }
 }
 
+/// How much less likely (in nats) than a sparse texel's own nearest cluster every
+/// neighbour's blend must be before [`fill_sparse`] waits for other neighbours.
+const CONTRADICTED: f64 = 8.0;
+
 /// Texels too sparse to project (1 to `min_samples - 1` samples) take a blend from their
 /// neighbours (`neighbours(t)`: its surface neighbours in the atlas window) that are well
 /// sampled, or were filled in an earlier pass: the fill grows inwards from the well-sampled
@@ -171,11 +175,28 @@ pub fn fill_sparse(
         sq.max(0.0)
     };
     let sigma2 = residual_variance(projection, data, &known);
+    // Each sparse texel's own nearest cluster (the provisional weights of [`project`]) and
+    // the squared residual of its samples under it.
+    let own: Vec<(Vec<f32>, f64)> = projection
+        .sparse
+        .iter()
+        .map(|&t| {
+            let t = t as usize;
+            (
+                projection.of(t).to_vec(),
+                projection.error[t] * data.samples_of(t) as f64,
+            )
+        })
+        .collect();
     let mut pending: Vec<u32> = projection.sparse.clone();
     let mut filled = 0;
+    // Whether texels whose samples contradict every neighbour's blend are filled now
+    // (from their own nearest cluster too) rather than waiting for more neighbours.
+    let mut last_resort = false;
     for _ in 0..MAX_PASSES {
         let mut this_pass: Vec<(u32, Vec<f32>, f64)> = Vec::new();
         let mut rest = Vec::new();
+        let mut waiting = 0;
         for &t in &pending {
             let sources: Vec<u32> = neighbours(t)
                 .into_iter()
@@ -194,8 +215,26 @@ pub fn fill_sparse(
             let i = slot[&t];
             let mut candidates: Vec<Vec<f32>> = vec![mean];
             candidates.extend(sources.iter().map(|&u| projection.of(u as usize).to_vec()));
-            let residuals: Vec<f64> = candidates.iter().map(|w| squared_residual(i, w)).collect();
-            let least = residuals.iter().copied().fold(f64::INFINITY, f64::min);
+            let mut residuals: Vec<f64> =
+                candidates.iter().map(|w| squared_residual(i, w)).collect();
+            let mut least = residuals.iter().copied().fold(f64::INFINITY, f64::min);
+            // The samples say "none of these" (every candidate at least e^CONTRADICTED
+            // less likely than the texel's own nearest cluster): the material the
+            // neighbours known so far have is not this texel's. Wait for the rest of the
+            // neighbourhood to be filled; once nothing else moves, take the own nearest
+            // cluster among the candidates. (Filled from whichever side happened to be
+            // known first, a texel seen green took orange in one fit and green in the
+            // other; docs/measurements.md, 2026-12-22.)
+            if (least - own[i].1) / (2.0 * sigma2) > CONTRADICTED {
+                if !last_resort {
+                    rest.push(t);
+                    waiting += 1;
+                    continue;
+                }
+                candidates.push(own[i].0.clone());
+                residuals.push(own[i].1);
+                least = least.min(own[i].1);
+            }
             let likelihood: Vec<f64> = residuals
                 .iter()
                 .map(|sq| (-(sq - least) / (2.0 * sigma2)).exp())
@@ -211,8 +250,13 @@ pub fn fill_sparse(
             this_pass.push((t, best, best_sq));
         }
         if this_pass.is_empty() {
+            if waiting > 0 && !last_resort {
+                last_resort = true;
+                continue;
+            }
             break;
         }
+        last_resort = false;
         // Commit after the pass, so the result does not depend on the visiting order.
         for (t, w, sq) in &this_pass {
             let t = *t as usize;
@@ -519,5 +563,55 @@ mod tests {
                 pair[1]
             );
         }
+    }
+
+    #[test]
+    fn a_sparse_texel_waits_for_the_neighbour_whose_material_its_samples_show() {
+        use crate::backend::cpu::CpuBackend;
+        use crate::model::lafortune::{ClusterParams, Lafortune};
+        use crate::model::lumitexels::Lumitexels;
+        let orange = [0.6f32, 0.3, 0.08];
+        let green = [0.08f32, 0.35, 0.1];
+        let cos_i = 0.70710677f32;
+        let sample = |rho: [f32; 3]| rho.map(|v| v / std::f32::consts::PI * cos_i);
+        // Texel 0 orange and 1 green, well sampled; 2 and 3 one green sample each.
+        // Texel 2 touches 0 and 3, texel 3 touches 1 and 2: in the first pass only
+        // orange is known next to texel 2.
+        let colours = [
+            [orange; 6].to_vec(),
+            [green; 6].to_vec(),
+            vec![green],
+            vec![green],
+        ];
+        let mut lt = Lumitexels {
+            offsets: vec![0],
+            ..Default::default()
+        };
+        for texel in &colours {
+            for rho in texel {
+                lt.image.push(0);
+                lt.w_i.push([0.70710677, 0.0, 0.70710677]);
+                lt.w_o.push([0.0, 0.0, 1.0]);
+                lt.cos_i.push(cos_i);
+                lt.cos_o.push(1.0);
+                lt.cos_io.push(cos_i);
+                lt.r.push(sample(*rho));
+            }
+            lt.offsets.push(lt.image.len() as u32);
+        }
+        let as_params = |rho: [f32; 3]| -> ClusterParams {
+            let l = Lafortune::lambertian(rho.map(|v| v as f64));
+            [l.channel(0), l.channel(1), l.channel(2)]
+        };
+        let basis = [as_params(orange), as_params(green)];
+        let mut projection = super::project(&CpuBackend, &lt, &basis, 3, 0.0);
+        assert_eq!(projection.sparse, vec![2, 3]);
+        super::fill_sparse(&mut projection, &CpuBackend, &lt, &basis, |t| match t {
+            2 => vec![0, 3],
+            3 => vec![1, 2],
+            _ => vec![],
+        });
+        let w = projection.of(2);
+        assert!(w[0].abs() < 0.02 && (w[1] - 1.0).abs() < 0.02, "{w:?}");
     }
 }
