@@ -293,6 +293,40 @@ fn residual_variance(projection: &Projection, data: &Lumitexels, own: &[bool]) -
 
 #[cfg(test)]
 mod tests {
+
+    /// Diffuse samples seen from above, lit at 45° (`r = rho_d / π · cos_i`): one texel
+    /// per entry of `colours`, one sample per colour.
+    fn diffuse_texels(colours: &[Vec<[f32; 3]>]) -> crate::model::lumitexels::Lumitexels {
+        let cos_i = 0.70710677f32;
+        let mut lt = crate::model::lumitexels::Lumitexels {
+            offsets: vec![0],
+            ..Default::default()
+        };
+        for texel in colours {
+            for rho in texel {
+                lt.image.push(0);
+                lt.w_i.push([0.70710677, 0.0, 0.70710677]);
+                lt.w_o.push([0.0, 0.0, 1.0]);
+                lt.cos_i.push(cos_i);
+                lt.cos_o.push(1.0);
+                lt.cos_io.push(cos_i);
+                lt.r.push(rho.map(|v| v / std::f32::consts::PI * cos_i));
+            }
+            lt.offsets.push(lt.image.len() as u32);
+        }
+        lt
+    }
+
+    /// Lambertian basis BRDFs of these albedos.
+    fn lambertian_basis(albedos: &[[f32; 3]]) -> Vec<crate::model::lafortune::ClusterParams> {
+        albedos
+            .iter()
+            .map(|rho| {
+                let l = crate::model::lafortune::Lafortune::lambertian(rho.map(|v| v as f64));
+                [l.channel(0), l.channel(1), l.channel(2)]
+            })
+            .collect()
+    }
     use crate::math::linalg::nnls;
 
     fn normal_equations(a: &[Vec<f64>], b: &[f64]) -> (Vec<f64>, Vec<f64>) {
@@ -414,42 +448,17 @@ mod tests {
     #[test]
     fn a_sparse_texel_takes_the_neighbour_blend_its_samples_support() {
         use crate::backend::cpu::CpuBackend;
-        use crate::model::lafortune::{ClusterParams, Lafortune};
-        use crate::model::lumitexels::Lumitexels;
         let orange = [0.6f32, 0.3, 0.08];
         let green = [0.08f32, 0.35, 0.1];
-        // Diffuse samples seen from above, lit at 45°: r = rho_d / π · cos_i.
-        let cos_i = 0.70710677f32;
-        let sample = |rho: [f32; 3]| rho.map(|v| v / std::f32::consts::PI * cos_i);
         // Texel 0: orange, 6 samples; texels 1 and 2: green, 6 each; texel 3: one orange
         // sample, its neighbours 0, 1, 2 (two green, one orange).
-        let colours = [
+        let lt = diffuse_texels(&[
             [orange; 6].to_vec(),
             [green; 6].to_vec(),
             [green; 6].to_vec(),
             vec![orange],
-        ];
-        let mut lt = Lumitexels {
-            offsets: vec![0],
-            ..Default::default()
-        };
-        for texel in &colours {
-            for rho in texel {
-                lt.image.push(0);
-                lt.w_i.push([0.70710677, 0.0, 0.70710677]);
-                lt.w_o.push([0.0, 0.0, 1.0]);
-                lt.cos_i.push(cos_i);
-                lt.cos_o.push(1.0);
-                lt.cos_io.push(cos_i);
-                lt.r.push(sample(*rho));
-            }
-            lt.offsets.push(lt.image.len() as u32);
-        }
-        let as_params = |rho: [f32; 3]| -> ClusterParams {
-            let l = Lafortune::lambertian(rho.map(|v| v as f64));
-            [l.channel(0), l.channel(1), l.channel(2)]
-        };
-        let basis = [as_params(orange), as_params(green)];
+        ]);
+        let basis = lambertian_basis(&[orange, green]);
         let mut projection = super::project(&CpuBackend, &lt, &basis, 3, 0.0);
         assert_eq!(projection.sparse, vec![3]);
         let filled = super::fill_sparse(&mut projection, &CpuBackend, &lt, &basis, |t| {
@@ -568,42 +577,18 @@ mod tests {
     #[test]
     fn a_sparse_texel_waits_for_the_neighbour_whose_material_its_samples_show() {
         use crate::backend::cpu::CpuBackend;
-        use crate::model::lafortune::{ClusterParams, Lafortune};
-        use crate::model::lumitexels::Lumitexels;
         let orange = [0.6f32, 0.3, 0.08];
         let green = [0.08f32, 0.35, 0.1];
-        let cos_i = 0.70710677f32;
-        let sample = |rho: [f32; 3]| rho.map(|v| v / std::f32::consts::PI * cos_i);
         // Texel 0 orange and 1 green, well sampled; 2 and 3 one green sample each.
         // Texel 2 touches 0 and 3, texel 3 touches 1 and 2: in the first pass only
         // orange is known next to texel 2.
-        let colours = [
+        let lt = diffuse_texels(&[
             [orange; 6].to_vec(),
             [green; 6].to_vec(),
             vec![green],
             vec![green],
-        ];
-        let mut lt = Lumitexels {
-            offsets: vec![0],
-            ..Default::default()
-        };
-        for texel in &colours {
-            for rho in texel {
-                lt.image.push(0);
-                lt.w_i.push([0.70710677, 0.0, 0.70710677]);
-                lt.w_o.push([0.0, 0.0, 1.0]);
-                lt.cos_i.push(cos_i);
-                lt.cos_o.push(1.0);
-                lt.cos_io.push(cos_i);
-                lt.r.push(sample(*rho));
-            }
-            lt.offsets.push(lt.image.len() as u32);
-        }
-        let as_params = |rho: [f32; 3]| -> ClusterParams {
-            let l = Lafortune::lambertian(rho.map(|v| v as f64));
-            [l.channel(0), l.channel(1), l.channel(2)]
-        };
-        let basis = [as_params(orange), as_params(green)];
+        ]);
+        let basis = lambertian_basis(&[orange, green]);
         let mut projection = super::project(&CpuBackend, &lt, &basis, 3, 0.0);
         assert_eq!(projection.sparse, vec![2, 3]);
         super::fill_sparse(&mut projection, &CpuBackend, &lt, &basis, |t| match t {
