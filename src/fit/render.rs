@@ -460,7 +460,9 @@ mod tests {
     use crate::model::camera::{Intrinsics, Pose};
     use crate::model::lafortune::Lobe;
     use crate::model::photo::{Photo, PixelStatus};
-    use crate::stages::register::photometric::{refine_with_photometry, Photometry, Scene};
+    use crate::stages::register::photometric::{
+        mean_vertex_error, refine_with_photometry, Photometry, Scene,
+    };
     use crate::stages::register::silhouette::{
         pose_at, register_silhouette, SilhouetteFit, SilhouetteOptions,
     };
@@ -511,18 +513,6 @@ mod tests {
             ggx: None,
         };
         (mesh, vec![glossy, dark], maps)
-    }
-
-    fn mean_vertex_error(mesh: &Mesh, k: &Intrinsics, a: &Pose, b: &Pose) -> f64 {
-        let sum: f64 = mesh
-            .positions
-            .iter()
-            .map(|p| {
-                let (pa, pb) = (k.project(a, p.as_dvec3()), k.project(b, p.as_dvec3()));
-                pa.unwrap().distance(pb.unwrap())
-            })
-            .sum();
-        sum / mesh.positions.len() as f64
     }
 
     /// On a glossy, textured sphere the Lambertian term (one gain per photograph) is

@@ -531,6 +531,20 @@ pub fn refine_with_photometry(
     }
 }
 
+/// Mean distance in pixels between the mesh's vertices projected at two poses (tests).
+#[cfg(test)]
+pub(crate) fn mean_vertex_error(mesh: &Mesh, k: &Intrinsics, a: &Pose, b: &Pose) -> f64 {
+    let sum: f64 = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let (pa, pb) = (k.project(a, p.as_dvec3()), k.project(b, p.as_dvec3()));
+            pa.unwrap().distance(pb.unwrap())
+        })
+        .sum();
+    sum / mesh.positions.len() as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -611,18 +625,6 @@ mod tests {
             bad_pixels: 0,
             masked_pixels: 0,
         }
-    }
-
-    fn mean_vertex_error(mesh: &Mesh, k: &Intrinsics, a: &Pose, b: &Pose) -> f64 {
-        let sum: f64 = mesh
-            .positions
-            .iter()
-            .map(|p| {
-                let (pa, pb) = (k.project(a, p.as_dvec3()), k.project(b, p.as_dvec3()));
-                pa.unwrap().distance(pb.unwrap())
-            })
-            .sum();
-        sum / mesh.positions.len() as f64
     }
 
     #[test]
