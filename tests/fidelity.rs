@@ -151,15 +151,29 @@ fn fit_holds_out_cameras_chooses_the_lobe_count_and_reports_the_error() {
     assert!(candidates[7]["fixed_clusters"].as_u64().is_some(), "{v}");
     let chosen = v["chosen_lobes"].as_u64().unwrap();
     let rel = v["rel_rmse"].as_f64().unwrap();
-    // This tiny scan (32² atlas, 96x72 pictures) re-renders poorly; the figure must be
-    // a real, finite error of the chosen candidate over the three folds.
-    assert!(rel.is_finite() && rel > 0.0 && rel < 1.5, "{v}");
+    // This tiny scan (32² atlas, 96x72 pictures) re-renders poorly, worst without the
+    // camera that alone saw part of it; the figure must be a real, finite error of the
+    // chosen candidate over the three folds, none of them left out.
+    assert!(rel.is_finite() && rel > 0.0 && rel < 10.0, "{v}");
+    assert_eq!(v["skipped_folds"].as_u64(), Some(0), "{v}");
+    // Judged on the first fold, the choice is within 1% of the best there; a cluster
+    // count is judged over all folds, and then the error reported is that one's.
     let best = candidates
         .iter()
+        .filter(|c| c["all_folds_rel_rmse"].is_null())
         .map(|c| c["rel_rmse"].as_f64().unwrap())
         .fold(f64::INFINITY, f64::min);
     let choice = v["choice_rel_rmse"].as_f64().unwrap();
-    assert!(choice <= best * 1.01, "{v}");
+    match v["chosen_fixed_clusters"].as_u64() {
+        None => assert!(choice <= best * 1.01, "{v}"),
+        Some(k) => {
+            let count = candidates
+                .iter()
+                .find(|c| c["fixed_clusters"].as_u64() == Some(k))
+                .unwrap();
+            assert_eq!(count["all_folds_rel_rmse"].as_f64(), Some(rel), "{v}");
+        }
+    }
     assert_eq!(v["folds"][0]["rel_rmse"].as_f64(), Some(choice), "{v}");
     // The final fit is on every photograph, with the chosen lobe count.
     assert_eq!(report["counts"]["images"].as_u64(), Some(20), "{report}");

@@ -126,6 +126,9 @@ pub struct ValidationReport {
     /// the choice).
     pub choice_rel_rmse: f64,
     pub folds: Vec<Fold>,
+    /// Folds left out because their kept photographs left no texel well sampled enough
+    /// to fit (`FitError::TooFewSamples`).
+    pub skipped_folds: usize,
     pub chosen_model: BasisModel,
     pub chosen_lobes: usize,
     /// Whether the chosen model fits per-texel normals: the mesh's normals are a candidate
@@ -492,8 +495,10 @@ pub fn fit_validated(
             let prepared_f = prepare(&kept_f, device.resampler, &options.resample, progress)?;
             others.push((kept_f, held_f, cameras_f, prepared_f));
         }
-        let on_other_folds = |config: &Config| -> Result<Vec<HeldOutSums>, FitError> {
-            others
+        let on_other_folds = |config: &Config,
+                              folds: &[(Scan, Scan, Vec<String>, Prepared)]|
+         -> Result<Vec<HeldOutSums>, FitError> {
+            folds
                 .iter()
                 .map(|(kept_f, held_f, _, prepared_f)| {
                     let split = Split {
@@ -513,7 +518,27 @@ pub fn fit_validated(
             }
             p
         };
-        let mut chosen_others = on_other_folds(&chosen.0)?;
+        // A fold whose kept photographs leave no texel well sampled (a sparse scan
+        // without one of its few cameras) cannot be fitted: it is left out, and counted.
+        let mut chosen_others = Vec::new();
+        let mut usable = Vec::new();
+        for (f, fold) in others.iter().enumerate() {
+            match on_other_folds(&chosen.0, std::slice::from_ref(fold)) {
+                Ok(sums) => {
+                    chosen_others.extend(sums);
+                    usable.push(f);
+                }
+                Err(FitError::TooFewSamples { .. }) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        let skipped_folds = others.len() - usable.len();
+        let others: Vec<_> = others
+            .into_iter()
+            .enumerate()
+            .filter(|(f, _)| usable.contains(f))
+            .map(|(_, o)| o)
+            .collect();
         // One cluster fewer (kept within 1%), else one more (kept when better by 1%), by
         // the error over all folds.
         if validation.try_cluster_counts && chosen.0.clusters.is_none() {
@@ -531,7 +556,15 @@ pub fn fit_validated(
                     ..chosen.0
                 };
                 let (mut c, sums) = score(config)?;
-                let rest = on_other_folds(&config)?;
+                let rest = match on_other_folds(&config, &others) {
+                    Ok(rest) => rest,
+                    // Not judged on every fold, not chosen.
+                    Err(FitError::TooFewSamples { .. }) => {
+                        candidates.push(c);
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
                 let all = pooled_of(&sums, &rest).rel_rmse();
                 let current = pooled_of(&chosen.2, &chosen_others).rel_rmse();
                 c.all_folds_rel_rmse = Some(all);
@@ -582,6 +615,7 @@ pub fn fit_validated(
             rel_rmse,
             choice_rel_rmse: chosen.1.rel_rmse,
             folds: fold_reports,
+            skipped_folds,
             chosen_model: chosen.0.model,
             chosen_lobes: chosen.0.lobes,
             chosen_normal_fit: chosen.0.normal_fit,
