@@ -215,3 +215,113 @@ fn fit_holds_out_cameras_chooses_the_lobe_count_and_reports_the_error() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--validate"));
 }
+
+/// `evaluate --truth` on a truth with normals.exr and height.exr but no materials.json
+/// (a Mitsuba relief scan's): the normals of the well-sampled texels are 5° off, those of
+/// the thin ones 30°; the heights 1 mm off where the truth's rms is 2 mm.
+#[test]
+fn evaluate_scores_normals_and_heights_and_skips_what_the_truth_lacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fit, truth) = (dir.path().join("fit"), dir.path().join("truth"));
+    std::fs::create_dir_all(&fit).unwrap();
+    std::fs::create_dir_all(&truth).unwrap();
+    let (w, h) = (8usize, 4usize);
+    let mut planes = vec![vec![0.0f32; w * h]; 11];
+    for i in 0..w * h {
+        let a = (i as f32 * 2.0).to_radians();
+        let thin = i % 4 == 3;
+        let b = a + if thin { 30f32 } else { 5.0 }.to_radians();
+        let surface = i != 0; // texel 0: no surface in the truth
+        if surface {
+            (planes[0][i], planes[2][i]) = (a.sin(), a.cos());
+        }
+        (planes[3][i], planes[5][i]) = (b.sin(), b.cos());
+        planes[6][i] = if thin { 3.0 } else { 12.0 };
+        // Truth heights ±2 mm; the fit's 1 mm higher.
+        planes[7][i] = if i % 2 == 0 { 0.002 } else { -0.002 };
+        planes[8][i] = planes[7][i] + 0.001;
+    }
+    let write = |path: std::path::PathBuf, names: &[&str], from: usize| {
+        let ch: Vec<(&str, &[f32])> = names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| (*n, planes[from + k].as_slice()))
+            .collect();
+        lumifit::io::exr::write_exr_channels(&path, w, h, &ch).unwrap();
+    };
+    write(truth.join("normals.exr"), &["X", "Y", "Z"], 0);
+    write(fit.join("normals.exr"), &["X", "Y", "Z"], 3);
+    write(fit.join("confidence.exr"), &["samples"], 6);
+    write(truth.join("height.exr"), &["H"], 7);
+    let figures = dir.path().join("figures.json");
+    let args = |f: &std::path::Path| {
+        vec![
+            "evaluate".to_string(),
+            fit.to_str().unwrap().into(),
+            "--truth".into(),
+            truth.to_str().unwrap().into(),
+            "--json".into(),
+            f.to_str().unwrap().into(),
+        ]
+    };
+    let run = |a: Vec<String>| ok(&lumifit(&a.iter().map(String::as_str).collect::<Vec<_>>()));
+    // No height.exr in the fit yet: heights skipped, as is the BRDF error.
+    let text = run(args(&figures));
+    let j = json(&figures);
+    // 31 texels with a surface in both, 8 of them thin: 23 scored, all 5° off.
+    assert_eq!(j["normals"]["count"], 23, "{text}");
+    for key in ["mean", "median", "p90"] {
+        let v = j["normals"][key].as_f64().unwrap();
+        assert!((v - 5.0).abs() < 1e-3, "{key} {v}\n{text}");
+    }
+    let skipped = j["skipped"].to_string();
+    assert!(
+        skipped.contains("materials.json") && skipped.contains("height.exr"),
+        "{skipped}"
+    );
+    assert!(
+        j.get("brdf_error").is_none() && j.get("heights").is_none(),
+        "{j}"
+    );
+
+    write(fit.join("height.exr"), &["H"], 8);
+    run(args(&figures));
+    let j = json(&figures);
+    let rel = j["heights"]["relative"].as_f64().unwrap();
+    assert!((rel - 0.5).abs() < 1e-4, "{j}");
+    assert!(
+        (j["heights"]["rms_error"].as_f64().unwrap() - 0.001).abs() < 1e-6,
+        "{j}"
+    );
+    assert!(!j["skipped"].to_string().contains("height.exr"), "{j}");
+
+    // Without sample counts every texel covered in both counts: 23 at 5°, 8 at 30°.
+    std::fs::remove_file(fit.join("confidence.exr")).unwrap();
+    let text = run(args(&figures));
+    let j = json(&figures);
+    let mean = j["normals"]["mean"].as_f64().unwrap();
+    assert_eq!(j["normals"]["count"], 31, "{text}");
+    assert!(
+        (mean - (23.0 * 5.0 + 8.0 * 30.0) / 31.0).abs() < 1e-3,
+        "{mean}"
+    );
+    assert!(
+        j["relief_texels"]
+            .as_str()
+            .unwrap()
+            .contains("no confidence.exr"),
+        "{j}"
+    );
+
+    // A truth with nothing to score is an error naming it, not a silent pass.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let mut a = args(&figures);
+    a[3] = empty.to_str().unwrap().into();
+    let out = lumifit(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("nothing to score"),
+        "{err}"
+    );
+}

@@ -209,6 +209,71 @@ pub fn against_ground_truth(
     )
 }
 
+/// Mean, median and 90th percentile of angles (degrees).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct AngleSummary {
+    pub count: usize,
+    pub mean: f64,
+    pub median: f64,
+    pub p90: f64,
+}
+
+pub fn summarise_angles(mut v: Vec<f64>) -> AngleSummary {
+    if v.is_empty() {
+        return AngleSummary::default();
+    }
+    v.sort_by(f64::total_cmp);
+    AngleSummary {
+        count: v.len(),
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+        median: v[v.len() / 2],
+        p90: v[(v.len() * 9 / 10).min(v.len() - 1)],
+    }
+}
+
+/// Angles (degrees) between a fit's per-cell normals and the truth's X, Y, Z planes over
+/// `cells` (row-major atlas indices).
+pub fn normal_errors(fit: &[[f32; 3]], truth: &[Vec<f32>; 3], cells: &[usize]) -> AngleSummary {
+    use crate::stages::normal_fit::angle_degrees;
+    summarise_angles(
+        cells
+            .iter()
+            .map(|&c| {
+                let gt = glam::Vec3::new(truth[0][c], truth[1][c], truth[2][c]);
+                angle_degrees(glam::Vec3::from_array(fit[c]), gt)
+            })
+            .collect(),
+    )
+}
+
+/// Heights against the truth's: the rms error, the truth's own rms and their ratio.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct HeightErrors {
+    pub count: usize,
+    /// `sqrt(mean (h_fit - h_truth)²)`, scene units.
+    pub rms_error: f64,
+    /// `sqrt(mean h_truth²)` over the same cells.
+    pub rms_truth: f64,
+    /// `rms_error / rms_truth` (0 where the truth is flat).
+    pub relative: f64,
+}
+
+/// [`HeightErrors`] of per-cell heights `fit` against `truth` over `cells`.
+pub fn height_errors(fit: &[f32], truth: &[f32], cells: &[usize]) -> HeightErrors {
+    let (mut err, mut size) = (0.0f64, 0.0f64);
+    for &c in cells {
+        err += ((fit[c] - truth[c]) as f64).powi(2);
+        size += (truth[c] as f64).powi(2);
+    }
+    let n = cells.len().max(1) as f64;
+    HeightErrors {
+        count: cells.len(),
+        rms_error: (err / n).sqrt(),
+        rms_truth: (size / n).sqrt(),
+        relative: if size > 0.0 { (err / size).sqrt() } else { 0.0 },
+    }
+}
+
 /// Relative RMS between a rendering and a photograph over all pixels.
 pub fn image_error(rendered: &[[f32; 3]], photo: &[[f32; 3]]) -> RelativeRms {
     let mut r = RelativeRms::default();
@@ -236,6 +301,57 @@ mod tests {
             .filter(|g| (g.cos_io - (2.0 * g.cos_i * g.cos_o - 1.0)).abs() < 1e-9)
             .count();
         assert!(mirrors >= 8, "{mirrors}");
+    }
+
+    #[test]
+    fn normals_tilted_by_a_known_angle_score_that_angle() {
+        // Truth: normals spread over the hemisphere; fit: each turned by 3° about an axis
+        // perpendicular to it (texel 0) or by 10° (texel 1), texel 2 exact, texel 3 left out.
+        let truth_n: Vec<glam::Vec3> = [
+            [0.0, 0.0, 1.0],
+            [0.6, 0.0, 0.8],
+            [0.0, -0.28, 0.96],
+            [1.0, 0.0, 0.0],
+        ]
+        .iter()
+        .map(|&v| glam::Vec3::from_array(v).normalize())
+        .collect();
+        let truth = [0, 1, 2].map(|k| truth_n.iter().map(|n| n[k]).collect::<Vec<f32>>());
+        let turn = |n: glam::Vec3, deg: f32| {
+            let axis = n.any_orthonormal_vector();
+            glam::Quat::from_axis_angle(axis, deg.to_radians()) * n
+        };
+        let fit: Vec<[f32; 3]> = vec![
+            turn(truth_n[0], 3.0).to_array(),
+            turn(truth_n[1], 10.0).to_array(),
+            truth_n[2].to_array(),
+            turn(truth_n[3], 40.0).to_array(),
+        ];
+        let e = normal_errors(&fit, &truth, &[0, 1, 2]);
+        assert_eq!(e.count, 3);
+        assert!((e.mean - 13.0 / 3.0).abs() < 1e-3, "{e:?}");
+        assert!((e.median - 3.0).abs() < 1e-3, "{e:?}");
+        assert!((e.p90 - 10.0).abs() < 1e-3, "{e:?}");
+        let all = normal_errors(&fit, &truth, &[0, 1, 2, 3]);
+        assert!((all.mean - 53.0 / 4.0).abs() < 1e-3, "{all:?}");
+    }
+
+    #[test]
+    fn heights_off_by_a_known_amount_score_it_against_the_truth_rms() {
+        let truth = [0.003f32, -0.004, 0.0, 9.0];
+        let fit = [0.004f32, -0.004, -0.001, 0.0];
+        let e = height_errors(&fit, &truth, &[0, 1, 2]);
+        // Errors 1, 0, 1 mm: rms sqrt(2/3) mm; truth rms sqrt(25/3) mm.
+        assert!(
+            (e.rms_error - (2.0f64 / 3.0).sqrt() * 1e-3).abs() < 1e-7,
+            "{e:?}"
+        );
+        assert!(
+            (e.rms_truth - (25.0f64 / 3.0).sqrt() * 1e-3).abs() < 1e-7,
+            "{e:?}"
+        );
+        assert!((e.relative - (2.0f64 / 25.0).sqrt()).abs() < 1e-5, "{e:?}");
+        assert_eq!(height_errors(&fit, &[0.0; 4], &[0, 1]).relative, 0.0);
     }
 
     #[test]

@@ -1,14 +1,19 @@
 //! How good a fit folder is, from what lies on disk: per-texel BRDF error against a
 //! ground truth in the fit format (`materials.json`, `weights.exr`; any renderer's scan
 //! can carry one), and re-rendering error on views the fit never saw (a second scan with
-//! the same mesh and other cameras and lights, e.g. rendered by Mitsuba 3).
+//! the same mesh and other cameras and lights, e.g. rendered by Mitsuba 3), and normals
+//! and heights against a ground truth's `normals.exr` / `height.exr`.
 
 use std::path::Path;
 
 use crate::fit::render::{load_fit, render_fit};
 use crate::fit::FitError;
+use crate::io::error::ScanError;
 use crate::io::scan::Scan;
-use crate::lab::evaluate::{evaluate, image_error, Evaluation, RelativeRms};
+use crate::lab::evaluate::{
+    evaluate, height_errors, image_error, normal_errors, AngleSummary, Evaluation, HeightErrors,
+    RelativeRms,
+};
 
 /// Re-rendering error on novel views.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -126,4 +131,115 @@ pub fn novel_views(
         peak_ratio: peak_render as f64 / (peak_photo as f64).max(f64::MIN_POSITIVE),
         false_highlight_energy: false_energy / photo_energy.max(f64::MIN_POSITIVE),
     })
+}
+
+/// Normals and heights of a fit folder against a ground truth that has `normals.exr`
+/// and/or `height.exr`: what could be scored and what was skipped, with why.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct ReliefScores {
+    /// Angles (degrees) between the fit's `normals.exr` and the truth's.
+    pub normals: Option<AngleSummary>,
+    /// The fit's `height.exr` against the truth's.
+    pub heights: Option<HeightErrors>,
+    /// Which texels were scored: those with at least `min_samples` samples by the fit's
+    /// `confidence.exr`, or, where the fit has none, those with a surface in both.
+    pub texels: String,
+    pub min_samples: usize,
+    /// What the truth or the fit lacked, in words.
+    pub skipped: Vec<String>,
+}
+
+/// One float plane of an EXR, refused when it is not `size` or holds a non-finite value.
+fn plane(
+    path: &Path,
+    names: &[&str],
+    size: Option<(usize, usize)>,
+) -> Result<(usize, usize, Vec<Vec<f32>>), FitError> {
+    let (w, h, planes) = crate::io::exr::read_exr_channels(path, names)?;
+    let invalid = |problem: String| ScanError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    };
+    if let Some((sw, sh)) = size {
+        if (w, h) != (sw, sh) {
+            return Err(
+                invalid(format!("is {w}x{h} but the fit's normals.exr is {sw}x{sh}")).into(),
+            );
+        }
+    }
+    if let Some(i) = planes.iter().flatten().position(|v| !v.is_finite()) {
+        return Err(invalid(format!("non-finite value at texel {}", i % (w * h))).into());
+    }
+    Ok((w, h, planes))
+}
+
+/// Score the fit's normals and heights where `truth_dir` has `normals.exr` / `height.exr`
+/// (see [`ReliefScores`]). Neither there is not an error: both are listed as skipped.
+pub fn relief_error(
+    fit_dir: &Path,
+    truth_dir: &Path,
+    min_samples: usize,
+) -> Result<ReliefScores, FitError> {
+    let mut out = ReliefScores {
+        min_samples,
+        ..ReliefScores::default()
+    };
+    let truth_normals = truth_dir.join("normals.exr");
+    let truth_heights = truth_dir.join("height.exr");
+    if !truth_normals.exists() {
+        out.skipped.push(format!(
+            "normals: {} does not exist",
+            truth_normals.display()
+        ));
+        if truth_heights.exists() {
+            out.skipped.push(
+                "heights: scored only with the truth's normals.exr (it says where the surface is)"
+                    .into(),
+            );
+        } else {
+            out.skipped.push(format!(
+                "heights: {} does not exist",
+                truth_heights.display()
+            ));
+        }
+        return Ok(out);
+    }
+    let (w, h, fit_n) = plane(&fit_dir.join("normals.exr"), &["X", "Y", "Z"], None)?;
+    let (_, _, gt_n) = plane(&truth_normals, &["X", "Y", "Z"], Some((w, h)))?;
+    let covered = |p: &[Vec<f32>], i: usize| p.iter().any(|c| c[i] != 0.0);
+    let confidence = fit_dir.join("confidence.exr");
+    let samples = if confidence.exists() {
+        out.texels = format!("at least {min_samples} samples (the fit's confidence.exr)");
+        Some(plane(&confidence, &["samples"], Some((w, h)))?.2.remove(0))
+    } else {
+        out.texels =
+            "a surface in both (the fit has no confidence.exr: sample counts unknown)".into();
+        None
+    };
+    let cells: Vec<usize> = (0..w * h)
+        .filter(|&i| covered(&fit_n, i) && covered(&gt_n, i))
+        .filter(|&i| samples.as_ref().is_none_or(|s| s[i] >= min_samples as f32))
+        .collect();
+    let fit_cells: Vec<[f32; 3]> = (0..w * h)
+        .map(|i| [fit_n[0][i], fit_n[1][i], fit_n[2][i]])
+        .collect();
+    let [x, y, z]: [Vec<f32>; 3] = gt_n.try_into().expect("three channels asked");
+    out.normals = Some(normal_errors(&fit_cells, &[x, y, z], &cells));
+    let fit_heights = fit_dir.join("height.exr");
+    if !truth_heights.exists() {
+        out.skipped.push(format!(
+            "heights: {} does not exist",
+            truth_heights.display()
+        ));
+    } else if !fit_heights.exists() {
+        out.skipped.push(format!(
+            "heights: {} does not exist (a fit writes it with --relief-passes N)",
+            fit_heights.display()
+        ));
+    } else {
+        let fit_h = plane(&fit_heights, &["H"], Some((w, h)))?.2.remove(0);
+        let gt_h = plane(&truth_heights, &["H"], Some((w, h)))?.2.remove(0);
+        out.heights = Some(height_errors(&fit_h, &gt_h, &cells));
+    }
+    Ok(out)
 }

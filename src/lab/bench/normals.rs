@@ -6,8 +6,6 @@
 use std::path::Path;
 use std::time::Instant;
 
-use glam::Vec3;
-
 use crate::backend::cpu::normal_fit::normal_fit;
 use crate::backend::normal_problems::NormalProblems;
 use crate::backend::Backend;
@@ -16,31 +14,10 @@ use crate::fit::pipeline::Prepared;
 use crate::fit::render::render_fit;
 use crate::fit::{fit_scan, FitOptions, FitOutcome};
 use crate::io::scan::{Scan, ScanLoadOptions};
-use crate::lab::evaluate::{against_ground_truth, image_error, RelativeRms};
+use crate::lab::evaluate::{self, against_ground_truth, image_error, AngleSummary, RelativeRms};
 use crate::lab::synth::check::GroundTruth;
 use crate::stages::normal_fit::{angle_degrees, frame_of, tilted_normal};
-
-/// Mean, median and 90th percentile of angles (degrees).
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
-pub struct AngleSummary {
-    pub count: usize,
-    pub mean: f64,
-    pub median: f64,
-    pub p90: f64,
-}
-
-pub fn summarise_angles(mut v: Vec<f64>) -> AngleSummary {
-    if v.is_empty() {
-        return AngleSummary::default();
-    }
-    v.sort_by(f64::total_cmp);
-    AngleSummary {
-        count: v.len(),
-        mean: v.iter().sum::<f64>() / v.len() as f64,
-        median: v[v.len() / 2],
-        p90: v[(v.len() * 9 / 10).min(v.len() - 1)],
-    }
-}
+use evaluate::summarise_angles;
 
 /// Angles between per-cell normals and the ground truth over the lumitexels with at
 /// least `min_samples` samples.
@@ -50,19 +27,19 @@ pub fn normal_errors(
     truth: &GroundTruth,
     min_samples: usize,
 ) -> AngleSummary {
-    let v = (0..prepared.atlas.texels.len())
+    evaluate::normal_errors(
+        normals,
+        &truth.normals,
+        &well_sampled(prepared, min_samples),
+    )
+}
+
+/// The atlas cells of the lumitexels with at least `min_samples` samples.
+fn well_sampled(prepared: &Prepared, min_samples: usize) -> Vec<usize> {
+    (0..prepared.atlas.texels.len())
         .filter(|&t| prepared.lumitexels.samples_of(t) >= min_samples)
-        .map(|t| {
-            let cell = prepared.atlas.cell(&prepared.atlas.texels[t]);
-            let gt = Vec3::new(
-                truth.normals[0][cell],
-                truth.normals[1][cell],
-                truth.normals[2][cell],
-            );
-            angle_degrees(Vec3::from_array(normals[cell]), gt)
-        })
-        .collect();
-    summarise_angles(v)
+        .map(|t| prepared.atlas.cell(&prepared.atlas.texels[t]))
+        .collect()
 }
 
 /// The first round's problems of a fit made without normal fitting: its weights, tilts
@@ -254,21 +231,14 @@ pub fn run(
         before.count, before.mean, before.median, before.p90, after.mean, after.median, after.p90
     )?;
     if let (Some(truth_h), Some(fit_h)) = (&truth.heights, &fitted.maps.displacement) {
-        let (mut err, mut size, mut count) = (0.0f64, 0.0f64, 0usize);
-        for (t, texel) in plain_prep.atlas.texels.iter().enumerate() {
-            if plain_prep.lumitexels.samples_of(t) >= 8 {
-                let cell = plain_prep.atlas.cell(texel);
-                err += ((fit_h[cell] - truth_h[cell]) as f64).powi(2);
-                size += (truth_h[cell] as f64).powi(2);
-                count += 1;
-            }
-        }
+        let h = evaluate::height_errors(fit_h, truth_h, &well_sampled(plain_prep, 8));
         writeln!(
             out,
-            "heights vs ground truth over {count} texels with >= 8 samples: rms error {:.5} of rms height {:.5} ({:.1}%)",
-            (err / count.max(1) as f64).sqrt(),
-            (size / count.max(1) as f64).sqrt(),
-            100.0 * (err / size.max(f64::MIN_POSITIVE)).sqrt()
+            "heights vs ground truth over {} texels with >= 8 samples: rms error {:.5} of rms height {:.5} ({:.1}%)",
+            h.count,
+            h.rms_error,
+            h.rms_truth,
+            100.0 * h.relative
         )?;
     }
     let e_plain = against_ground_truth(plain, plain_prep, &truth);
