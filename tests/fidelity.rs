@@ -226,21 +226,30 @@ fn evaluate_scores_normals_and_heights_and_skips_what_the_truth_lacks() {
     std::fs::create_dir_all(&fit).unwrap();
     std::fs::create_dir_all(&truth).unwrap();
     let (w, h) = (8usize, 4usize);
-    let mut planes = vec![vec![0.0f32; w * h]; 11];
-    for i in 0..w * h {
+    // Per texel: truth X, Y, Z; fit X, Y, Z; samples; truth height; fit height.
+    let texel = |i: usize| -> [f32; 9] {
         let a = (i as f32 * 2.0).to_radians();
         let thin = i % 4 == 3;
         let b = a + if thin { 30f32 } else { 5.0 }.to_radians();
-        let surface = i != 0; // texel 0: no surface in the truth
-        if surface {
-            (planes[0][i], planes[2][i]) = (a.sin(), a.cos());
-        }
-        (planes[3][i], planes[5][i]) = (b.sin(), b.cos());
-        planes[6][i] = if thin { 3.0 } else { 12.0 };
-        // Truth heights ±2 mm; the fit's 1 mm higher.
-        planes[7][i] = if i % 2 == 0 { 0.002 } else { -0.002 };
-        planes[8][i] = planes[7][i] + 0.001;
-    }
+        let surface = if i == 0 { 0.0 } else { 1.0 }; // texel 0: no surface in the truth
+                                                      // Truth heights ±2 mm; the fit's 1 mm higher.
+        let height = if i.is_multiple_of(2) { 0.002 } else { -0.002 };
+        [
+            surface * a.sin(),
+            0.0,
+            surface * a.cos(),
+            b.sin(),
+            0.0,
+            b.cos(),
+            if thin { 3.0 } else { 12.0 },
+            height,
+            height + 0.001,
+        ]
+    };
+    let rows: Vec<[f32; 9]> = (0..w * h).map(texel).collect();
+    let planes: Vec<Vec<f32>> = (0..9)
+        .map(|k| rows.iter().map(|r| r[k]).collect())
+        .collect();
     let write = |path: std::path::PathBuf, names: &[&str], from: usize| {
         let ch: Vec<(&str, &[f32])> = names
             .iter()
