@@ -437,15 +437,25 @@ impl ChannelParams {
             return self.p.iter().all(|v| v.is_finite());
         }
         let (mut lobes, k) = self.lobe_triples();
+        // A lobe whose peak is beyond MAX_LOBE_PEAK first comes down to it, its shape and
+        // exponent kept: its albedo may overflow f64 (cz 1.8 at n 1973 did, on a relief
+        // scan), and then the energy map below has nothing finite to scale by.
+        for (cxy, cz, n) in lobes[..k].iter_mut() {
+            let c = cxy.abs().max(cz.abs());
+            if *n > 0.0 && c > 0.0 && *n * c.ln() > MAX_LOBE_PEAK.ln() {
+                // Just inside the bound, so rounding cannot leave it outside.
+                let s = ((MAX_LOBE_PEAK.ln() - 1e-9) / *n).exp() / c;
+                *cxy *= s;
+                *cz *= s;
+            }
+        }
         let mut rho_d = self.p[0];
         match energy::conserve_energy(&mut rho_d, &mut lobes[..k]) {
-            Some(t) => {
-                if t != 1.0 {
-                    self.p[0] = rho_d;
-                    for (i, &(cxy, cz, _)) in lobes[..k].iter().enumerate() {
-                        self.p[1 + 3 * i] = cxy;
-                        self.p[2 + 3 * i] = cz;
-                    }
+            Some(_) => {
+                self.p[0] = rho_d;
+                for (i, &(cxy, cz, _)) in lobes[..k].iter().enumerate() {
+                    self.p[1 + 3 * i] = cxy;
+                    self.p[2 + 3 * i] = cz;
                 }
                 true
             }
@@ -843,5 +853,33 @@ mod tests {
         let g = SampleGeometry::from_local([0.0, 0.0, 1.0], [0.6, 0.0, 0.8]);
         let f = m.eval(&g);
         assert!((f[0] - 0.5 / PI).abs() < 1e-15 && (f[2] - 1.0 / PI).abs() < 1e-15);
+    }
+
+    /// A channel one clustering of a Mitsuba relief scan ended with: its lobe's peak
+    /// (1.7955^1973) and albedo overflow f64. It used to stay outside the admissible set
+    /// (the energy map had no finite albedo to scale), and the fit refused to write.
+    #[test]
+    fn a_lobe_whose_albedo_overflows_is_brought_inside_keeping_its_shape() {
+        let mut p = [0.0; MAX_PARAMS];
+        p[..4].copy_from_slice(&[0.1703, -0.061, 1.7955, 1972.806]);
+        let mut ch = ChannelParams::lafortune(1, p);
+        assert!(!ch.is_admissible());
+        assert!(!ch.max_albedo().is_finite());
+        assert!(ch.make_admissible());
+        assert!(ch.is_admissible(), "{ch:?}");
+        let a = ch.max_albedo();
+        assert!(a.is_finite() && a <= energy::MAX_ALBEDO, "{a}");
+        // Shape and exponent kept: cxy : cz and n as they were.
+        assert!((ch.p[1] / ch.p[2] - (-0.061 / 1.7955)).abs() < 1e-12, "{ch:?}");
+        assert_eq!(ch.p[3], 1972.806);
+        // An admissible channel is left exactly as it is.
+        let mut fine = ChannelParams::lafortune(1, {
+            let mut q = [0.0; MAX_PARAMS];
+            q[..4].copy_from_slice(&[0.3, -0.5, 0.5, 10.0]);
+            q
+        });
+        let before = fine;
+        assert!(fine.make_admissible());
+        assert_eq!(fine, before);
     }
 }
