@@ -183,3 +183,34 @@ fn on_a_smooth_scan_the_fitted_normals_go_back_to_the_mesh_normals() {
     assert!(angle(&checked).mean < 0.5 * angle(&unchecked).mean);
     assert!(e(&checked) <= e(&unchecked));
 }
+
+/// The floor bench fits the normals against the truth's own basis: on the engraved scene
+/// (detail in the shading only, so nothing but the samples limits it) they come far
+/// closer to the truth than the mesh normals, for every material; without `height.exr`
+/// there is no true-heights fit.
+#[test]
+fn normals_fitted_on_the_true_basis_come_close_to_the_truth() {
+    let (dir, _scan, _truth) = small_scan(SceneKind::Engraved);
+    let scan_dir = dir.path().join("scan");
+    let floor = lumifit::lab::bench::normals::normal_floor(
+        &scan_dir,
+        &scan_dir.join("ground_truth"),
+        lumifit::backend::cpu::device(),
+        &lumifit::progress::Quiet,
+    )
+    .unwrap();
+    let fit = &floor.fits[0];
+    println!(
+        "{} texels: mesh normals {:.3} deg, true basis {:.3} deg; per material {:?}",
+        floor.mesh.count,
+        floor.mesh.mean,
+        fit.all.mean,
+        fit.per_material.iter().map(|s| s.mean).collect::<Vec<_>>()
+    );
+    assert_eq!(floor.fits.len(), 1);
+    assert!(floor.mesh.count > 1000 && fit.all.count == floor.mesh.count);
+    assert!(fit.all.mean < 0.4 * floor.mesh.mean, "{floor:?}");
+    for m in &fit.per_material {
+        assert!(m.count > 50 && m.mean < 0.6 * floor.mesh.mean, "{floor:?}");
+    }
+}

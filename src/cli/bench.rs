@@ -72,6 +72,17 @@ pub enum BenchCommand {
         #[arg(long)]
         keep: Option<PathBuf>,
     },
+    /// The per-texel normal fit's floor on a synthetic scan (Lafortune ground truth): the
+    /// normals fitted against the truth's own basis and, where it has heights, with the
+    /// photographs resampled on the true relief.
+    NormalFloor {
+        scan: PathBuf,
+        /// The ground truth (default SCAN/ground_truth).
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: BackendChoice,
+    },
     /// Calibration figures: lights from mirror spheres, poses from points and from
     /// silhouettes, and a full fit after registration against one with the true poses.
     Calibrate {
@@ -265,6 +276,15 @@ impl BenchCommand {
                     &bars,
                     out,
                 )
+            }
+            BenchCommand::NormalFloor {
+                scan,
+                truth,
+                backend,
+            } => {
+                let chosen = choose(backend, None, Work::Unknown, global)?;
+                let truth = truth.unwrap_or_else(|| scan.join("ground_truth"));
+                crate::lab::bench::normals::floor(&scan, &truth, chosen.device(), &bars, out)
             }
             BenchCommand::Calibrate {
                 options,

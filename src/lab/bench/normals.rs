@@ -345,3 +345,187 @@ pub fn run(
     }
     Ok(())
 }
+
+/// The per-texel normal fit's own floor on a synthetic scan with a Lafortune ground truth:
+/// the normals fitted against the truth's basis BRDFs (projected as a fit projects, never
+/// refitted), first on the base mesh as a fit resamples it, then, where the truth has
+/// `height.exr`, with the photographs resampled on the true heights (no parallax left, and
+/// visibility sees the relief). What stays is what no better basis or height estimate
+/// removes: the samples per texel, their noise, and relief finer than the photographs'
+/// pixels and the atlas's texels.
+#[derive(Clone, Debug)]
+pub struct NormalFloor {
+    /// The mesh normals against the truth.
+    pub mesh: AngleSummary,
+    pub fits: Vec<FloorFit>,
+}
+
+/// One of [`NormalFloor`]'s fits.
+#[derive(Clone, Debug)]
+pub struct FloorFit {
+    pub label: &'static str,
+    pub all: AngleSummary,
+    /// Per true material: its pure texels (at least 95% of the weight).
+    pub per_material: Vec<AngleSummary>,
+    pub seconds: f64,
+}
+
+/// [`NormalFloor`] of the scan in `scan_dir` against `truth_dir`, over the texels with at
+/// least 8 samples on the base mesh (the same texels for every fit).
+pub fn normal_floor(
+    scan_dir: &Path,
+    truth_dir: &Path,
+    device: crate::backend::Device<'_>,
+    progress: &dyn crate::progress::Progress,
+) -> anyhow::Result<NormalFloor> {
+    use crate::fit::normal_rounds::refine;
+    use crate::fit::pipeline::{prepare, prepare_relief};
+    use crate::fit::project_and_fill;
+    let scan = Scan::load(scan_dir, ScanLoadOptions::default())?;
+    let truth = GroundTruth::load(truth_dir)?;
+    let options = FitOptions::default();
+    let base = prepare(&scan, device.resampler, &options.resample, progress)?;
+    anyhow::ensure!(
+        (truth.width, truth.height) == (base.atlas.width as usize, base.atlas.height as usize),
+        "{}: the truth is {}x{} but the scan's atlas is {}x{}",
+        truth_dir.display(),
+        truth.width,
+        truth.height,
+        base.atlas.width,
+        base.atlas.height
+    );
+    let basis: Vec<_> = truth
+        .materials
+        .iter()
+        .map(|m| [0, 1, 2].map(|c| m.channel(c)))
+        .collect();
+    let cells = well_sampled(&base, 8);
+    let pure_cells: Vec<Vec<usize>> = (0..truth.materials.len())
+        .map(|m| {
+            cells
+                .iter()
+                .copied()
+                .filter(|&c| {
+                    let total: f32 = truth.weights.iter().map(|w| w[c]).sum();
+                    total > 0.0 && truth.weights[m][c] >= 0.95 * total
+                })
+                .collect()
+        })
+        .collect();
+    let relief = match &truth.heights {
+        Some(h) => {
+            let per_texel: Vec<f32> = base
+                .atlas
+                .texels
+                .iter()
+                .map(|t| h[base.atlas.cell(t)])
+                .collect();
+            Some(prepare_relief(
+                &scan,
+                &base,
+                &per_texel,
+                device.resampler,
+                &options.resample,
+                progress,
+            )?)
+        }
+        None => None,
+    };
+    let mut preparations = vec![("base mesh", &base)];
+    if let Some(r) = &relief {
+        preparations.push(("resampled on the true heights", r));
+    }
+    let mut mesh = vec![[0.0f32; 3]; truth.width * truth.height];
+    for t in &base.atlas.texels {
+        mesh[base.atlas.cell(t)] = t.normal.to_array();
+    }
+    let normal_options = crate::backend::normal_problems::NormalFitOptions {
+        refit_basis: false,
+        ..options.normals
+    };
+    let mut fits = Vec::new();
+    for (label, prepared) in preparations {
+        let t = Instant::now();
+        let (lt, atlas) = (&prepared.lumitexels, &prepared.atlas);
+        let project = |data: &crate::model::lumitexels::Lumitexels, b: &[_]| {
+            project_and_fill(
+                device.backend,
+                atlas,
+                data,
+                b,
+                options.min_projection_samples,
+                options.projection_sparsity,
+            )
+        };
+        let refined = refine(
+            device.backend,
+            atlas,
+            lt,
+            &basis,
+            &project(lt, &basis),
+            vec![[0.0; 2]; lt.texel_count()],
+            options.min_fit_samples,
+            options.cluster.purity,
+            &options.cluster,
+            &normal_options,
+            project,
+            |_| {},
+        );
+        let mut normals = vec![[0.0f32; 3]; truth.width * truth.height];
+        for (texel, n) in atlas.texels.iter().zip(&refined.normals) {
+            normals[atlas.cell(texel)] = n.to_array();
+        }
+        fits.push(FloorFit {
+            label,
+            all: evaluate::normal_errors(&normals, &truth.normals, &cells),
+            per_material: pure_cells
+                .iter()
+                .map(|c| evaluate::normal_errors(&normals, &truth.normals, c))
+                .collect(),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+    }
+    Ok(NormalFloor {
+        mesh: evaluate::normal_errors(&mesh, &truth.normals, &cells),
+        fits,
+    })
+}
+
+/// Print [`normal_floor`].
+pub fn floor(
+    scan_dir: &Path,
+    truth_dir: &Path,
+    device: crate::backend::Device<'_>,
+    progress: &dyn crate::progress::Progress,
+    out: &mut dyn std::io::Write,
+) -> anyhow::Result<()> {
+    let f = normal_floor(scan_dir, truth_dir, device, progress)?;
+    writeln!(
+        out,
+        "normal floor on {}: {} texels with >= 8 samples; mesh normals mean {:.3} deg (median {:.3}, p90 {:.3})",
+        scan_dir.display(),
+        f.mesh.count,
+        f.mesh.mean,
+        f.mesh.median,
+        f.mesh.p90
+    )?;
+    for fit in &f.fits {
+        let per: Vec<String> = fit
+            .per_material
+            .iter()
+            .enumerate()
+            .map(|(m, s)| format!("material {m} {:.3} deg ({} texels)", s.mean, s.count))
+            .collect();
+        writeln!(
+            out,
+            "  true basis, {}: fitted normals mean {:.3} deg (median {:.3}, p90 {:.3}); pure texels: {}; {:.1} s",
+            fit.label,
+            fit.all.mean,
+            fit.all.median,
+            fit.all.p90,
+            per.join(", "),
+            fit.seconds
+        )?;
+    }
+    Ok(())
+}
