@@ -49,7 +49,7 @@ pub(crate) fn strided_subsample(data: &Lumitexels, count: usize) -> Lumitexels {
         cos_io: pick.iter().map(|&s| data.cos_io[s]).collect(),
         r: pick.iter().map(|&s| data.r[s]).collect(),
         spread: if data.spread.is_empty() {
-            Vec::new()
+            Default::default()
         } else {
             pick.iter().map(|&s| data.spread[s]).collect()
         },

@@ -10,7 +10,9 @@
 //! resampler that made them there or by the backend's first upload. A backend finds its
 //! copy through the data set it is handed, so nothing is uploaded twice and no copy can
 //! be mistaken for another data set's. A data set is not changed once built (stages make
-//! new ones, as `relit` does), and a clone starts with no device copy.
+//! new ones, as `relit` does), and a clone starts with no device copy. A clone shares the
+//! sample columns that do not depend on the shading normal ([`Column`]) until one side
+//! writes to one.
 
 use std::any::Any;
 use std::sync::{Arc, Mutex};
@@ -114,6 +116,60 @@ pub fn find_in<T: Any + Send + Sync>(
         .find(|t| belongs(t))
 }
 
+/// A column of samples that copies of a data set share until one of them writes to it
+/// (copy on write): a relit copy differs from its data set only in `cos_i` and `cos_o`, so
+/// it shares the other columns, 48 of 56 bytes a sample (a big scan's 30M samples: 1.4 GB
+/// not copied per relighting). It reads and writes as the `Vec` it holds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Column<T>(Arc<Vec<T>>);
+
+impl<T> From<Vec<T>> for Column<T> {
+    fn from(v: Vec<T>) -> Self {
+        Column(Arc::new(v))
+    }
+}
+
+impl<T> FromIterator<T> for Column<T> {
+    fn from_iter<I: IntoIterator<Item = T>>(iter: I) -> Self {
+        Column::from(iter.into_iter().collect::<Vec<T>>())
+    }
+}
+
+impl<T> std::ops::Deref for Column<T> {
+    type Target = Vec<T>;
+    fn deref(&self) -> &Vec<T> {
+        &self.0
+    }
+}
+
+impl<T: Clone> std::ops::DerefMut for Column<T> {
+    /// The column to write: copied first if another data set shares it.
+    fn deref_mut(&mut self) -> &mut Vec<T> {
+        Arc::make_mut(&mut self.0)
+    }
+}
+
+impl<'a, T> IntoIterator for &'a Column<T> {
+    type Item = &'a T;
+    type IntoIter = std::slice::Iter<'a, T>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter()
+    }
+}
+
+impl<T: PartialEq> PartialEq<Vec<T>> for Column<T> {
+    fn eq(&self, other: &Vec<T>) -> bool {
+        *self.0 == *other
+    }
+}
+
+impl<T> Column<T> {
+    /// Whether `other` is the same column (shared, not a copy).
+    pub fn shares(&self, other: &Column<T>) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
 /// Where a data set's samples live.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub enum Residency {
@@ -129,21 +185,23 @@ pub struct Lumitexels {
     /// `texels + 1` entries; texel `t` owns samples `offsets[t]..offsets[t+1]`.
     pub offsets: Vec<u32>,
     /// Per sample: the image it came from.
-    pub image: Vec<u32>,
+    pub image: Column<u32>,
     /// World-space unit directions to the light and to the camera.
-    pub w_i: Vec<[f32; 3]>,
-    pub w_o: Vec<[f32; 3]>,
-    /// Local-frame quantities: `dot(n, w_i)`, `dot(n, w_o)`, `dot(w_i, w_o)`.
+    pub w_i: Column<[f32; 3]>,
+    pub w_o: Column<[f32; 3]>,
+    /// Local-frame quantities: `dot(n, w_i)`, `dot(n, w_o)`, `dot(w_i, w_o)`. The two
+    /// that depend on the shading normal are the data set's own; the rest, shared
+    /// [`Column`]s.
     pub cos_i: Vec<f32>,
     pub cos_o: Vec<f32>,
-    pub cos_io: Vec<f32>,
+    pub cos_io: Column<f32>,
     /// `L_o d² / I` per channel.
-    pub r: Vec<[f32; 3]>,
+    pub r: Column<[f32; 3]>,
     /// Per sample: the pixel footprint's spread of shading normals (rad², see
     /// [`crate::model::geometry::SampleGeometry::spread`]), written by the resamplers.
     /// Empty where the samples are of points (a BRDF measurement, a samples CSV): every
     /// sample's spread is then 0. Read it with [`Lumitexels::spread_of`].
-    pub spread: Vec<f32>,
+    pub spread: Column<f32>,
     /// Copies of these samples on devices (see the module documentation).
     pub device: DeviceCopies,
 }
@@ -210,5 +268,38 @@ impl Lumitexels {
             zero: counts.iter().filter(|&&c| c == 0).count(),
             share_below_5: counts.iter().filter(|&&c| c < 5).count() as f64 / counts.len() as f64,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_clone_shares_its_columns_until_one_side_writes() {
+        let data = Lumitexels {
+            offsets: vec![0, 2],
+            image: vec![0, 1].into(),
+            w_i: vec![[0.0, 0.0, 1.0]; 2].into(),
+            w_o: vec![[0.0, 0.0, 1.0]; 2].into(),
+            cos_i: vec![1.0; 2],
+            cos_o: vec![1.0; 2],
+            cos_io: vec![1.0; 2].into(),
+            r: vec![[0.5; 3]; 2].into(),
+            spread: vec![0.0; 2].into(),
+            device: Default::default(),
+        };
+        let mut copy = data.clone();
+        assert!(copy.r.shares(&data.r) && copy.w_i.shares(&data.w_i));
+        assert_ne!(
+            copy.device.id(),
+            data.device.id(),
+            "a clone is a new data set"
+        );
+        copy.r[1] = [0.25; 3];
+        assert!(!copy.r.shares(&data.r), "written: copied first");
+        assert_eq!(data.r[1], [0.5; 3], "the original is untouched");
+        assert_eq!(copy.r[1], [0.25; 3]);
+        assert!(copy.w_i.shares(&data.w_i), "unwritten columns stay shared");
     }
 }

@@ -367,14 +367,14 @@ mod tests {
     fn relit_samples_follow_the_new_normal_and_turned_away_ones_go_dark() {
         let lt = Lumitexels {
             offsets: vec![0, 2],
-            image: vec![0, 0],
-            w_i: vec![[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]],
-            w_o: vec![[0.0, 0.6, 0.8], [-0.6, 0.0, 0.8]],
+            image: vec![0, 0].into(),
+            w_i: vec![[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]].into(),
+            w_o: vec![[0.0, 0.6, 0.8], [-0.6, 0.0, 0.8]].into(),
             cos_i: vec![1.0, 0.8],
             cos_o: vec![0.8, 0.8],
-            cos_io: vec![0.8, 0.28],
-            r: vec![[0.1; 3]; 2],
-            spread: vec![0.001, 0.0],
+            cos_io: vec![0.8, 0.28].into(),
+            r: vec![[0.1; 3]; 2].into(),
+            spread: vec![0.001, 0.0].into(),
             device: Default::default(),
         };
         let n = Vec3::new(-0.8, 0.0, 0.6);
@@ -386,6 +386,11 @@ mod tests {
             out.spread, lt.spread,
             "the footprint does not depend on the normal"
         );
+        // What does not depend on the normal is shared, not copied: a relit copy of a
+        // big scan's samples holds 8 new bytes a sample, not 56.
+        assert!(out.w_i.shares(&lt.w_i) && out.w_o.shares(&lt.w_o) && out.r.shares(&lt.r));
+        assert!(out.image.shares(&lt.image) && out.cos_io.shares(&lt.cos_io));
+        assert!(out.spread.shares(&lt.spread));
     }
 
     #[test]

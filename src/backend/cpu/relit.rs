@@ -8,7 +8,8 @@ use crate::model::lumitexels::Lumitexels;
 /// The lumitexels with `cos_i`, `cos_o` taken against per-texel shading normals
 /// (`cos_io` does not depend on the normal). A sample the normal turns away from the
 /// light or the camera gets `cos_i = 0`: every model then predicts zero radiance for it,
-/// as the renderer does.
+/// as the renderer does. The copy shares every other column with `data` ([`Lumitexels`]'s
+/// clone), so it holds 8 new bytes a sample.
 pub fn relit(data: &Lumitexels, normals: &[Vec3]) -> Lumitexels {
     let mut out = data.clone();
     for t in 0..data.texel_count() {

@@ -189,14 +189,14 @@ pub(crate) fn assemble(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexel
     let total = offsets[texels] as usize;
     let mut lt = Lumitexels {
         offsets: offsets.clone(),
-        image: vec![0; total],
-        w_i: vec![[0.0; 3]; total],
-        w_o: vec![[0.0; 3]; total],
+        image: vec![0; total].into(),
+        w_i: vec![[0.0; 3]; total].into(),
+        w_o: vec![[0.0; 3]; total].into(),
         cos_i: vec![0.0; total],
         cos_o: vec![0.0; total],
-        cos_io: vec![0.0; total],
-        r: vec![[0.0; 3]; total],
-        spread: vec![0.0; total],
+        cos_io: vec![0.0; total].into(),
+        r: vec![[0.0; 3]; total].into(),
+        spread: vec![0.0; total].into(),
         device: Default::default(),
     };
     let mut cursor = offsets;

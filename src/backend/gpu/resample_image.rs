@@ -842,14 +842,14 @@ impl GpuResampler {
         );
         let mut lt = Lumitexels {
             offsets: offsets.clone(),
-            image: Vec::with_capacity(total),
-            w_i: Vec::with_capacity(total),
-            w_o: Vec::with_capacity(total),
+            image: Vec::with_capacity(total).into(),
+            w_i: Vec::with_capacity(total).into(),
+            w_o: Vec::with_capacity(total).into(),
             cos_i: Vec::with_capacity(total),
             cos_o: Vec::with_capacity(total),
-            cos_io: Vec::with_capacity(total),
-            r: Vec::with_capacity(total),
-            spread: Vec::with_capacity(total),
+            cos_io: Vec::with_capacity(total).into(),
+            r: Vec::with_capacity(total).into(),
+            spread: Vec::with_capacity(total).into(),
             device: Default::default(),
         };
         let mut window_start = 0;

@@ -278,7 +278,7 @@ pub fn kernels(
         // The same samples seen through a pixel footprint (a spread of 1e-4 rad², about a
         // 0.6° normal spread): the blurred lobes' cost against point samples.
         let mut blurred = data.clone();
-        blurred.spread = vec![1e-4; blurred.sample_count()];
+        blurred.spread = vec![1e-4; blurred.sample_count()].into();
         for (i, b) in backends.iter().enumerate() {
             let figures = crate::lab::bench::kernel_throughput(*b, &blurred, &params, repeat);
             let line: Vec<String> = figures
