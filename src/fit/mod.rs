@@ -510,9 +510,10 @@ pub fn fit_prepared(
             // split one material by its detail: cluster again on the relit samples, then
             // one more normal round with the new basis.
             spinner.set_message("clustering again with the fitted normals".to_string());
+            let relit = refined.lumitexels.as_ref().unwrap_or(lt);
             clustering = split_recluster_fit(
                 backend,
-                &refined.lumitexels,
+                relit,
                 options.min_fit_samples,
                 &options.cluster,
                 |m| spinner.set_message(format!("clustering again: {m}")),
@@ -520,7 +521,7 @@ pub fn fit_prepared(
             let projection = project_and_fill(
                 backend,
                 atlas,
-                &refined.lumitexels,
+                relit,
                 &clustering.params,
                 options.min_projection_samples,
                 options.projection_sparsity,

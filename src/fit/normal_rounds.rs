@@ -30,8 +30,9 @@ pub struct Refinement {
     pub normals: Vec<Vec3>,
     /// Per lumitexel: tilt (a, b) in its mesh frame.
     pub tilts: Vec<[f32; 2]>,
-    /// The lumitexels relit by the fitted normals.
-    pub lumitexels: Lumitexels,
+    /// The lumitexels relit by the fitted normals; None where no round ran (the samples
+    /// as given).
+    pub lumitexels: Option<Lumitexels>,
     pub params: Vec<ClusterParams>,
     pub projection: Projection,
     pub report: NormalFitReport,
@@ -106,7 +107,9 @@ pub fn refine(
         .collect();
     let mut params = params.to_vec();
     let mut projection = projection.clone();
-    let mut lumitexels = data.clone();
+    // The last relit copy; at most one is held at a time, and none while the problems
+    // are (each is about the samples' size: a big scan's 30M samples, 1.7 GB).
+    let mut lumitexels: Option<Lumitexels> = None;
     let texels: Vec<u32> = (0..n as u32)
         .filter(|&t| data.samples_of(t as usize) >= options.min_samples.max(1))
         .collect();
@@ -123,6 +126,8 @@ pub fn refine(
         let t0 = std::time::Instant::now();
         progress(&format!("normal fit round {}", round + 1));
         let mut r = RoundReport::default();
+        // The last round's copy is read no more: freed before the problems are built.
+        drop(lumitexels.take());
         let mut problems = NormalProblems::build(
             data,
             &texels,
@@ -156,7 +161,8 @@ pub fn refine(
             tilt_sum += angle_degrees(normals[t], atlas.texels[t].normal);
         }
         r.mean_tilt_degrees = tilt_sum / problems.len().max(1) as f64;
-        lumitexels = backend.relit(data, &normals);
+        drop(problems);
+        let relit = backend.relit(data, &normals);
         if options.refit_basis && k > 0 {
             progress(&format!(
                 "normal fit round {}: refitting the basis",
@@ -164,7 +170,7 @@ pub fn refine(
             ));
             refit_pure(
                 backend,
-                &lumitexels,
+                &relit,
                 &projection,
                 &mut params,
                 min_fit_samples,
@@ -173,7 +179,8 @@ pub fn refine(
             );
         }
         progress(&format!("normal fit round {}: projecting", round + 1));
-        projection = project(&lumitexels, &params);
+        projection = project(&relit, &params);
+        lumitexels = Some(relit);
         // A diagnostic: written to report.json, which holds only finite numbers.
         r.projected_error = projection.error.iter().filter(|e| e.is_finite()).sum();
         r.texels_non_finite_error = projection.error.iter().filter(|e| !e.is_finite()).count();
@@ -202,7 +209,8 @@ pub fn refine(
             }
         }
         if back > 0 {
-            lumitexels = backend.relit(data, &normals);
+            drop(lumitexels.take());
+            lumitexels = Some(backend.relit(data, &normals));
         }
         report.texels_back_to_mesh_normal = back;
     }
