@@ -39,8 +39,9 @@ pub fn resample(
 
 #[cfg(test)]
 mod tests {
-    use crate::backend::cpu::resample_image::assemble;
     use crate::backend::cpu::resample_image::RawSample;
+    use crate::backend::cpu::resample_image::{assemble, ImageOrder};
+    use crate::model::lumitexels::Lumitexels;
     use crate::model::photo::Photo;
     use crate::model::photo::PixelStatus;
     use glam::Vec2;
@@ -91,7 +92,7 @@ mod tests {
             r: [v; 3],
             spread: v / 10.0,
         };
-        let lt = assemble(3, &[vec![s(0, 1.0), s(2, 2.0)], vec![s(2, 3.0), s(0, 4.0)]]);
+        let lt = column_sort(3, &[vec![s(0, 1.0), s(2, 2.0)], vec![s(2, 3.0), s(0, 4.0)]]);
         assert_eq!(lt.offsets, vec![0, 2, 2, 4]);
         assert_eq!(lt.image, vec![0, 1, 0, 1]);
         assert_eq!(lt.spread, vec![0.1, 0.4, 0.2, 0.3]);
@@ -100,5 +101,67 @@ mod tests {
             vec![1.0, 4.0, 2.0, 3.0]
         );
         assert_eq!(lt.samples_of(1), 0);
+    }
+
+    fn column_sort(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexels {
+        let mut order = ImageOrder::default();
+        for samples in per_image {
+            order.push_image(samples);
+        }
+        order.into_csr(texels)
+    }
+
+    /// Every column's bits, so that equal means bit-identical.
+    fn bits(lt: &Lumitexels) -> Vec<Vec<u32>> {
+        let flat3 = |c: &[[f32; 3]]| c.iter().flatten().map(|v| v.to_bits()).collect();
+        let flat = |c: &[f32]| c.iter().map(|v| v.to_bits()).collect();
+        vec![
+            lt.offsets.clone(),
+            lt.image.to_vec(),
+            flat3(&lt.w_i),
+            flat3(&lt.w_o),
+            flat(&lt.cos_i),
+            flat(&lt.cos_o),
+            flat(&lt.cos_io),
+            flat3(&lt.r),
+            flat(&lt.spread),
+        ]
+    }
+
+    #[test]
+    fn the_column_by_column_sort_gives_the_copying_sorts_lumitexels_bit_for_bit() {
+        // Images of uneven sizes (one empty), texels in order within each, some texels
+        // seen by none: every column of both sorts must agree.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let texels = 500;
+        let mut per_image: Vec<Vec<RawSample>> = vec![Vec::new(); 7];
+        for (k, image) in per_image.iter_mut().enumerate() {
+            for texel in 0..texels as u32 {
+                if k == 3 || next() % 3 != 0 {
+                    continue;
+                }
+                let mut v = || (next() % 1_000_000) as f32 / 7.0;
+                image.push(RawSample {
+                    texel,
+                    w_i: [v(), v(), v()],
+                    w_o: [v(), v(), v()],
+                    cos_i: v(),
+                    cos_o: v(),
+                    cos_io: v(),
+                    r: [v(), v(), v()],
+                    spread: v(),
+                });
+            }
+        }
+        let reference = assemble(texels, &per_image);
+        let sorted = column_sort(texels, &per_image);
+        assert!(reference.sample_count() > 500);
+        assert_eq!(bits(&sorted), bits(&reference));
     }
 }

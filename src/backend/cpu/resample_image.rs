@@ -70,7 +70,7 @@ pub fn resample(
     mut on_image: impl FnMut(usize),
 ) -> Result<(Lumitexels, ResampleStats), ScanError> {
     let start = std::time::Instant::now();
-    let mut per_image: Vec<Vec<RawSample>> = Vec::with_capacity(scan.images.len());
+    let mut samples = ImageOrder::default();
     let mut stats = ResampleStats {
         texels: atlas.texels.len(),
         ..Default::default()
@@ -88,17 +88,17 @@ pub fn resample(
         let photo = photos.next().expect("a photograph per image of the batch");
         let camera = &scan.cameras[entry.camera];
         let light = &scan.lights[entry.light];
-        let (samples, rejected) = resample_image(atlas, bvh, visibility, camera, light, &photo);
+        let (image, rejected) = resample_image(atlas, bvh, visibility, camera, light, &photo);
         stats.pairs += atlas.texels.len() as u64;
         stats.rejected.merge(&rejected);
         stats.bad_pixels.push(photo.bad_pixels);
         stats.masked_pixels.push(photo.masked_pixels);
         stats.photo_max.push(photo.max());
-        stats.samples_per_image.push(samples.len());
-        per_image.push(samples);
+        stats.samples_per_image.push(image.len());
+        samples.push_image(&image);
         on_image(k);
     }
-    let total: usize = per_image.iter().map(Vec::len).sum();
+    let total = samples.len();
     if total > u32::MAX as usize {
         return Err(ScanError::Invalid {
             path: scan.json_path.clone(),
@@ -107,7 +107,7 @@ pub fn resample(
             ),
         });
     }
-    let lumitexels = assemble(atlas.texels.len(), &per_image);
+    let lumitexels = samples.into_csr(atlas.texels.len());
     stats.samples = total;
     stats.seconds = start.elapsed().as_secs_f64();
     Ok((lumitexels, stats))
@@ -177,7 +177,98 @@ pub(crate) fn resample_image(
     (samples, rejected)
 }
 
-/// Counting sort of per-image samples into CSR order (per texel, by image).
+/// Every photograph's samples as they are made: in image order, each image's in texel
+/// order, column by column. [`ImageOrder::into_csr`] sorts them into the CSR lumitexels a
+/// column at a time, each column freed as its sorted copy is made, so the sort holds the
+/// samples about 1.3 times (72 bytes a sample) where a copy of every sample held them
+/// twice (112 bytes): 30M samples, 3.4 GB at once before.
+#[derive(Default)]
+pub(crate) struct ImageOrder {
+    per_image: Vec<usize>,
+    texel: Vec<u32>,
+    w_i: Vec<[f32; 3]>,
+    w_o: Vec<[f32; 3]>,
+    cos_i: Vec<f32>,
+    cos_o: Vec<f32>,
+    cos_io: Vec<f32>,
+    r: Vec<[f32; 3]>,
+    spread: Vec<f32>,
+}
+
+impl ImageOrder {
+    /// The next image's samples (in texel order).
+    pub(crate) fn push_image(&mut self, samples: &[RawSample]) {
+        self.per_image.push(samples.len());
+        self.texel.extend(samples.iter().map(|s| s.texel));
+        self.w_i.extend(samples.iter().map(|s| s.w_i));
+        self.w_o.extend(samples.iter().map(|s| s.w_o));
+        self.cos_i.extend(samples.iter().map(|s| s.cos_i));
+        self.cos_o.extend(samples.iter().map(|s| s.cos_o));
+        self.cos_io.extend(samples.iter().map(|s| s.cos_io));
+        self.r.extend(samples.iter().map(|s| s.r));
+        self.spread.extend(samples.iter().map(|s| s.spread));
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.texel.len()
+    }
+
+    /// Counting sort into CSR order (per texel, by image), one column at a time.
+    pub(crate) fn into_csr(self, texels: usize) -> Lumitexels {
+        let mut offsets = vec![0u32; texels + 1];
+        for &t in &self.texel {
+            offsets[t as usize + 1] += 1;
+        }
+        for t in 0..texels {
+            offsets[t + 1] += offsets[t];
+        }
+        // Each sample's place in CSR order, written over its texel: the samples come in
+        // image order, so each texel's are placed by image.
+        let mut place = self.texel;
+        let mut cursor = offsets[..texels].to_vec();
+        for p in place.iter_mut() {
+            let t = *p as usize;
+            *p = cursor[t];
+            cursor[t] += 1;
+        }
+        drop(cursor);
+        let mut image = vec![0u32; place.len()];
+        let mut first = 0;
+        for (k, &n) in self.per_image.iter().enumerate() {
+            for &p in &place[first..first + n] {
+                image[p as usize] = k as u32;
+            }
+            first += n;
+        }
+        // Fields are evaluated in order: each column's source is freed before the next
+        // column is sorted.
+        Lumitexels {
+            offsets,
+            image: image.into(),
+            w_i: sorted(self.w_i, &place).into(),
+            w_o: sorted(self.w_o, &place).into(),
+            cos_i: sorted(self.cos_i, &place),
+            cos_o: sorted(self.cos_o, &place),
+            cos_io: sorted(self.cos_io, &place).into(),
+            r: sorted(self.r, &place).into(),
+            spread: sorted(self.spread, &place).into(),
+            device: Default::default(),
+        }
+    }
+}
+
+/// `column` moved to `place` (a permutation); `column` is freed on return.
+fn sorted<T: Copy + Default>(column: Vec<T>, place: &[u32]) -> Vec<T> {
+    let mut out = vec![T::default(); column.len()];
+    for (&v, &p) in column.iter().zip(place) {
+        out[p as usize] = v;
+    }
+    out
+}
+
+/// Counting sort of per-image samples into CSR order (per texel, by image): the reference
+/// [`ImageOrder::into_csr`] is tested against.
+#[cfg(test)]
 pub(crate) fn assemble(texels: usize, per_image: &[Vec<RawSample>]) -> Lumitexels {
     let mut offsets = vec![0u32; texels + 1];
     for s in per_image.iter().flatten() {
