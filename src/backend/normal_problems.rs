@@ -312,7 +312,10 @@ impl NormalProblems {
             })
             .collect();
         let k = self.k;
-        let mut samples = Vec::with_capacity(self.samples.len());
+        // The kept samples are moved down in place (a copy of them all held a big scan's
+        // problems twice, 30M samples: 1 GB more): the next kept sample's place never
+        // passes the sample being read, as each texel's samples follow the last one's.
+        let mut next = 0usize;
         let mut dropped = 0;
         // The kept samples' runs in the data set, as the GPU makes them there.
         let mut runs: Vec<[u32; 2]> = Vec::new();
@@ -352,33 +355,40 @@ impl NormalProblems {
             let total: f32 = w.iter().sum();
             let sharp_share: f32 = (0..k).filter(|&m| sharp[m]).map(|m| w[m]).sum();
             let trim = total > 0.0 && sharp_share >= 0.5 * total;
-            let own = &self.samples[e.start as usize..(e.start + e.count) as usize];
+            let (start, count) = (e.start as usize, e.count as usize);
+            assert!(
+                next <= start,
+                "the problems' samples are in texel order, each texel's after the last's"
+            );
+            let own = &self.samples[start..start + count];
             let value = |s: &NormalSample| (s.r.abs() + s.g.abs() + s.b.abs()) as f64 / 3.0;
             let mut v: Vec<f64> = own.iter().map(value).collect();
             v.sort_by(f64::total_cmp);
             let limit = ratio * v.get(v.len() / 2).copied().unwrap_or(0.0);
-            let stays = |s: &&NormalSample| value(s) <= limit;
-            let kept = own.iter().filter(stays).count();
-            let first = samples.len() as u32;
-            if trim && kept >= keep.max(1) && kept < own.len() {
-                for (j, s) in own.iter().enumerate() {
-                    if stays(&s) {
-                        samples.push(*s);
+            let kept = own.iter().filter(|s| value(s) <= limit).count();
+            let first = next;
+            if trim && kept >= keep.max(1) && kept < count {
+                for j in 0..count {
+                    let s = self.samples[start + j];
+                    if value(&s) <= limit {
+                        self.samples[next] = s;
+                        next += 1;
                         push_source(j);
                     }
                 }
-                dropped += own.len() - kept;
+                dropped += count - kept;
             } else {
-                samples.extend_from_slice(own);
-                for j in 0..own.len() {
+                self.samples.copy_within(start..start + count, next);
+                next += count;
+                for j in 0..count {
                     push_source(j);
                 }
             }
             run_offsets.push(runs.len() as u32);
-            e.start = first;
-            e.count = samples.len() as u32 - first;
+            e.start = first as u32;
+            e.count = (next - first) as u32;
         }
-        self.samples = samples;
+        self.samples.truncate(next);
         if let Some(src) = &mut source {
             src.runs = runs;
             src.run_offsets = run_offsets;
