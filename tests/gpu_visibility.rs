@@ -245,12 +245,14 @@ fn batches_and_windows_do_not_change_the_lumitexels() {
     let streamed = run(GpuVisibilityOptions {
         images_per_batch: 1,
         window_samples: Some(4096),
+        // Pieces that end inside a window and inside a texel.
+        read_back_samples: 1000,
         ..Default::default()
     });
     assert_same_lumitexels(
         &reference,
         &streamed,
-        "one image per batch, 4096-sample windows",
+        "one image per batch, 4096-sample windows read back in 1000-sample pieces",
     );
 }
 

@@ -117,8 +117,22 @@ pub(crate) fn shader_module(
 /// of every GPU stage).
 pub(crate) fn read_back_bytes(
     ctx: &GpuContext,
+    encoder: wgpu::CommandEncoder,
+    buffer: &wgpu::Buffer,
+    bytes: u64,
+) -> Vec<u8> {
+    read_back_range(ctx, encoder, buffer, 0, bytes)
+}
+
+/// As [`read_back_bytes`], `buffer[offset..offset + bytes]` (`offset` a multiple of 4):
+/// what reads a large buffer back in pieces, each piece's staging copy freed before the
+/// next (a whole-buffer read-back holds the buffer's size twice more on the host, in
+/// the staging buffer and the copy).
+pub(crate) fn read_back_range(
+    ctx: &GpuContext,
     mut encoder: wgpu::CommandEncoder,
     buffer: &wgpu::Buffer,
+    offset: u64,
     bytes: u64,
 ) -> Vec<u8> {
     let size = bytes.max(4).next_multiple_of(4);
@@ -128,7 +142,7 @@ pub(crate) fn read_back_bytes(
         usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+    encoder.copy_buffer_to_buffer(buffer, offset, &staging, 0, size);
     ctx.queue.submit(Some(encoder.finish()));
     let (tx, rx) = std::sync::mpsc::channel();
     staging.map_async(wgpu::MapMode::Read, .., move |r| {

@@ -138,6 +138,9 @@ pub struct GpuVisibilityOptions {
     /// Samples per write window (rounded up to whole texture rows of 4096); None: as many
     /// as one storage binding holds. Each window streams the photographs once more.
     pub window_samples: Option<usize>,
+    /// Samples read back to the host at a time (each piece's staging copy is freed
+    /// before the next); default 2^21, 64 MiB of each of the two sample buffers.
+    pub read_back_samples: usize,
 }
 
 impl Default for GpuVisibilityOptions {
@@ -148,6 +151,7 @@ impl Default for GpuVisibilityOptions {
             slope_scale: 1.5,
             constant_bias: 8,
             window_samples: None,
+            read_back_samples: 1 << 21,
         }
     }
 }
@@ -915,20 +919,45 @@ impl GpuResampler {
             self.ctx.queue.submit(Some(encoder.finish()));
             // The host's copy, for what runs on the host (previews, the CPU references,
             // compare); the device's kernels read the textures written above.
-            let samples = self.read_back(self.encoder(), &samples_buffer, (len * 32) as u64);
-            let extra_bytes = self.read_back(self.encoder(), &extras_buffer, (len * 32) as u64);
-            for (s, e) in bytemuck::cast_slice::<u8, GpuSample>(&samples)
-                .iter()
-                .zip(bytemuck::cast_slice::<u8, GpuSampleExtra>(&extra_bytes))
-            {
-                lt.image.push(e.image);
-                lt.w_i.push(e.w_i);
-                lt.w_o.push(e.w_o);
-                lt.cos_i.push(s.cos_i);
-                lt.cos_o.push(s.cos_o);
-                lt.cos_io.push(s.cos_io);
-                lt.r.push([s.r, s.g, s.b]);
-                lt.spread.push(s.spread);
+            // Read back in pieces: a window is up to the largest storage binding (on
+            // lavapipe every sample of a big scan), and reading it whole held each of its
+            // buffers twice more on the host (staging and copy), 30M samples: 3.6 GB.
+            let piece = options.read_back_samples.max(1);
+            for first in (0..len).step_by(piece) {
+                let count = piece.min(len - first);
+                let (offset, bytes) = ((first * 32) as u64, (count * 32) as u64);
+                let read = |buffer: &wgpu::Buffer| {
+                    crate::backend::gpu::dispatch::read_back_range(
+                        &self.ctx,
+                        self.encoder(),
+                        buffer,
+                        offset,
+                        bytes,
+                    )
+                };
+                let samples = read(&samples_buffer);
+                let extra_bytes = read(&extras_buffer);
+                let (image, w_i, w_o, r, cos_io, spread) = (
+                    &mut *lt.image,
+                    &mut *lt.w_i,
+                    &mut *lt.w_o,
+                    &mut *lt.r,
+                    &mut *lt.cos_io,
+                    &mut *lt.spread,
+                );
+                for (s, e) in bytemuck::cast_slice::<u8, GpuSample>(&samples)
+                    .iter()
+                    .zip(bytemuck::cast_slice::<u8, GpuSampleExtra>(&extra_bytes))
+                {
+                    image.push(e.image);
+                    w_i.push(e.w_i);
+                    w_o.push(e.w_o);
+                    lt.cos_i.push(s.cos_i);
+                    lt.cos_o.push(s.cos_o);
+                    cos_io.push(s.cos_io);
+                    r.push([s.r, s.g, s.b]);
+                    spread.push(s.spread);
+                }
             }
             // Every texel must have written exactly what it counted: both passes run the
             // same compiled decisions on the same maps.
