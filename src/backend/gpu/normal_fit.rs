@@ -24,6 +24,11 @@ use crate::model::lafortune::ClusterParams;
 /// weights in a private one. Problems with more are fitted by the CPU reference.
 pub const NORMAL_FIT_MAX_BASIS: usize = 16;
 
+/// Most samples one batch of problems gathers on the device (128 MiB): a batch of a
+/// texture's size held a big scan's problems whole there once more (30M samples: 1 GB,
+/// host memory on lavapipe); texels are independent, so batches change no result.
+const NORMAL_FIT_BATCH_SAMPLES: usize = 1 << 22;
+
 /// The kernel's uniforms (`Uniforms` in shaders/normal_fit.wgsl).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
@@ -141,7 +146,7 @@ pub fn normal_fit(
         });
     let o = &options.lm;
     let max_texels = (gpu.max_words() / 8).min(1 << 20);
-    let max_batch_samples = gpu.max_chunk_samples();
+    let max_batch_samples = gpu.max_chunk_samples().min(NORMAL_FIT_BATCH_SAMPLES);
     let mut batch: Vec<usize> = Vec::new();
     let mut batch_samples = 0usize;
     let mut flush = |batch: &mut Vec<usize>, results: &mut Vec<NormalResult>| {
