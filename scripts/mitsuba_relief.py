@@ -172,13 +172,8 @@ def render(folder, meshes, cams, lights, images, spp, seed):
         sensor = ms.sensor_dict(np.asarray(cams[img["camera"]]["world_to_camera"]))
         sensor["sampler"]["sample_count"] = spp
         light = lights[img["light"]]
-        scene = {"type": "scene",
-                 "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-                 "sensor": sensor,
-                 "light": {"type": "point", "position": light["position"],
-                           "intensity": {"type": "rgb", "value": light["intensity"]}}}
-        scene.update(shapes)
-        data = mi.render(mi.load_dict(scene), spp=spp, seed=seed + 7919 * k)
+        data = mi.render(mi.load_dict(ms.point_light_scene(sensor, light, shapes)), spp=spp,
+                         seed=seed + 7919 * k)
         mi.util.write_bitmap(os.path.join(folder, img["file"]), data)
         print(f"  {folder}/{img['file']}", flush=True)
 

@@ -230,6 +230,18 @@ def fib_dirs(n, z_min, seed):
     return out
 
 
+def point_light_scene(sensor, light, shapes):
+    """A scene dict: `shapes` lit by one point light (a scan.json light entry), direct
+    lighting only, seen by `sensor`."""
+    scene = {"type": "scene",
+             "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+             "sensor": sensor,
+             "light": {"type": "point", "position": light["position"],
+                       "intensity": {"type": "rgb", "value": light["intensity"]}}}
+    scene.update(shapes)
+    return scene
+
+
 def sensor_dict(w2c):
     c2w = np.linalg.inv(w2c)
     eye = c2w[:3, 3]
@@ -284,13 +296,7 @@ def render_scan(folder, scene, cams, lights, images, spp, groups, part_meshes, s
         light = lights[img["light"]]
         sensor = sensor_dict(np.asarray(cam["world_to_camera"]))
         sensor["sampler"]["sample_count"] = spp
-        scene_dict = {"type": "scene",
-                      "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-                      "sensor": sensor,
-                      "light": {"type": "point", "position": light["position"],
-                                "intensity": {"type": "rgb", "value": light["intensity"]}}}
-        scene_dict.update(shapes)
-        sc = mi.load_dict(scene_dict)
+        sc = mi.load_dict(point_light_scene(sensor, light, shapes))
         img_data = mi.render(sc, spp=spp, seed=seed + 7919 * images.index(img))
         mi.util.write_bitmap(os.path.join(folder, img["file"]), img_data)
         print(f"  {folder}/{img['file']}", flush=True)
