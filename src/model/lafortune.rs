@@ -870,7 +870,10 @@ mod tests {
         let a = ch.max_albedo();
         assert!(a.is_finite() && a <= energy::MAX_ALBEDO, "{a}");
         // Shape and exponent kept: cxy : cz and n as they were.
-        assert!((ch.p[1] / ch.p[2] - (-0.061 / 1.7955)).abs() < 1e-12, "{ch:?}");
+        assert!(
+            (ch.p[1] / ch.p[2] - (-0.061 / 1.7955)).abs() < 1e-12,
+            "{ch:?}"
+        );
         assert_eq!(ch.p[3], 1972.806);
         // An admissible channel is left exactly as it is.
         let mut fine = ChannelParams::lafortune(1, {
