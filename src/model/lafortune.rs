@@ -437,20 +437,26 @@ impl ChannelParams {
             return self.p.iter().all(|v| v.is_finite());
         }
         let (mut lobes, k) = self.lobe_triples();
-        // A lobe whose peak is beyond MAX_LOBE_PEAK first comes down to it, its shape and
-        // exponent kept: its albedo may overflow f64 (cz 1.8 at n 1973 did, on a relief
-        // scan), and then the energy map below has nothing finite to scale by.
-        for (cxy, cz, n) in lobes[..k].iter_mut() {
-            let c = cxy.abs().max(cz.abs());
-            if *n > 0.0 && c > 0.0 && *n * c.ln() > MAX_LOBE_PEAK.ln() {
-                // Just inside the bound, so rounding cannot leave it outside.
-                let s = ((MAX_LOBE_PEAK.ln() - 1e-9) / *n).exp() / c;
-                *cxy *= s;
-                *cz *= s;
-            }
-        }
         let mut rho_d = self.p[0];
-        match energy::conserve_energy(&mut rho_d, &mut lobes[..k]) {
+        let mut conserved = energy::conserve_energy(&mut rho_d, &mut lobes[..k]);
+        if conserved.is_none() {
+            // A lobe whose albedo overflows f64 (cz 1.8 at n 1973 did, on a relief scan)
+            // leaves the energy map nothing finite to scale by: such lobes first come down
+            // to MAX_LOBE_PEAK (just inside, so rounding cannot leave them outside), their
+            // shape and exponent kept, and the map runs again.
+            (lobes, _) = self.lobe_triples();
+            rho_d = self.p[0];
+            for (cxy, cz, n) in lobes[..k].iter_mut() {
+                let c = cxy.abs().max(cz.abs());
+                if *n > 0.0 && c > 0.0 && *n * c.ln() > MAX_LOBE_PEAK.ln() {
+                    let s = ((MAX_LOBE_PEAK.ln() - 1e-9) / *n).exp() / c;
+                    *cxy *= s;
+                    *cz *= s;
+                }
+            }
+            conserved = energy::conserve_energy(&mut rho_d, &mut lobes[..k]);
+        }
+        match conserved {
             Some(_) => {
                 self.p[0] = rho_d;
                 for (i, &(cxy, cz, _)) in lobes[..k].iter().enumerate() {
