@@ -89,6 +89,29 @@ fn a_sparse_scan_gives_energy_conserving_lobes_and_bounded_renderings() {
         peak <= 2.0,
         "brightest rendered pixel {peak}x the brightest photographed"
     );
+    // Asked for more materials than the 8 fittable texels tell apart: one cluster would
+    // end with no texel (a material nothing uses), so it is refused and nothing written.
+    let forced = dir.path().join("forced");
+    let o = lumifit(&[
+        "fit",
+        scan_s,
+        "--out",
+        forced.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--validate",
+        "0",
+        "--clusters",
+        "2",
+        "--quiet",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("2 clusters were asked for") && err.contains("ends with no lumitexel"),
+        "{err}"
+    );
+    assert!(!forced.exists());
 }
 
 #[test]

@@ -321,6 +321,29 @@ pub enum FitError {
     BadPhotographs { path: PathBuf, list: String },
 }
 
+/// A clustering held to an asked count can end with a cluster no lumitexel belongs to (too
+/// few distinct texels for that many materials): writing it would give a material that no
+/// texel uses, so it is the same refusal as a split that stopped short. (A count chosen by
+/// the fit never keeps a cluster below `min_cluster_texels`.)
+fn empty_cluster_check(
+    scan: &Scan,
+    asked: Option<usize>,
+    clustering: &Clustering,
+) -> Result<(), FitError> {
+    match (asked, clustering.sizes.iter().position(|&n| n == 0)) {
+        (Some(k), Some(empty)) => Err(FitError::ClustersNotPossible {
+            path: scan.json_path.clone(),
+            clusters: k,
+            reason: format!(
+                "cluster {empty} ends with no lumitexel (the {} fittable lumitexels do not \
+                 tell {k} materials apart); ask for fewer",
+                clustering.texels.len()
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// Fit a loaded scan. `load_seconds` is reported as the load stage.
 pub fn fit_scan(
     scan: &Scan,
@@ -451,6 +474,7 @@ pub fn fit_prepared(
             ),
         });
     }
+    empty_cluster_check(scan, asked, &clustering)?;
     let clustering_seconds = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -526,6 +550,7 @@ pub fn fit_prepared(
                 options.min_projection_samples,
                 options.projection_sparsity,
             );
+            empty_cluster_check(scan, asked, &clustering)?;
             let earlier = refined.report.rounds.clone();
             refined = refine(lt, &clustering.params, &projection, refined.tilts, 1);
             refined.report.rounds.splice(0..0, earlier);

@@ -385,8 +385,7 @@ pub fn fit_validated(
             } else {
                 f64::MAX
             };
-            let smallest = outcome.report.clusters.iter().map(|c| c.texels).min();
-            Ok::<(Candidate, HeldOutSums, Option<usize>), FitError>((
+            Ok::<(Candidate, HeldOutSums), FitError>((
                 Candidate {
                     model: config.model,
                     lobes: config.lobes,
@@ -400,7 +399,6 @@ pub fn fit_validated(
                     seconds: t.elapsed().as_secs_f64(),
                 },
                 sums,
-                smallest,
             ))
         };
         let base = Config {
@@ -418,7 +416,7 @@ pub fn fit_validated(
                 lobes,
                 ..base
             };
-            let (c, sums, _) = score(config)?;
+            let (c, sums) = score(config)?;
             scored.push((config, c, sums));
         }
         // The fewest parameters within 1% of the best: more must earn their keep.
@@ -437,7 +435,7 @@ pub fn fit_validated(
                     config: Config,
                     better: &dyn Fn(f64, f64) -> bool|
          -> Result<bool, FitError> {
-            let (c, sums, _) = score(config)?;
+            let (c, sums) = score(config)?;
             candidates.push(c.clone());
             if better(c.rel_rmse, chosen.1.rel_rmse) {
                 *chosen = (config, c, sums);
@@ -557,16 +555,17 @@ pub fn fit_validated(
                     clusters: Some(count),
                     ..chosen.0
                 };
-                let (mut c, sums, smallest) = score(config)?;
-                // A count that leaves a cluster with no texel (thin data) is not chosen.
-                if smallest == Some(0) {
-                    candidates.push(c);
-                    continue;
-                }
+                // A count the data cannot hold (a cluster left with no texel) is not
+                // chosen.
+                let (mut c, sums) = match score(config) {
+                    Ok(v) => v,
+                    Err(FitError::ClustersNotPossible { .. }) => continue,
+                    Err(e) => return Err(e),
+                };
                 let rest = match on_other_folds(&config, &others) {
                     Ok(rest) => rest,
                     // Not judged on every fold, not chosen.
-                    Err(FitError::TooFewSamples { .. }) => {
+                    Err(FitError::TooFewSamples { .. } | FitError::ClustersNotPossible { .. }) => {
                         candidates.push(c);
                         continue;
                     }
