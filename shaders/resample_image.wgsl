@@ -4,10 +4,12 @@
 // footprint_check) rule for rule, with one difference: "is the segment clear" is asked of
 // depth maps (shaders/depth.wgsl) instead of ray casts.
 //
-// Two modes share this one entry point, so both run the very same compiled decisions:
-// mode 0 counts (cursor[t] += accepted, and every decision's code is written), mode 1
-// writes each accepted sample at offsets[t] + cursor[t] (the texel's samples in image
-// order, as the CPU's CSR), keeping those that fall in the current window.
+// Two modes share this one entry point: mode 0 decides and counts (cursor[t] +=
+// accepted, and every decision's code is written to `codes`); mode 1 writes each accepted
+// sample at offsets[t] + cursor[t] (the texel's samples in image order, as the CPU's CSR),
+// keeping those that fall in the current window. Mode 1 does not decide again: the host
+// uploads mode 0's codes back into `codes`, so the depth maps are rendered once per
+// photograph, not once per pass and window.
 
 const GRAZING_VIEW: u32 = 0u;
 const BEHIND_CAMERA: u32 = 1u;
@@ -352,6 +354,25 @@ fn classify(t: Texel, im: Image, layer: u32) -> Verdict {
     return v;
 }
 
+// Mode 1's geometry of a pair mode 0 accepted: classify's expressions for the values a
+// sample keeps, without the tests.
+fn accepted_geometry(t: Texel, im: Image) -> Verdict {
+    var v: Verdict;
+    v.code = ACCEPTED;
+    let p = t.position.xyz;
+    let n = t.normal.xyz;
+    let to_camera = im.centre.xyz - p;
+    v.w_o = normalize(to_camera);
+    v.cos_o = dot(n, v.w_o);
+    let pc = to_view(im.camera, p);
+    v.pixel = lens_project(im.lens, pc);
+    let to_light = im.light_position.xyz - p;
+    v.light_distance = length(to_light);
+    v.w_i = to_light / v.light_distance;
+    v.cos_i = dot(n, v.w_i);
+    return v;
+}
+
 @compute @workgroup_size(64)
 fn resample_image(@builtin(global_invocation_id) gid: vec3<u32>) {
     let t = gid.x + gid.y * 65535u * 64u;
@@ -365,12 +386,18 @@ fn resample_image(@builtin(global_invocation_id) gid: vec3<u32>) {
     let weight = 1.0 / f32(max(count, 1u));
     for (var k = 0u; k < u.images; k++) {
         let im = images[k];
-        let v = classify(texel, im, k);
+        var v: Verdict;
         if (u.mode == 0u) {
+            v = classify(texel, im, k);
             codes[t * u.images + k] = v.code;
-        }
-        if (v.code != ACCEPTED) {
-            continue;
+            if (v.code != ACCEPTED) {
+                continue;
+            }
+        } else {
+            if (codes[t * u.images + k] != ACCEPTED) {
+                continue;
+            }
+            v = accepted_geometry(texel, im);
         }
         // rank < count: a texel never writes into its neighbour's samples (the CPU checks
         // that every texel wrote exactly its count).

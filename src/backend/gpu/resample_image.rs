@@ -550,7 +550,7 @@ impl GpuResampler {
         let codes = self.empty(
             "codes",
             4 * (texel_count * batch) as u64,
-            B::STORAGE | B::COPY_SRC,
+            B::STORAGE | B::COPY_SRC | B::COPY_DST,
         );
         let resources = BatchResources {
             photos: self.texture(
@@ -654,7 +654,9 @@ impl GpuResampler {
                 );
             }
             let mut encoder = self.encoder();
-            for (layer, k) in range.clone().enumerate() {
+            // Only the count pass tests visibility (the write pass reads its codes).
+            let decides = uniforms.mode == 0;
+            for (layer, k) in range.clone().enumerate().filter(|_| decides) {
                 self.render_depth(
                     &mut encoder,
                     &mesh,
@@ -734,8 +736,11 @@ impl GpuResampler {
             }
         };
 
-        // Count pass: decisions and per-texel counts (in `cursor`).
+        // Count pass: decisions and per-texel counts (in `cursor`). Which pairs it
+        // accepted is kept, a bit a pair (texel-major within each batch, as `codes`), for
+        // the write pass.
         let dummy = self.empty("unused", 64, B::STORAGE);
+        let mut accepted: Vec<Vec<u64>> = Vec::with_capacity(batches.len());
         for range in &batches {
             let encoder = run_batch(
                 range,
@@ -759,6 +764,11 @@ impl GpuResampler {
                     }
                 }
             }
+            let mut bits = vec![0u64; decided.len().div_ceil(64)];
+            for (i, _) in decided.iter().enumerate().filter(|(_, &c)| c == ACCEPTED) {
+                bits[i / 64] |= 1 << (i % 64);
+            }
+            accepted.push(bits);
             on_decisions(range.start, range.len(), &decided);
             for k in range.clone() {
                 on_image(k);
@@ -863,7 +873,19 @@ impl GpuResampler {
             encoder.clear_buffer(&cursor, 0, None);
             encoder.clear_buffer(&samples_buffer, 0, None);
             self.ctx.queue.submit(Some(encoder.finish()));
-            for range in &batches {
+            for (range, bits) in batches.iter().zip(&accepted) {
+                let codes_of_batch: Vec<u32> = (0..texel_count * range.len())
+                    .map(|i| {
+                        if bits[i / 64] >> (i % 64) & 1 == 1 {
+                            ACCEPTED as u32
+                        } else {
+                            0
+                        }
+                    })
+                    .collect();
+                self.ctx
+                    .queue
+                    .write_buffer(&codes, 0, bytemuck::cast_slice(&codes_of_batch));
                 let encoder = run_batch(
                     range,
                     uniforms(1, range, (window_start, len)),
