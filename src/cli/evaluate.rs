@@ -102,11 +102,13 @@ impl EvaluateCommand {
             }
             if let Some(h) = &relief.heights {
                 println!(
-                    "heights vs truth over the same {} texels: rms error {:.5} of the truth's rms {:.5} ({:.1}%)",
+                    "heights vs truth over the same {} texels: rms error {:.5} of the truth's rms {:.5} ({:.1}%; {:.1}% without the mean offset {:.5}, which normals cannot see)",
                     h.count,
                     h.rms_error,
                     h.rms_truth,
-                    100.0 * h.relative
+                    100.0 * h.relative,
+                    100.0 * h.relative_without_offset,
+                    h.offset
                 );
             }
             anyhow::ensure!(

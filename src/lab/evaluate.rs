@@ -256,6 +256,10 @@ pub struct HeightErrors {
     pub rms_truth: f64,
     /// `rms_error / rms_truth` (0 where the truth is flat).
     pub relative: f64,
+    /// `mean (h_fit - h_truth)`: the part of the error no normal field can see.
+    pub offset: f64,
+    /// `relative` with `offset` taken out of the error.
+    pub relative_without_offset: f64,
 }
 
 /// [`HeightErrors`] of per-cell heights `fit` against `truth` over `cells`.
@@ -266,11 +270,24 @@ pub fn height_errors(fit: &[f32], truth: &[f32], cells: &[usize]) -> HeightError
         size += (truth[c] as f64).powi(2);
     }
     let n = cells.len().max(1) as f64;
+    // Normals fix heights up to a constant: the mean difference, and what is left without it.
+    let offset = cells
+        .iter()
+        .map(|&c| (fit[c] - truth[c]) as f64)
+        .sum::<f64>()
+        / n;
+    let without_offset = (err / n - offset * offset).max(0.0).sqrt();
     HeightErrors {
         count: cells.len(),
         rms_error: (err / n).sqrt(),
         rms_truth: (size / n).sqrt(),
         relative: if size > 0.0 { (err / size).sqrt() } else { 0.0 },
+        offset,
+        relative_without_offset: if size > 0.0 {
+            without_offset / (size / n).sqrt()
+        } else {
+            0.0
+        },
     }
 }
 
@@ -352,6 +369,15 @@ mod tests {
         );
         assert!((e.relative - (2.0f64 / 25.0).sqrt()).abs() < 1e-5, "{e:?}");
         assert_eq!(height_errors(&fit, &[0.0; 4], &[0, 1]).relative, 0.0);
+        assert!(e.offset.abs() < 1e-9, "{e:?}");
+        // The truth raised 2 mm everywhere: all of the error is the offset.
+        let raised = truth.map(|h| h + 0.002);
+        let e = height_errors(&raised, &truth, &[0, 1, 2]);
+        assert!((e.offset - 0.002).abs() < 1e-7, "{e:?}");
+        assert!(
+            e.relative > 0.5 && e.relative_without_offset < 1e-3,
+            "{e:?}"
+        );
     }
 
     #[test]

@@ -6,6 +6,8 @@
 use std::path::Path;
 use std::time::Instant;
 
+use glam::Vec3;
+
 use crate::backend::cpu::normal_fit::normal_fit;
 use crate::backend::normal_problems::NormalProblems;
 use crate::backend::Backend;
@@ -16,6 +18,7 @@ use crate::fit::{fit_scan, FitOptions, FitOutcome};
 use crate::io::scan::{Scan, ScanLoadOptions};
 use crate::lab::evaluate::{self, against_ground_truth, image_error, AngleSummary, RelativeRms};
 use crate::lab::synth::check::GroundTruth;
+use crate::stages::height::integrate_heights;
 use crate::stages::normal_fit::{angle_degrees, frame_of, tilted_normal};
 use evaluate::summarise_angles;
 
@@ -358,6 +361,10 @@ pub struct NormalFloor {
     /// The mesh normals against the truth.
     pub mesh: AngleSummary,
     pub fits: Vec<FloorFit>,
+    /// Where the truth has heights: the heights [`integrate_heights`] makes of the true
+    /// normals against the true heights (the integration's own floor, with normals as good
+    /// as they get).
+    pub heights_of_true_normals: Option<evaluate::HeightErrors>,
 }
 
 /// One of [`NormalFloor`]'s fits.
@@ -367,6 +374,9 @@ pub struct FloorFit {
     pub all: AngleSummary,
     /// Per true material: its pure texels (at least 95% of the weight).
     pub per_material: Vec<AngleSummary>,
+    /// Where the truth has heights: those [`integrate_heights`] makes of these normals,
+    /// against the truth's.
+    pub heights: Option<evaluate::HeightErrors>,
     pub seconds: f64,
 }
 
@@ -443,6 +453,31 @@ pub fn normal_floor(
         refit_basis: false,
         ..options.normals
     };
+    let heights_of = |normals: &[Vec3]| {
+        truth.heights.as_ref().map(|truth_h| {
+            let (h, _) = integrate_heights(&base.atlas, normals, &options.relief.heights);
+            let mut cells_h = vec![0.0f32; truth.width * truth.height];
+            for (texel, h) in base.atlas.texels.iter().zip(&h) {
+                cells_h[base.atlas.cell(texel)] = *h;
+            }
+            evaluate::height_errors(&cells_h, truth_h, &cells)
+        })
+    };
+    let true_normals: Vec<Vec3> = base
+        .atlas
+        .texels
+        .iter()
+        .map(|t| {
+            let c = base.atlas.cell(t);
+            Vec3::new(
+                truth.normals[0][c],
+                truth.normals[1][c],
+                truth.normals[2][c],
+            )
+            .normalize_or_zero()
+        })
+        .collect();
+    let heights_of_true_normals = heights_of(&true_normals);
     let mut fits = Vec::new();
     for (label, prepared) in preparations {
         let t = Instant::now();
@@ -482,13 +517,27 @@ pub fn normal_floor(
                 .iter()
                 .map(|c| evaluate::normal_errors(&normals, &truth.normals, c))
                 .collect(),
+            heights: heights_of(&refined.normals),
             seconds: t.elapsed().as_secs_f64(),
         });
     }
     Ok(NormalFloor {
         mesh: evaluate::normal_errors(&mesh, &truth.normals, &cells),
         fits,
+        heights_of_true_normals,
     })
+}
+
+fn height_line(h: &evaluate::HeightErrors) -> String {
+    format!(
+        "rms error {:.5} of rms height {:.5} ({:.1}%; {:.1}% without the mean offset {:.5}) over {} texels",
+        h.rms_error,
+        h.rms_truth,
+        100.0 * h.relative,
+        100.0 * h.relative_without_offset,
+        h.offset,
+        h.count
+    )
 }
 
 /// Print [`normal_floor`].
@@ -525,6 +574,20 @@ pub fn floor(
             fit.all.p90,
             per.join(", "),
             fit.seconds
+        )?;
+        if let Some(h) = &fit.heights {
+            writeln!(
+                out,
+                "    its normals integrated to heights: {}",
+                height_line(h)
+            )?;
+        }
+    }
+    if let Some(h) = &f.heights_of_true_normals {
+        writeln!(
+            out,
+            "  the true normals integrated to heights: {}",
+            height_line(h)
         )?;
     }
     Ok(())
