@@ -47,7 +47,35 @@ const VALIDATED: Work = Work::Scan {
 };
 
 #[test]
-fn software_adapters_leave_single_fits_to_the_cpu() {
+fn software_adapters_take_single_fits_of_the_default_scans_size_only() {
+    let single = |photographs: usize, texels: u64| Work::Scan {
+        photographs,
+        texels,
+        fits: 1,
+        max_lobes: 1,
+    };
+    // The default scan (48 photographs, 256² atlas): measured faster on lavapipe.
+    let c = auto_choice(Some(&lavapipe()), 2, single(48, 256 * 256));
+    assert_eq!(c.backend, BackendChoice::Gpu, "{}", c.reason);
+    assert!(
+        c.reason.contains("48 photographs x 65536 texels"),
+        "{}",
+        c.reason
+    );
+    let range = lumifit::cli::device::SOFTWARE_GPU_SINGLE_FIT_PAIRS;
+    for (pairs, backend) in [
+        (*range.start() - 1, BackendChoice::Cpu),
+        (*range.start(), BackendChoice::Gpu),
+        (*range.end(), BackendChoice::Gpu),
+        (*range.end() + 1, BackendChoice::Cpu),
+    ] {
+        let c = auto_choice(Some(&lavapipe()), 2, single(1, pairs));
+        assert_eq!(c.backend, backend, "{pairs}: {}", c.reason);
+    }
+}
+
+#[test]
+fn software_adapters_leave_small_and_big_single_fits_to_the_cpu() {
     for work in [SMALL_SCAN, BIG_SCAN, Work::Unknown] {
         for cores in [1, 2, 16, 128] {
             let c = auto_choice(Some(&lavapipe()), cores, work);

@@ -196,6 +196,15 @@ pub const SOFTWARE_GPU_MIN_SAMPLES: usize = 4_000_000;
 /// model there), 48 × 64² (196,608) 1.2–1.37 times faster on lavapipe.
 pub const SOFTWARE_GPU_MIN_PAIRS: u64 = 150_000;
 
+/// A software adapter takes a single fit (one lobe, `--validate 0`) within this range of
+/// photograph–texel pairs. Measured on 2 cores (docs/measurements.md, issue 20,
+/// `scripts/speed_bench.py`): 48 × 64² (196,608 pairs) 3.80 s on the CPU against 5.75 s
+/// on lavapipe, 48 × 256² (3.1M) 34.2 s against 28.2 s (its clustering 1.6 times the
+/// CPU's): the break-even, linearly between them, is near 0.9M pairs. Above the range
+/// neither speed nor lavapipe's peak memory (6.4 times the CPU's at 3.1M pairs) is
+/// measured, so the CPU keeps those.
+pub const SOFTWARE_GPU_SINGLE_FIT_PAIRS: std::ops::RangeInclusive<u64> = 1_000_000..=4_000_000;
+
 /// What `--backend auto` chose, and why (printed on standard error, kept in reports).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct AutoChoice {
@@ -214,8 +223,10 @@ pub struct AutoChoice {
 /// its resampling costs more than its clustering saves) and faster on a validated fit,
 /// whose multi-lobe candidates it clusters 1.4–2.3 times faster (19.1–21.4 s against
 /// 25.6–26.1 s).
-/// So scans go to it only for several fits with two lobes or more, and from
-/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on; sample fits from
+/// So scans go to it for several fits with two lobes or more from
+/// [`SOFTWARE_GPU_MIN_PAIRS`] photograph–texel pairs on, and for other fits within
+/// [`SOFTWARE_GPU_SINGLE_FIT_PAIRS`] (its resampling no longer renders each depth map once
+/// per pass: at the default scan's size its clustering wins); sample fits from
 /// [`SOFTWARE_GPU_MIN_SAMPLES`] on.
 pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> AutoChoice {
     let choice = |backend, reason: String| AutoChoice {
@@ -269,9 +280,20 @@ pub fn auto_choice(adapter: Option<&AdapterFacts>, cores: usize, work: Work) -> 
                 )
             }
         }
+        (
+            AdapterKind::Software,
+            Work::Scan {
+                photographs,
+                texels,
+                ..
+            },
+        ) if SOFTWARE_GPU_SINGLE_FIT_PAIRS.contains(&(photographs as u64 * texels)) => choice(
+            BackendChoice::Gpu,
+            format!("software adapter {name} on {cores} cores, {photographs} photographs x {texels} texels: between {} and {} pairs it clusters faster than the CPU backend by more than its resampling costs", SOFTWARE_GPU_SINGLE_FIT_PAIRS.start(), SOFTWARE_GPU_SINGLE_FIT_PAIRS.end()),
+        ),
         (AdapterKind::Software, _) => choice(
             BackendChoice::Cpu,
-            format!("software adapter {name} computes on the same {cores} cores as the CPU backend and is slower on a single fit"),
+            format!("software adapter {name} computes on the same {cores} cores as the CPU backend and is slower on a single fit of this size (it is faster between {} and {} photograph-texel pairs)", SOFTWARE_GPU_SINGLE_FIT_PAIRS.start(), SOFTWARE_GPU_SINGLE_FIT_PAIRS.end()),
         ),
     }
 }
