@@ -323,8 +323,10 @@ pub enum FitError {
 
 /// A clustering held to an asked count can end with a cluster no lumitexel belongs to (too
 /// few distinct texels for that many materials): writing it would give a material that no
-/// texel uses, so it is the same refusal as a split that stopped short. (A count chosen by
-/// the fit never keeps a cluster below `min_cluster_texels`.)
+/// texel uses, so the fit that is written (every photograph) gets the same refusal as a
+/// split that stopped short. Validation's fits on part of the photographs may score such a
+/// candidate; its cluster-count tries skip it. (A count chosen by the fit never keeps a
+/// cluster below `min_cluster_texels`.)
 fn empty_cluster_check(
     scan: &Scan,
     asked: Option<usize>,
@@ -361,6 +363,7 @@ pub fn fit_scan(
         load_seconds,
         progress,
     )?;
+    empty_cluster_check(scan, options.cluster.clusters, &outcome.clustering)?;
     if !options.normal_fit || options.relief.passes == 0 {
         return Ok((outcome, prepared));
     }
@@ -397,6 +400,7 @@ pub fn fit_scan(
             load_seconds,
             progress,
         )?;
+        empty_cluster_check(scan, options.cluster.clusters, &next.clustering)?;
         report.seconds = t.elapsed().as_secs_f64();
         heights_report.push(report);
         // Seconds of the whole fit: the first pass's preparation and fit are in it.
@@ -474,7 +478,6 @@ pub fn fit_prepared(
             ),
         });
     }
-    empty_cluster_check(scan, asked, &clustering)?;
     let clustering_seconds = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -550,7 +553,6 @@ pub fn fit_prepared(
                 options.min_projection_samples,
                 options.projection_sparsity,
             );
-            empty_cluster_check(scan, asked, &clustering)?;
             let earlier = refined.report.rounds.clone();
             refined = refine(lt, &clustering.params, &projection, refined.tilts, 1);
             refined.report.rounds.splice(0..0, earlier);

@@ -385,7 +385,8 @@ pub fn fit_validated(
             } else {
                 f64::MAX
             };
-            Ok::<(Candidate, HeldOutSums), FitError>((
+            let smallest = outcome.clustering.sizes.iter().copied().min();
+            Ok::<(Candidate, HeldOutSums, Option<usize>), FitError>((
                 Candidate {
                     model: config.model,
                     lobes: config.lobes,
@@ -399,6 +400,7 @@ pub fn fit_validated(
                     seconds: t.elapsed().as_secs_f64(),
                 },
                 sums,
+                smallest,
             ))
         };
         let base = Config {
@@ -416,7 +418,7 @@ pub fn fit_validated(
                 lobes,
                 ..base
             };
-            let (c, sums) = score(config)?;
+            let (c, sums, _) = score(config)?;
             scored.push((config, c, sums));
         }
         // The fewest parameters within 1% of the best: more must earn their keep.
@@ -435,7 +437,7 @@ pub fn fit_validated(
                     config: Config,
                     better: &dyn Fn(f64, f64) -> bool|
          -> Result<bool, FitError> {
-            let (c, sums) = score(config)?;
+            let (c, sums, _) = score(config)?;
             candidates.push(c.clone());
             if better(c.rel_rmse, chosen.1.rel_rmse) {
                 *chosen = (config, c, sums);
@@ -555,13 +557,17 @@ pub fn fit_validated(
                     clusters: Some(count),
                     ..chosen.0
                 };
-                // A count the data cannot hold (a cluster left with no texel) is not
-                // chosen.
-                let (mut c, sums) = match score(config) {
+                // A count the data cannot hold (splitting stopped short, or a cluster left
+                // with no texel) is not chosen.
+                let (mut c, sums, smallest) = match score(config) {
                     Ok(v) => v,
                     Err(FitError::ClustersNotPossible { .. }) => continue,
                     Err(e) => return Err(e),
                 };
+                if smallest == Some(0) {
+                    candidates.push(c);
+                    continue;
+                }
                 let rest = match on_other_folds(&config, &others) {
                     Ok(rest) => rest,
                     // Not judged on every fold, not chosen.
