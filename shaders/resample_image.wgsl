@@ -355,7 +355,10 @@ fn classify(t: Texel, im: Image, layer: u32) -> Verdict {
 }
 
 // Mode 1's geometry of a pair mode 0 accepted: classify's expressions for the values a
-// sample keeps, without the tests.
+// sample keeps, without the tests. Keep the two in step. They stay apart on purpose:
+// classify built on this function, computing everything before its first test, made the
+// count pass 10-25% slower on lavapipe (the small scan's resampling 2.2 s -> 2.5-2.9 s).
+// tests/gpu_visibility.rs compares the written values with the CPU reference's.
 fn accepted_geometry(t: Texel, im: Image) -> Verdict {
     var v: Verdict;
     v.code = ACCEPTED;
