@@ -121,6 +121,33 @@ fn fit_samples_of_a_large_set_refines_the_best_start_on_all_samples() {
     assert!(fit.cost <= at_truth, "cost {} vs {at_truth}", fit.cost);
 }
 
+/// A job that names some channels gets exactly the sums of those channels that a job of
+/// all three gets (the CPU skips the rest: no sample counted there).
+#[test]
+fn lm_sums_of_the_wanted_channels_are_those_of_all_channels() {
+    use lumifit::backend::cpu::lm_normal_equations::lm_normal_equations;
+    use lumifit::backend::ClusterJob;
+    let truth = two_lobes();
+    let set = SampleSet::from_rows(&synthetic_samples(&truth, 40_000, 0.02, 3));
+    let params = [[0, 1, 2].map(|c| truth.channel(c))];
+    let job = |channels| ClusterJob {
+        texels: &[0],
+        cluster: &[0],
+        params: &params,
+        channels,
+    };
+    let all = lm_normal_equations(&set.lumitexels, &job(None));
+    let wanted = [[true, false, true]];
+    let some = lm_normal_equations(&set.lumitexels, &job(Some(&wanted)));
+    for c in [0, 2] {
+        assert_eq!(some[0][c].cost, all[0][c].cost, "channel {c}");
+        assert_eq!(some[0][c].jtr, all[0][c].jtr, "channel {c}");
+        assert_eq!(some[0][c].jtj, all[0][c].jtj, "channel {c}");
+    }
+    assert_eq!(some[0][1].samples, 0);
+    assert_eq!(all[0][1].samples, 40_000);
+}
+
 #[test]
 fn samples_csv_round_trips_and_bad_rows_are_counted_or_named() {
     let dir = tempfile::tempdir().unwrap();

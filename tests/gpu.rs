@@ -156,6 +156,7 @@ fn lm_normal_equations_match_the_cpu_reference() {
             texels: &texels,
             cluster: &cluster,
             params: &params,
+            channels: None,
         };
         check_lm_job(&data, &job, &format!("lobes {lobes}, 4 clusters"), 1e-5);
     }
@@ -173,6 +174,7 @@ fn lm_normal_equations_match_the_cpu_reference() {
         texels: &starts_texels,
         cluster: &starts_cluster,
         params: &params,
+        channels: None,
     };
     check_lm_job(&data, &job, "shared member lists", 1e-5);
     // One texel per cluster (principal_direction's per-texel gradients): one tile per
@@ -183,6 +185,7 @@ fn lm_normal_equations_match_the_cpu_reference() {
         texels: &texels,
         cluster: &own,
         params: &per_texel,
+        channels: None,
     };
     // One texel's cost is a sum of 40 squared residuals that nearly cancel the radiance:
     // the f32 model's relative error shows more than in a cluster's sum.
@@ -199,6 +202,7 @@ fn lm_normal_equations_are_identical_from_run_to_run() {
         texels: &texels,
         cluster: &vec![0; 500],
         params: &params,
+        channels: None,
     };
     let a = gpu().lm_normal_equations(&data, &job);
     let b = gpu().lm_normal_equations(&data, &job);
@@ -267,6 +271,7 @@ fn one_lumitexel_of_a_million_samples_matches_the_cpu_reference() {
         texels: &[0],
         cluster: &[0],
         params: &[params],
+        channels: None,
     };
     let (w, g) = (
         lumifit::backend::cpu::lm_normal_equations::lm_normal_equations(&set.lumitexels, &job),
@@ -604,6 +609,7 @@ fn member_uploads_gathered_on_the_device_match_the_host_built_ones() {
         texels: &texels,
         cluster: &cluster,
         params: &params,
+        channels: None,
     };
     let got = device.lm_normal_equations(&data, &job);
     let want = host.lm_normal_equations(&data, &job);

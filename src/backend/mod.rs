@@ -28,6 +28,11 @@ pub struct ClusterJob<'a> {
     /// Parallel to `texels`: an index into `params`.
     pub cluster: &'a [u32],
     pub params: &'a [ClusterParams],
+    /// Parallel to `params`, when given: the channels whose sums are wanted. The others'
+    /// sums are unspecified (the CPU skips them, and in the last passes of a fit most
+    /// channels have stopped; the GPU computes them, a dispatch costing the same). None:
+    /// every channel.
+    pub channels: Option<&'a [[bool; 3]]>,
 }
 
 /// Per texel, the normal equations of the non-negative projection onto `k` basis BRDFs:

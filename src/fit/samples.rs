@@ -31,8 +31,10 @@ pub struct SamplesFit {
 /// Above this many samples the exponent starts compete on an evenly strided subsample of
 /// START_SUBSAMPLE samples, and only the best start (per channel) is refined on all of
 /// them: the starts only pick the basin, and a million noisy samples do not move it, but
-/// they cost every start's LM iterations a full pass each.
-pub const START_SUBSAMPLE: usize = 65536;
+/// they cost every start's LM iterations a full pass each. 32768 keeps about 200 samples
+/// in an n = 80 lobe of random directions; on peers.sh's two-lobe millions (two seeds)
+/// it ends at the same cost to 12 digits as 65536 did, with the start phase half as long.
+pub const START_SUBSAMPLE: usize = 32768;
 
 /// Every `n / count`-th sample of a one-lumitexel set, as a one-lumitexel set.
 pub(crate) fn strided_subsample(data: &Lumitexels, count: usize) -> Lumitexels {

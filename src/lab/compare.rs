@@ -113,6 +113,7 @@ pub fn compare(
         texels,
         cluster: &fit_ref.clustering.assignment,
         params,
+        channels: None,
     };
     let (ne_ref, t_ref) = best_of(repeats, || reference.lm_normal_equations(data, &job));
     let (ne_other, t_other) = best_of(repeats, || other.lm_normal_equations(data, &job));

@@ -70,16 +70,18 @@ pub fn fit_clusters(
     }
     let virtual_count = owner.len();
     let mut evaluations = 0;
-    // The backend's sums of every virtual cluster with an active channel.
-    let mut channel_sums = |params: &[ClusterParams], active: &[bool]| {
+    // The backend's sums of every virtual cluster's active channels.
+    let mut channel_sums = |params: &[ClusterParams], active: &[[bool; 3]]| {
         evaluations += 1;
         let mut job_params = Vec::new();
+        let mut job_channels = Vec::new();
         let mut job_of_virtual = vec![usize::MAX; virtual_count];
         let mut texels = Vec::new();
         let mut cluster = Vec::new();
         for v in 0..virtual_count {
-            if active[v] {
+            if active[v].contains(&true) {
                 job_of_virtual[v] = job_params.len();
+                job_channels.push(active[v]);
                 let mut cp = params[v];
                 for ch in &mut cp {
                     ch.lobes = params[v][0].lobes;
@@ -100,6 +102,7 @@ pub fn fit_clusters(
                     texels: &texels,
                     cluster: &cluster,
                     params: &job_params,
+                    channels: Some(&job_channels),
                 },
             )
         };
@@ -125,7 +128,8 @@ pub fn fit_clusters(
         let shared: Vec<SharedParams> = initial.iter().map(SharedParams::from_channels).collect();
         let (found, summaries) = crate::math::lm::solve(options, &shared, |ps, active| {
             let expanded: Vec<ClusterParams> = ps.iter().map(|p| p.channels()).collect();
-            let sums = channel_sums(&expanded, active);
+            let all_three: Vec<[bool; 3]> = active.iter().map(|&a| [a; 3]).collect();
+            let sums = channel_sums(&expanded, &all_three);
             ps.iter().zip(&sums).map(|(p, ne)| p.chain(ne)).collect()
         });
         for v in 0..virtual_count {
@@ -143,8 +147,12 @@ pub fn fit_clusters(
         let (found, summaries) = crate::math::lm::solve(options, &flat, |params, active| {
             let grouped: Vec<ClusterParams> =
                 params.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
-            let any: Vec<bool> = active.chunks(3).map(|a| a.iter().any(|&x| x)).collect();
-            channel_sums(&grouped, &any).into_iter().flatten().collect()
+            let per_channel: Vec<[bool; 3]> =
+                active.chunks(3).map(|a| [a[0], a[1], a[2]]).collect();
+            channel_sums(&grouped, &per_channel)
+                .into_iter()
+                .flatten()
+                .collect()
         });
         for v in 0..virtual_count {
             let c = owner[v];
@@ -199,6 +207,7 @@ pub fn initial_guesses(
             texels: &texels,
             cluster: &cluster,
             params: &params,
+            channels: None,
         },
     );
     sums.iter()
@@ -404,6 +413,7 @@ fn principal_direction(
             texels,
             cluster: &vec![0; texels.len()],
             params: std::slice::from_ref(params),
+            channels: None,
         },
     )[0];
     let t_count = texels.len() as f64;
@@ -418,6 +428,7 @@ fn principal_direction(
                 texels: chunk,
                 cluster: &own,
                 params: &per_texel,
+                channels: None,
             },
         );
         for ne in &sums {

@@ -129,18 +129,23 @@ impl ChannelSums {
     }
 }
 
-/// Accumulate samples of one texel (each of weight `weight`) into `ne` (three channels).
+/// Accumulate samples of one texel (each of weight `weight`) into `ne`: the channels
+/// `wanted` names (the others are left as they are).
 pub(crate) fn accumulate_samples(
     data: &Lumitexels,
     samples: std::ops::Range<usize>,
     weight: f64,
     params: &ClusterParams,
+    wanted: [bool; 3],
     ne: &mut [ChannelSums; 3],
 ) {
     let mut grad = [0.0; MAX_PARAMS];
     for s in samples {
         let g = geometry(data, s);
         for c in 0..3 {
+            if !wanted[c] {
+                continue;
+            }
             let p = &params[c];
             let n = p.count();
             let e = model_and_gradient(p, &g, &mut grad) - data.r[s][c] as f64;

@@ -81,6 +81,7 @@ pub fn kernel_throughput(
         texels: &texels,
         cluster: &cluster,
         params,
+        channels: None,
     };
     let samples = data.sample_count();
     // `per_sample`: how many BRDFs each sample is evaluated against.
