@@ -162,14 +162,17 @@ pub fn bounding_sphere(scan: &Scan) -> (Vec3, f32) {
     (0.5 * (lo + hi), 0.5 * (hi - lo).length())
 }
 
-/// The shadow map side chosen for a scan: a shadow texel at most half the finest sampling
-/// distance on the object, which is the smaller of an atlas texel's size on the surface
-/// (`sqrt(area / covered texels)`) and the nearest camera's pixel footprint at the near
-/// side of the bounding sphere. Rounded up to a power of two in [1024, 4096] (and the
-/// adapter's limit): finer maps move shadow boundaries by less than a texel of the
-/// atlas, and 4096² depth (64 MiB) per photograph of a batch is the memory bound.
+/// The shadow map side chosen for a scan: a shadow texel at most half an atlas texel's
+/// size on the surface (`sqrt(area / covered texels)`), rounded up to a power of two in
+/// [1024, 4096] (and the adapter's limit; below 1024 the depth bias, a texel's worth,
+/// would grow to the scale of relief that shadows itself). A texel's lit test is made at
+/// its centre, so a boundary placed within a quarter texel is placed within what its
+/// samples can tell; finer maps only cost rendering (they were half of lavapipe's
+/// resampling). The camera's pixel footprint once set the size too: on the default
+/// synthetic scan that gave 2048² where this gives 1024², and the GPU fits' per-texel BRDF
+/// errors were 0.910% and 0.909% (512²: 0.909%; the CPU's ray casts: 0.908%).
 pub fn shadow_map_size(scan: &Scan, atlas: &Atlas, max_dimension: u32) -> u32 {
-    let (centre, radius) = bounding_sphere(scan);
+    let (_, radius) = bounding_sphere(scan);
     let area: f32 = scan
         .mesh
         .triangles
@@ -180,13 +183,7 @@ pub fn shadow_map_size(scan: &Scan, atlas: &Atlas, max_dimension: u32) -> u32 {
         })
         .sum();
     let texel = (area / atlas.texels.len().max(1) as f32).sqrt();
-    let pixel = scan
-        .cameras
-        .iter()
-        .map(|c| (c.centre.distance(centre) - radius).max(1e-3 * radius) / c.fx.max(c.fy))
-        .fold(f32::INFINITY, f32::min);
-    let finest = texel.min(pixel);
-    let wanted = (2.0 * 2.0 * radius / finest).ceil().max(1.0) as u32;
+    let wanted = (2.0 * 2.0 * radius / texel).ceil().max(1.0) as u32;
     wanted
         .next_power_of_two()
         .clamp(1024, 4096)
