@@ -37,6 +37,8 @@ struct Tile {
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
 @group(0) @binding(5) var<storage, read> cluster_tiles: array<u32>;
 @group(0) @binding(6) var<storage, read_write> sums: array<f32>;
+// Per cluster: bit c set where channel c's sums are wanted (ClusterJob::channels).
+@group(0) @binding(7) var<storage, read> channel_masks: array<u32>;
 
 // One sample's (or a few samples') contribution: cost, Jᵀr and the upper triangle of JᵀJ
 // in blocks of the packed gradient. aa, bb, cc are upper triangles row by row (row i of
@@ -202,21 +204,27 @@ fn put_sums(base: u32, t: Sums) {
     put_row(base, 9u, 9u, vec4<f32>(t.cc1), 1u);
 }
 
+// Threads channel-major (all tiles' channel 0, then 1, then 2): the threads of a channel
+// no solver waits for are neighbours, so whole SIMD groups skip it, writing zeros.
 @compute @workgroup_size(64)
 fn tile_sums(@builtin(global_invocation_id) gid: vec3<u32>) {
     let item = gid.x + gid.y * 65535u * 64u;
-    let tile_index = item / 3u;
-    let channel = item % 3u;
-    if (tile_index >= u.tiles) {
+    let channel = item / max(u.tiles, 1u);
+    let tile_index = item % max(u.tiles, 1u);
+    if (channel >= 3u) {
         return;
     }
     let tile = tiles[tile_index];
+    if (((channel_masks[tile.cluster] >> channel) & 1u) == 0u) {
+        put_sums((tile_index * 3u + channel) * SUMS, zero_sums());
+        return;
+    }
     let p = load_params(tile.cluster * 3u + channel);
     var acc = zero_sums();
     for (var s = tile.start; s < tile.start + tile.count; s += SAMPLE_STEP) {
         acc = add_sums(acc, step_sums(p, s, channel));
     }
-    put_sums(item * SUMS, acc);
+    put_sums((tile_index * 3u + channel) * SUMS, acc);
 }
 
 @compute @workgroup_size(64)

@@ -159,6 +159,44 @@ fn lm_normal_equations_match_the_cpu_reference() {
             channels: None,
         };
         check_lm_job(&data, &job, &format!("lobes {lobes}, 4 clusters"), 1e-5);
+        // Only the channels a solver still waits for: the same sums there, zero elsewhere.
+        let wanted = [
+            [true, false, true],
+            [false, false, true],
+            [true, true, true],
+            [false, true, false],
+        ];
+        let masked = ClusterJob {
+            channels: Some(&wanted),
+            ..job
+        };
+        check_lm_job(
+            &data,
+            &masked,
+            &format!("lobes {lobes}, channels masked"),
+            1e-5,
+        );
+        let got = gpu().lm_normal_equations(&data, &masked);
+        let all = gpu().lm_normal_equations(&data, &job);
+        for (k, w) in wanted.iter().enumerate() {
+            for c in 0..3 {
+                let (g, a) = (&got[k][c], &all[k][c]);
+                if w[c] {
+                    assert_eq!(
+                        (g.cost, g.jtr, g.jtj),
+                        (a.cost, a.jtr, a.jtj),
+                        "cluster {k}, channel {c}"
+                    );
+                } else {
+                    assert_eq!((g.cost, g.samples), (0.0, 0), "cluster {k}, channel {c}");
+                    assert!(g
+                        .jtr
+                        .iter()
+                        .chain(g.jtj.iter().flatten())
+                        .all(|&v| v == 0.0));
+                }
+            }
+        }
     }
     // Two starts of each of two clusters: clusters 0 and 2, 1 and 3 share a member list
     // (and its upload), as in fit_clusters.

@@ -28,10 +28,9 @@ pub struct ClusterJob<'a> {
     /// Parallel to `texels`: an index into `params`.
     pub cluster: &'a [u32],
     pub params: &'a [ClusterParams],
-    /// Parallel to `params`, when given: the channels whose sums are wanted. The others'
-    /// sums are unspecified (the CPU skips them, and in the last passes of a fit most
-    /// channels have stopped; the GPU computes them, a dispatch costing the same). None:
-    /// every channel.
+    /// Parallel to `params`, when given: the channels whose sums are wanted (in the last
+    /// passes of a fit most channels have stopped). The others are skipped: their sums
+    /// and sample counts are zero. None: every channel.
     pub channels: Option<&'a [[bool; 3]]>,
 }
 

@@ -102,6 +102,13 @@ pub(crate) fn lm_normal_equations(
     }
     let mut totals = vec![[NormalEquations::default(); 3]; clusters];
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(job.params)));
+    let masks: Vec<u32> = (0..clusters)
+        .map(|c| {
+            let wanted = job.channels.map_or([true; 3], |w| w[c]);
+            (0..3).filter(|&ch| wanted[ch]).map(|ch| 1u32 << ch).sum()
+        })
+        .collect();
+    let masks = gpu.storage("channel masks", bytemuck::cast_slice(&masks));
     let kernels = gpu.kernels(lobes);
     let words = clusters * 3 * SUMS;
     // A batch where no cluster has more than one tile (per-texel jobs) needs no second
@@ -165,6 +172,7 @@ pub(crate) fn lm_normal_equations(
                         Some(p) => p.as_entire_binding(),
                         None => at(tiles.len() * 3 * SUMS),
                     },
+                    masks.as_entire_binding(),
                 ],
                 tiles.len() * 3,
                 &mut encoder,
@@ -220,8 +228,13 @@ pub(crate) fn lm_normal_equations(
     }
     for (d, &(u, r)) in found.iter().enumerate() {
         for &k in &users[d] {
-            for ne in totals[k].iter_mut() {
-                ne.samples = cache.uploads[u].runs[r].samples;
+            let wanted = job.channels.map_or([true; 3], |w| w[k]);
+            for (ne, wanted) in totals[k].iter_mut().zip(wanted) {
+                ne.samples = if wanted {
+                    cache.uploads[u].runs[r].samples
+                } else {
+                    0
+                };
                 ne.symmetrise();
             }
         }

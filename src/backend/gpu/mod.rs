@@ -86,7 +86,20 @@ impl Kernels {
         use dispatch::Slot::*;
         let per_item = [(0, Uniform), (1, Samples), (2, Read), (3, Read), (4, Write)];
         Kernels {
-            tile_sums: kernel(device, &m.lm, "tile_sums", &per_item, variant),
+            tile_sums: kernel(
+                device,
+                &m.lm,
+                "tile_sums",
+                &[
+                    (0, Uniform),
+                    (1, Samples),
+                    (2, Read),
+                    (3, Read),
+                    (4, Write),
+                    (7, Read),
+                ],
+                variant,
+            ),
             reduce_tiles: kernel(
                 device,
                 &m.lm,

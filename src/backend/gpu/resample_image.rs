@@ -199,6 +199,18 @@ pub struct GpuResampled {
 
 pub(crate) const WORKGROUP: u32 = 64;
 
+/// Decoded photographs the count pass keeps for the write pass and its windows (16 bytes a
+/// pixel); past this the rest are decoded again for each window. 256 MiB holds 54
+/// photographs of 640×480, or 218 of 320×240 (the big synthetic scan has 150).
+const PHOTO_CACHE_BYTES: usize = 256 << 20;
+
+/// One photograph as the resampling shader reads it: RGB and the pixel status.
+struct UploadPhoto {
+    width: u32,
+    height: u32,
+    pixels: Vec<[f32; 4]>,
+}
+
 pub(crate) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
 /// The two pipelines of this stage, built once per context.
@@ -593,13 +605,12 @@ impl GpuResampler {
             .map(|b| b..(b + batch).min(scan.images.len()))
             .collect();
 
-        // One batch: load and upload its photographs, render its maps, run one mode.
-        let run_batch = |range: &std::ops::Range<usize>,
-                         uniforms: GpuResampleUniforms,
-                         samples: &wgpu::Buffer,
-                         extras: &wgpu::Buffer,
-                         stats: Option<&mut ResampleStats>|
-         -> Result<wgpu::CommandEncoder, ScanError> {
+        // A batch's photographs as the GPU reads them: RGB and the pixel status, with
+        // their sizes; decoded once for the count pass and, within PHOTO_CACHE_BYTES,
+        // kept for the write pass rather than decoded again.
+        let load = |range: &std::ops::Range<usize>,
+                    stats: Option<&mut ResampleStats>|
+         -> Result<Vec<UploadPhoto>, ScanError> {
             let photos: Vec<crate::model::photo::Photo> = range
                 .clone()
                 .into_par_iter()
@@ -612,20 +623,35 @@ impl GpuResampler {
                     stats.photo_max[k] = photo.max();
                 }
             }
+            Ok(photos
+                .iter()
+                .map(|photo| UploadPhoto {
+                    width: photo.width as u32,
+                    height: photo.height as u32,
+                    pixels: photo
+                        .rgb
+                        .iter()
+                        .zip(&photo.status)
+                        .map(|(c, s)| {
+                            let status = match s {
+                                PixelStatus::Ok => 0.0,
+                                PixelStatus::Masked => 1.0,
+                                PixelStatus::Bad => 2.0,
+                            };
+                            [c[0], c[1], c[2], status]
+                        })
+                        .collect(),
+                })
+                .collect())
+        };
+        // One batch: upload its photographs, render its maps, run one mode.
+        let run_batch = |range: &std::ops::Range<usize>,
+                         photos: &[UploadPhoto],
+                         uniforms: GpuResampleUniforms,
+                         samples: &wgpu::Buffer,
+                         extras: &wgpu::Buffer|
+         -> wgpu::CommandEncoder {
             for (layer, photo) in photos.iter().enumerate() {
-                let pixels: Vec<[f32; 4]> = photo
-                    .rgb
-                    .iter()
-                    .zip(&photo.status)
-                    .map(|(c, s)| {
-                        let status = match s {
-                            PixelStatus::Ok => 0.0,
-                            PixelStatus::Masked => 1.0,
-                            PixelStatus::Bad => 2.0,
-                        };
-                        [c[0], c[1], c[2], status]
-                    })
-                    .collect();
                 self.ctx.queue.write_texture(
                     wgpu::TexelCopyTextureInfo {
                         texture: &resources.photos,
@@ -637,15 +663,15 @@ impl GpuResampler {
                         },
                         aspect: wgpu::TextureAspect::All,
                     },
-                    bytemuck::cast_slice(&pixels),
+                    bytemuck::cast_slice(&photo.pixels),
                     wgpu::TexelCopyBufferLayout {
                         offset: 0,
-                        bytes_per_row: Some(16 * photo.width as u32),
-                        rows_per_image: Some(photo.height as u32),
+                        bytes_per_row: Some(16 * photo.width),
+                        rows_per_image: Some(photo.height),
                     },
                     wgpu::Extent3d {
-                        width: photo.width as u32,
-                        height: photo.height as u32,
+                        width: photo.width,
+                        height: photo.height,
                         depth_or_array_layers: 1,
                     },
                 );
@@ -714,7 +740,7 @@ impl GpuResampler {
                 pass.set_bind_group(0, &group, &[]);
                 pass.dispatch_workgroups(groups.min(max), groups.div_ceil(max), 1);
             }
-            Ok(encoder)
+            encoder
         };
         let uniforms = |mode: u32, range: &std::ops::Range<usize>, window: (usize, usize)| {
             GpuResampleUniforms {
@@ -738,14 +764,18 @@ impl GpuResampler {
         // the write pass.
         let dummy = self.empty("unused", 64, B::STORAGE);
         let mut accepted: Vec<Vec<u64>> = Vec::with_capacity(batches.len());
+        let mut kept: Vec<Option<Vec<UploadPhoto>>> = Vec::with_capacity(batches.len());
+        let mut kept_bytes = 0;
         for range in &batches {
-            let encoder = run_batch(
-                range,
-                uniforms(0, range, (0, 0)),
-                &dummy,
-                &dummy,
-                Some(&mut stats),
-            )?;
+            let photos = load(range, Some(&mut stats))?;
+            let encoder = run_batch(range, &photos, uniforms(0, range, (0, 0)), &dummy, &dummy);
+            let bytes: usize = photos.iter().map(|p| 16 * p.pixels.len()).sum();
+            if kept_bytes + bytes <= PHOTO_CACHE_BYTES {
+                kept_bytes += bytes;
+                kept.push(Some(photos));
+            } else {
+                kept.push(None);
+            }
             let words = texel_count * range.len();
             let bytes = self.read_back(encoder, &codes, 4 * words as u64);
             let decided: Vec<u8> = bytemuck::cast_slice::<u8, u32>(&bytes)
@@ -870,7 +900,7 @@ impl GpuResampler {
             encoder.clear_buffer(&cursor, 0, None);
             encoder.clear_buffer(&samples_buffer, 0, None);
             self.ctx.queue.submit(Some(encoder.finish()));
-            for (range, bits) in batches.iter().zip(&accepted) {
+            for ((range, bits), photos) in batches.iter().zip(&accepted).zip(&kept) {
                 let codes_of_batch: Vec<u32> = (0..texel_count * range.len())
                     .map(|i| {
                         if bits[i / 64] >> (i % 64) & 1 == 1 {
@@ -883,13 +913,21 @@ impl GpuResampler {
                 self.ctx
                     .queue
                     .write_buffer(&codes, 0, bytemuck::cast_slice(&codes_of_batch));
+                let loaded;
+                let photos = match photos {
+                    Some(p) => p,
+                    None => {
+                        loaded = load(range, None)?;
+                        &loaded
+                    }
+                };
                 let encoder = run_batch(
                     range,
+                    photos,
                     uniforms(1, range, (window_start, len)),
                     &samples_buffer,
                     &extras_buffer,
-                    None,
-                )?;
+                );
                 self.ctx.queue.submit(Some(encoder.finish()));
                 for k in range.clone() {
                     on_image(k);
