@@ -11,7 +11,9 @@ Sizes (synthetic bumpy scene, exact Lafortune materials, 320x240 photographs):
   big      150 photographs, 1024² atlas (about 1M lumitexels, 30M samples)
 Every fit is a separate process: its wall seconds and peak resident memory come from
 wait4 (the kernel's own accounting), its stage seconds from its report.json. Each figure is
-the best of --repeat runs (the peak memory the largest). Only Python's standard library is
+the best of --repeat rounds, the backends taking turns within each round, so that a
+machine whose speed drifts over minutes slows them alike (the peak memory the largest;
+Ceres and SciPy run once). Only Python's standard library is
 needed; the peers need numpy and scipy (SciPy) and libceres-dev (Ceres), and are skipped,
 saying so, when missing. Figures go in docs/measurements.md with the command and date.
 """
@@ -61,9 +63,19 @@ def fail(what, log):
     sys.exit(f"{what} failed; the end of {log}:\n{tail}")
 
 
-def best_of(repeat, once):
-    """Runs of `once() -> dict` merged: the smallest of each time, the largest peak."""
-    runs = [once() for _ in range(repeat)]
+def round_robin(repeat, onces):
+    """`onces`: name -> once() -> dict. Runs every once in turn, `repeat` rounds (so a
+    machine whose speed drifts over minutes slows every backend alike), and merges each
+    name's runs (merged_runs)."""
+    runs = {name: [] for name in onces}
+    for _ in range(repeat):
+        for name, once in onces.items():
+            runs[name].append(once())
+    return {name: merged_runs(r) for name, r in runs.items()}
+
+
+def merged_runs(runs):
+    """Runs (dicts) merged: the smallest of each time, the largest peak."""
     merged = {}
     for key in runs[0]:
         values = [r[key] for r in runs]
@@ -158,7 +170,7 @@ def samples_bench(args, work):
                 return part.split("=", 1)[1]
         return "?"
 
-    for b in args.backends:
+    def samples_once(b):
         log = os.path.join(work, f"fit_samples_{b}.log")
 
         def once():
@@ -172,9 +184,11 @@ def samples_bench(args, work):
             line = last_line(log)
             return {"whole process": wall, "peak_mib": peak,
                     "fit": float(field(line, "seconds")), "cost": field(line, "cost")}
+        return once
 
-        r = best_of(args.repeat, once)
-        rows.append((f"lumifit --backend {b}", r))
+    merged = round_robin(args.repeat, {b: samples_once(b) for b in args.backends})
+    for b in args.backends:
+        rows.append((f"lumifit --backend {b}", merged[b]))
     ceres = None
     if shutil.which("pkg-config") and subprocess.run(
             ["pkg-config", "--exists", "eigen3"]).returncode == 0 and os.path.exists(
@@ -267,12 +281,12 @@ def main():
             if rc != 0:
                 fail(f"synth {size}", log)
         fit_args = (args.big_fit_args if size == "big" else args.fit_args).split()
-        rows = {}
-        for b in args.backends:
+        def fit_of(b):
             out = os.path.join(work, f"fit_{size}_{b}")
             log = os.path.join(work, f"fit_{size}_{b}.log")
-            rows[b] = best_of(args.repeat, lambda: fit_once(
-                args.lumifit, scan, out, b, fit_args, args.nice, log))
+            return lambda: fit_once(args.lumifit, scan, out, b, fit_args, args.nice, log)
+
+        rows = round_robin(args.repeat, {b: fit_of(b) for b in args.backends})
         print_fits(f"{size} ({' '.join(SIZES[size])}; fit {' '.join(fit_args) or 'defaults'})",
                    rows, args.backends)
         sys.stdout.flush()
