@@ -217,6 +217,14 @@ pub trait Backend: Sync {
     /// nothing.
     fn relit(&self, data: &Lumitexels, normals: &[glam::Vec3]) -> Lumitexels;
 
+    /// Drop what the backend keeps to speed up repeated LM sums over the same member
+    /// lists (the GPU's member runs, a copy of the clustered samples). Only speed
+    /// depends on it: the next sums upload what they need again. The normal rounds call
+    /// it first: their LM runs on relit copies, so the clustering's runs are not read
+    /// again, and they were held through the normal-fit problems (32 of the 223 bytes a
+    /// sample the GPU fit of the big scan peaked at). Default: nothing kept.
+    fn release_lm_cache(&self) {}
+
     /// Per-texel normal refinement (one small LM per texel; see
     /// [`crate::backend::normal_problems`]).
     fn normal_fit(

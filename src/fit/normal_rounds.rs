@@ -98,6 +98,9 @@ pub fn refine(
     mut progress: impl FnMut(&str),
 ) -> Refinement {
     let start = std::time::Instant::now();
+    // The clustering's LM member runs are of `data`; every LM sum from here on is of a
+    // relit copy.
+    backend.release_lm_cache();
     let n = data.texel_count();
     let k = params.len();
     let mut tilts = start_tilts;

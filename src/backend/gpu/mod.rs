@@ -272,6 +272,10 @@ impl Backend for GpuBackend {
         relit::relit(self, data, normals)
     }
 
+    fn release_lm_cache(&self) {
+        *self.members.lock().expect("not poisoned") = MemberCache::default();
+    }
+
     fn normal_fit(
         &self,
         problems: &crate::backend::normal_problems::NormalProblems,

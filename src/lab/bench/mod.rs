@@ -179,6 +179,10 @@ impl Backend for TimedBackend<'_> {
         self.inner.cost_precision()
     }
 
+    fn release_lm_cache(&self) {
+        self.inner.release_lm_cache()
+    }
+
     fn relit(
         &self,
         data: &crate::model::lumitexels::Lumitexels,
