@@ -34,6 +34,13 @@ pub struct ClusterJob<'a> {
     pub channels: Option<&'a [[bool; 3]]>,
 }
 
+impl ClusterJob<'_> {
+    /// The channels of cluster `c` whose sums are wanted ([`ClusterJob::channels`]).
+    pub fn wanted(&self, c: usize) -> [bool; 3] {
+        self.channels.map_or([true; 3], |w| w[c])
+    }
+}
+
 /// Per texel, the normal equations of the non-negative projection onto `k` basis BRDFs:
 /// with `A` the stacked `f_c cos_i` of all samples and channels (one column per basis
 /// BRDF) and `b` the stacked samples, `gram = AᵀA` (k×k), `atb = Aᵀb`, `btb = bᵀb`.

@@ -19,13 +19,12 @@ pub fn lm_normal_equations(data: &Lumitexels, job: &ClusterJob) -> Vec<[NormalEq
                 let t = job.texels[piece.entry] as usize;
                 let c = job.cluster[piece.entry] as usize;
                 let weight = 1.0 / data.samples_of(t) as f64;
-                let wanted = job.channels.map_or([true; 3], |w| w[c]);
                 accumulate_samples(
                     data,
                     piece.samples.clone(),
                     weight,
                     &job.params[c],
-                    wanted,
+                    job.wanted(c),
                     &mut local[c],
                 );
             }

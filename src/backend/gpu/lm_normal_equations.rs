@@ -104,7 +104,7 @@ pub(crate) fn lm_normal_equations(
     let params = gpu.storage("params", bytemuck::cast_slice(&params_words(job.params)));
     let masks: Vec<u32> = (0..clusters)
         .map(|c| {
-            let wanted = job.channels.map_or([true; 3], |w| w[c]);
+            let wanted = job.wanted(c);
             (0..3).filter(|&ch| wanted[ch]).map(|ch| 1u32 << ch).sum()
         })
         .collect();
@@ -228,8 +228,7 @@ pub(crate) fn lm_normal_equations(
     }
     for (d, &(u, r)) in found.iter().enumerate() {
         for &k in &users[d] {
-            let wanted = job.channels.map_or([true; 3], |w| w[k]);
-            for (ne, wanted) in totals[k].iter_mut().zip(wanted) {
+            for (ne, wanted) in totals[k].iter_mut().zip(job.wanted(k)) {
                 ne.samples = if wanted {
                     cache.uploads[u].runs[r].samples
                 } else {
