@@ -24,21 +24,48 @@ struct Uniforms {
 // Per entry: k*k Gram (row-major, full), then k values of Aᵀb, then bᵀb.
 @group(0) @binding(4) var<storage, read_write> systems: array<f32>;
 
-// Column `first..first + 4` of A for one sample and channel: f_m cos_i of basis BRDF m
+// Basis BRDF `m`'s parameters for `channel`, zeros beyond the basis.
+fn basis_params(m: u32, channel: u32) -> Params {
+    if (m < u.basis) {
+        return load_params(m * 3u + channel);
+    }
+    let z = vec4<f32>(0.0);
+    return Params(z, z, z);
+}
+
+// The first four basis BRDFs of one channel, loaded once per thread: on llvmpipe a
+// storage load inside the sample loop is paid per sample.
+struct Basis4 {
+    m0: Params,
+    m1: Params,
+    m2: Params,
+    m3: Params,
+}
+
+fn load_basis4(channel: u32, first: u32) -> Basis4 {
+    return Basis4(
+        basis_params(first, channel),
+        basis_params(first + 1u, channel),
+        basis_params(first + 2u, channel),
+        basis_params(first + 3u, channel),
+    );
+}
+
+// Columns `first..first + 4` of A for one sample and channel: f_m cos_i of basis BRDF m
 // (0 beyond the basis).
-fn basis_columns(g: SampleGeometry, channel: u32, first: u32) -> vec4<f32> {
+fn basis_columns(g: SampleGeometry, b: Basis4, first: u32) -> vec4<f32> {
     var c = vec4<f32>(0.0);
     if (first < u.basis) {
-        c.x = model(load_params(first * 3u + channel), g);
+        c.x = model(b.m0, g);
     }
     if (first + 1u < u.basis) {
-        c.y = model(load_params((first + 1u) * 3u + channel), g);
+        c.y = model(b.m1, g);
     }
     if (first + 2u < u.basis) {
-        c.z = model(load_params((first + 2u) * 3u + channel), g);
+        c.z = model(b.m2, g);
     }
     if (first + 3u < u.basis) {
-        c.w = model(load_params((first + 3u) * 3u + channel), g);
+        c.w = model(b.m3, g);
     }
     return c;
 }
@@ -69,16 +96,16 @@ struct ProjectionSums {
 
 // q plus one sample's channel (a function called per channel, not a loop: every write to
 // a loop-carried value is masked on llvmpipe).
-fn add_channel(q: ProjectionSums, g: SampleGeometry, b: f32, channel: u32) -> ProjectionSums {
+fn add_channel(q: ProjectionSums, g: SampleGeometry, b: f32, channel: u32, basis_lo: Basis4) -> ProjectionSums {
     var out = q;
-    let lo = basis_columns(g, channel, 0u);
+    let lo = basis_columns(g, basis_lo, 0u);
     out.atb_lo = fma(lo, vec4<f32>(b), q.atb_lo);
     out.ll0 = fma(lo, vec4<f32>(lo.x), q.ll0);
     out.ll1 = fma(lo, vec4<f32>(lo.y), q.ll1);
     out.ll2 = fma(lo, vec4<f32>(lo.z), q.ll2);
     out.ll3 = fma(lo, vec4<f32>(lo.w), q.ll3);
     if (u.basis > 4u) {
-        let hi = basis_columns(g, channel, 4u);
+        let hi = basis_columns(g, load_basis4(channel, 4u), 4u);
         out.atb_hi = fma(hi, vec4<f32>(b), q.atb_hi);
         out.lh0 = fma(hi, vec4<f32>(lo.x), q.lh0);
         out.lh1 = fma(hi, vec4<f32>(lo.y), q.lh1);
@@ -97,12 +124,15 @@ fn add_channel(q: ProjectionSums, g: SampleGeometry, b: f32, channel: u32) -> Pr
 fn texel_sums(texel: Segment) -> ProjectionSums {
     let z = vec4<f32>(0.0);
     var q = ProjectionSums(z, z, z, z, z, z, z, z, z, z, z, z, z, z, 0.0);
+    let basis_r = load_basis4(0u, 0u);
+    let basis_g = load_basis4(1u, 0u);
+    let basis_b = load_basis4(2u, 0u);
     for (var s = texel.start; s < texel.start + texel.count; s++) {
         let smp = fetch_sample(s);
         let g = sample_geometry(smp);
-        var next = add_channel(q, g, smp.r, 0u);
-        next = add_channel(next, g, smp.g, 1u);
-        q = add_channel(next, g, smp.b, 2u);
+        var next = add_channel(q, g, smp.r, 0u, basis_r);
+        next = add_channel(next, g, smp.g, 1u, basis_g);
+        q = add_channel(next, g, smp.b, 2u, basis_b);
     }
     return q;
 }
