@@ -3,8 +3,9 @@
 // lumitexel). Mirrors src/backend/cpu/lm_normal_equations.rs.
 //
 // The samples are the job's: grouped by cluster, each cluster's a contiguous run cut into
-// tiles. Pass 1 (tile_sums): one thread per tile sums its samples in order, for each
-// channel. Pass 2 (reduce_tiles): one thread per (cluster, channel, value) sums its
+// tiles (member runs padded to whole steps, or single lumitexels read from the data set's
+// samples, whose last step is masked). Pass 1 (tile_sums): one thread per tile sums its
+// samples in order, for each channel. Pass 2 (reduce_tiles): one thread per (cluster, channel, value) sums its
 // cluster's tile partials in order. No atomics: results are identical from run to run.
 //
 // JᵀJ is accumulated in blocks of the packed gradient (Params a, b, c), so every
@@ -132,6 +133,26 @@ fn step_sums(p: Params, s: u32, channel: u32) -> Sums {
     return add_sample(q, p, fetch_sample(s + 7u), channel);
 }
 
+// Sample s of a run that ends at `end`, or, past it, its last sample with weight 0 (it
+// adds exactly 0): runs read from the data set's own samples are not padded to steps.
+fn fetch_in_run(s: u32, end: u32) -> Sample {
+    var smp = fetch_sample(min(s, end - 1u));
+    smp.weight = select(0.0, smp.weight, s < end);
+    return smp;
+}
+
+// step_sums for the last, partial step of an unpadded run.
+fn tail_sums(p: Params, s: u32, end: u32, channel: u32) -> Sums {
+    var q = add_sample(zero_sums(), p, fetch_in_run(s, end), channel);
+    q = add_sample(q, p, fetch_in_run(s + 1u, end), channel);
+    q = add_sample(q, p, fetch_in_run(s + 2u, end), channel);
+    q = add_sample(q, p, fetch_in_run(s + 3u, end), channel);
+    q = add_sample(q, p, fetch_in_run(s + 4u, end), channel);
+    q = add_sample(q, p, fetch_in_run(s + 5u, end), channel);
+    q = add_sample(q, p, fetch_in_run(s + 6u, end), channel);
+    return add_sample(q, p, fetch_in_run(s + 7u, end), channel);
+}
+
 fn add_sums(x: Sums, y: Sums) -> Sums {
     var out = x;
     out.cost += y.cost;
@@ -221,8 +242,13 @@ fn tile_sums(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let p = load_params(tile.cluster * 3u + channel);
     var acc = zero_sums();
-    for (var s = tile.start; s < tile.start + tile.count; s += SAMPLE_STEP) {
+    let end = tile.start + tile.count;
+    let whole = tile.start + tile.count / SAMPLE_STEP * SAMPLE_STEP;
+    for (var s = tile.start; s < whole; s += SAMPLE_STEP) {
         acc = add_sums(acc, step_sums(p, s, channel));
+    }
+    if (whole < end) {
+        acc = add_sums(acc, tail_sums(p, whole, end, channel));
     }
     put_sums((tile_index * 3u + channel) * SUMS, acc);
 }

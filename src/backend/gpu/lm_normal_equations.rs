@@ -2,6 +2,7 @@
 //! and `reduce_tiles`, and only the small per-cluster sums read back.
 
 use crate::backend::gpu::dispatch::params_words;
+use crate::backend::gpu::resident::SampleTexture;
 use crate::backend::gpu::GpuBackend;
 use crate::backend::layout::{GpuTile, GpuUniforms, SAMPLE_STEP};
 use crate::backend::ClusterJob;
@@ -26,6 +27,33 @@ pub(crate) const MIN_TILE_SAMPLES: usize = 512;
 /// which must stay under [`LOOP_LIMIT`].
 pub(crate) const MAX_BATCH_TILES: usize = 32768;
 
+/// Samples per tile for a job of `job_samples`: see [`TARGET_TILES`].
+fn tile_samples_for(job_samples: usize) -> usize {
+    (job_samples / TARGET_TILES)
+        .next_multiple_of(SAMPLE_STEP)
+        .clamp(MIN_TILE_SAMPLES, TILE_SAMPLES)
+}
+
+/// `tiles` of one texture (sorted by cluster) as batches under [`MAX_BATCH_TILES`], each
+/// with its clusters' first tiles.
+fn push_batches<'a>(
+    batches: &mut Vec<(&'a SampleTexture, Vec<GpuTile>, Vec<u32>)>,
+    texture: &'a SampleTexture,
+    tiles: Vec<GpuTile>,
+    clusters: usize,
+) {
+    for batch in tiles.chunks(MAX_BATCH_TILES) {
+        let mut cluster_tiles = vec![0u32; clusters + 1];
+        for t in batch {
+            cluster_tiles[t.cluster as usize + 1] += 1;
+        }
+        for k in 0..clusters {
+            cluster_tiles[k + 1] += cluster_tiles[k];
+        }
+        batches.push((texture, batch.to_vec(), cluster_tiles));
+    }
+}
+
 pub(crate) fn lm_normal_equations(
     gpu: &GpuBackend,
     data: &Lumitexels,
@@ -39,65 +67,101 @@ pub(crate) fn lm_normal_equations(
     for (&t, &c) in job.texels.iter().zip(job.cluster) {
         lists[c as usize].push(t);
     }
-    let mut distinct: Vec<&[u32]> = Vec::new();
-    let mut users: Vec<Vec<usize>> = Vec::new();
-    let mut by_key = std::collections::HashMap::new();
-    for (c, list) in lists.iter().enumerate() {
-        let d = *by_key.entry(list.as_slice()).or_insert_with(|| {
-            distinct.push(list);
-            users.push(Vec::new());
-            distinct.len() - 1
-        });
-        users[d].push(c);
-    }
-    let (cache, found) = gpu.ensure_members(data, &distinct);
-    // Tiles per texture: every cluster using a list gets its own tiles over the list's
-    // run, cut at texture boundaries; sorted by cluster, as reduce_tiles expects, and
-    // in batches under the loop limit.
-    let per_texture = gpu.max_chunk_samples();
-    let job_samples: usize = found
+    // Jobs of one lumitexel a cluster (the per-texel gradients of a split) read the data
+    // set's own samples: a lumitexel's are contiguous there already, and member runs of
+    // them would be made once and never used again.
+    let resident = lists
         .iter()
-        .zip(&users)
-        .map(|(&(u, r), users)| cache.uploads[u].runs[r].len * users.len())
-        .sum();
-    let tile_samples = (job_samples / TARGET_TILES)
-        .next_multiple_of(SAMPLE_STEP)
-        .clamp(MIN_TILE_SAMPLES, TILE_SAMPLES);
-    let mut tiles_of: std::collections::BTreeMap<(usize, usize), Vec<GpuTile>> = Default::default();
-    for (d, &(u, r)) in found.iter().enumerate() {
-        let run = &cache.uploads[u].runs[r];
-        for &cluster in &users[d] {
-            let mut s = run.start;
-            while s < run.start + run.len {
-                let texture = s / per_texture;
-                let end = (run.start + run.len).min((texture + 1) * per_texture);
-                let count = (end - s).min(tile_samples);
-                tiles_of.entry((u, texture)).or_default().push(GpuTile {
-                    cluster: cluster as u32,
-                    start: (s - texture * per_texture) as u32,
-                    count: count as u32,
+        .all(|l| l.len() <= 1)
+        .then(|| gpu.ensure_uploaded(data));
+    let mut members = None;
+    let mut batches = Vec::new();
+    // Real samples per cluster (what enters its sums).
+    let mut cluster_samples = vec![0u64; clusters];
+    if let Some(up) = &resident {
+        let single: Vec<u32> = lists
+            .iter()
+            .map(|l| l.first().copied().unwrap_or(0))
+            .collect();
+        let job_samples: usize = lists
+            .iter()
+            .filter_map(|l| l.first())
+            .map(|&t| data.samples_of(t as usize))
+            .sum();
+        let tile_samples = tile_samples_for(job_samples);
+        for (c, list) in lists.iter().enumerate() {
+            cluster_samples[c] = list
+                .first()
+                .map_or(0, |&t| data.samples_of(t as usize) as u64);
+        }
+        let per_chunk = GpuBackend::pieces(up, data, &single, tile_samples);
+        for (chunk, pieces) in up.chunks.iter().zip(per_chunk) {
+            // `pieces` lists clusters in order; an empty cluster has no piece.
+            let tiles: Vec<GpuTile> = pieces
+                .iter()
+                .filter(|(c, _)| !lists[*c].is_empty())
+                .map(|&(c, seg)| GpuTile {
+                    cluster: c as u32,
+                    start: seg.start,
+                    count: seg.count,
                     pad: 0,
-                });
-                s += count;
+                })
+                .collect();
+            push_batches(&mut batches, &chunk.samples, tiles, clusters);
+        }
+    } else {
+        let mut distinct: Vec<&[u32]> = Vec::new();
+        let mut users: Vec<Vec<usize>> = Vec::new();
+        let mut by_key = std::collections::HashMap::new();
+        for (c, list) in lists.iter().enumerate() {
+            let d = *by_key.entry(list.as_slice()).or_insert_with(|| {
+                distinct.push(list);
+                users.push(Vec::new());
+                distinct.len() - 1
+            });
+            users[d].push(c);
+        }
+        members = Some(gpu.ensure_members(data, &distinct));
+        let (cache, found) = members.as_ref().expect("just made");
+        // Tiles per texture: every cluster using a list gets its own tiles over the list's
+        // run, cut at texture boundaries; sorted by cluster, as reduce_tiles expects, and
+        // in batches under the loop limit.
+        let per_texture = gpu.max_chunk_samples();
+        let job_samples: usize = found
+            .iter()
+            .zip(&users)
+            .map(|(&(u, r), users)| cache.uploads[u].runs[r].len * users.len())
+            .sum();
+        let tile_samples = tile_samples_for(job_samples);
+        let mut tiles_of: std::collections::BTreeMap<(usize, usize), Vec<GpuTile>> =
+            Default::default();
+        for (d, &(u, r)) in found.iter().enumerate() {
+            let run = &cache.uploads[u].runs[r];
+            for &cluster in &users[d] {
+                cluster_samples[cluster] = run.samples;
+                let mut s = run.start;
+                while s < run.start + run.len {
+                    let texture = s / per_texture;
+                    let end = (run.start + run.len).min((texture + 1) * per_texture);
+                    let count = (end - s).min(tile_samples);
+                    tiles_of.entry((u, texture)).or_default().push(GpuTile {
+                        cluster: cluster as u32,
+                        start: (s - texture * per_texture) as u32,
+                        count: count as u32,
+                        pad: 0,
+                    });
+                    s += count;
+                }
             }
         }
-    }
-    let mut batches = Vec::new();
-    for ((u, texture), mut tiles) in tiles_of {
-        tiles.sort_by_key(|t| t.cluster);
-        for batch in tiles.chunks(MAX_BATCH_TILES) {
-            let mut cluster_tiles = vec![0u32; clusters + 1];
-            for t in batch {
-                cluster_tiles[t.cluster as usize + 1] += 1;
-            }
-            for k in 0..clusters {
-                cluster_tiles[k + 1] += cluster_tiles[k];
-            }
-            batches.push((
+        for ((u, texture), mut tiles) in tiles_of {
+            tiles.sort_by_key(|t| t.cluster);
+            push_batches(
+                &mut batches,
                 &cache.uploads[u].textures[texture],
-                batch.to_vec(),
-                cluster_tiles,
-            ));
+                tiles,
+                clusters,
+            );
         }
     }
     let mut totals = vec![[NormalEquations::default(); 3]; clusters];
@@ -226,16 +290,12 @@ pub(crate) fn lm_normal_equations(
         }
         next = end;
     }
-    for (d, &(u, r)) in found.iter().enumerate() {
-        for &k in &users[d] {
-            for (ne, wanted) in totals[k].iter_mut().zip(job.wanted(k)) {
-                ne.samples = if wanted {
-                    cache.uploads[u].runs[r].samples
-                } else {
-                    0
-                };
-                ne.symmetrise();
-            }
+    drop(members);
+    drop(resident);
+    for (k, ne3) in totals.iter_mut().enumerate() {
+        for (ne, wanted) in ne3.iter_mut().zip(job.wanted(k)) {
+            ne.samples = if wanted { cluster_samples[k] } else { 0 };
+            ne.symmetrise();
         }
     }
     totals
