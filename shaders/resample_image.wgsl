@@ -77,7 +77,11 @@ struct SampleExtra {
 
 @group(0) @binding(0) var<uniform> u: Uniforms;
 @group(0) @binding(1) var<storage, read> texels: array<Texel>;
-@group(0) @binding(2) var<storage, read> images: array<Image>;
+// The batch's images in a uniform buffer (MAX_BATCH_IMAGES in
+// src/backend/gpu/resample_image.rs): llvmpipe loads a uniform at a thread-independent
+// index once per SIMD vector, a storage buffer once per lane (the count pass 30% faster).
+const MAX_BATCH_IMAGES: u32 = 32u;
+@group(0) @binding(2) var<uniform> images: array<Image, MAX_BATCH_IMAGES>;
 @group(0) @binding(3) var photos: texture_2d_array<f32>;
 @group(0) @binding(4) var camera_depth: texture_depth_2d_array;
 @group(0) @binding(5) var shadow_depth: texture_depth_2d_array;

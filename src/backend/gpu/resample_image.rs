@@ -119,11 +119,15 @@ pub struct GpuResampleUniforms {
     pub edge_guard: f32,
 }
 
+/// Most photographs a batch holds: the length of `resample_image`'s uniform array of
+/// images (MAX_BATCH_IMAGES in shaders/resample_image.wgsl).
+pub const MAX_BATCH_IMAGES: usize = 32;
+
 /// Settings of the GPU path (the acceptance thresholds are the shared
 /// [`VisibilityOptions`]).
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct GpuVisibilityOptions {
-    /// Photographs per batch; default 4. GPU memory for a batch is about
+    /// Photographs per batch (at most [`MAX_BATCH_IMAGES`]); default 4. GPU memory for a batch is about
     /// `images × (16 + 4) × W × H` bytes (photograph as RGBA32F with its pixel status, and
     /// the camera's depth) plus `images × 4 × S²` (shadow maps).
     pub images_per_batch: usize,
@@ -346,7 +350,7 @@ impl GpuResampler {
             entries: &[
                 layout_entry(0, c, uniform_ty()),
                 layout_entry(1, c, storage_ty(true)),
-                layout_entry(2, c, storage_ty(true)),
+                layout_entry(2, c, uniform_ty()),
                 layout_entry(
                     3,
                     c,
@@ -501,9 +505,10 @@ impl GpuResampler {
             })
             .collect::<Result<_, ScanError>>()?;
         let texel_count = atlas.texels.len();
-        let batch = options
-            .images_per_batch
-            .clamp(1, limits.max_texture_array_layers as usize);
+        let batch = options.images_per_batch.clamp(
+            1,
+            (limits.max_texture_array_layers as usize).min(MAX_BATCH_IMAGES),
+        );
         let max_w = scan.cameras.iter().map(|c| c.width).max().unwrap_or(1);
         let max_h = scan.cameras.iter().map(|c| c.height).max().unwrap_or(1);
         // A camera with a lens has a larger (pinhole) depth view than its photograph.
@@ -697,11 +702,10 @@ impl GpuResampler {
                     layer as u32,
                 );
             }
-            let images = self.buffer(
-                "images",
-                bytemuck::cast_slice(&views[range.clone()]),
-                B::STORAGE,
-            );
+            // The uniform array is always whole: the batch's images, then zeros.
+            let mut batch_images = views[range.clone()].to_vec();
+            batch_images.resize(MAX_BATCH_IMAGES, bytemuck::Zeroable::zeroed());
+            let images = self.buffer("images", bytemuck::cast_slice(&batch_images), B::UNIFORM);
             let uniform = self.buffer("uniforms", bytemuck::bytes_of(&uniforms), B::UNIFORM);
             let entries = [
                 uniform.as_entire_binding(),

@@ -161,6 +161,16 @@ mod tests {
                     sizes.len(),
                     "resample_image declares every shared struct"
                 );
+                // The uniform array of a batch's images holds MAX_BATCH_IMAGES.
+                let (_, images) = module
+                    .global_variables
+                    .iter()
+                    .find(|(_, g)| g.name.as_deref() == Some("images"))
+                    .expect("images");
+                assert_eq!(
+                    layouter[images.ty].size as usize,
+                    v::MAX_BATCH_IMAGES * std::mem::size_of::<v::GpuImage>()
+                );
             }
         }
     }
