@@ -159,6 +159,14 @@ fn lm_normal_equations_match_the_cpu_reference() {
             channels: None,
         };
         check_lm_job(&data, &job, &format!("lobes {lobes}, 4 clusters"), 1e-5);
+        // Four clusters of consecutive texels: long ranges, read in place from the data
+        // set's samples (tiles of any length, each range's last step masked).
+        let blocks: Vec<u32> = (0..3000).map(|t| (t / 750) as u32).collect();
+        let in_place = ClusterJob {
+            cluster: &blocks,
+            ..job
+        };
+        check_lm_job(&data, &in_place, &format!("lobes {lobes}, in place"), 1e-5);
         // Only the channels a solver still waits for: the same sums there, zero elsewhere.
         let wanted = [
             [true, false, true],

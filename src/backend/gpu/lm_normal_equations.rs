@@ -1,4 +1,5 @@
-//! Host side of `shaders/lm_normal_equations.wgsl`: tiles of member runs, `tile_sums`
+//! Host side of `shaders/lm_normal_equations.wgsl`: tiles of the data set's samples in place
+//! or of member runs, `tile_sums`
 //! and `reduce_tiles`, and only the small per-cluster sums read back.
 
 use crate::backend::gpu::dispatch::params_words;
@@ -26,6 +27,27 @@ pub(crate) const MIN_TILE_SAMPLES: usize = 512;
 /// Tiles per `lm_normal_equations` batch: `reduce_tiles` loops over a cluster's tiles,
 /// which must stay under [`LOOP_LIMIT`].
 pub(crate) const MAX_BATCH_TILES: usize = 32768;
+
+/// Mean samples a contiguous range of a job's lumitexels must reach for its tiles to read
+/// the data set's samples in place rather than member runs (a masked last step costs at
+/// most SAMPLE_STEP - 1 samples a range).
+pub(crate) const MIN_IN_PLACE_RUN: usize = 64;
+
+/// The sample ranges of `list`'s lumitexels, consecutive ones merged.
+fn sample_ranges(data: &Lumitexels, list: &[u32]) -> Vec<(usize, usize)> {
+    let mut out: Vec<(usize, usize)> = Vec::new();
+    for &t in list {
+        let r = data.range(t as usize);
+        if r.is_empty() {
+            continue;
+        }
+        match out.last_mut() {
+            Some(last) if last.1 == r.start => last.1 = r.end,
+            _ => out.push((r.start, r.end)),
+        }
+    }
+    out
+}
 
 /// Samples per tile for a job of `job_samples`: see [`TARGET_TILES`].
 fn tile_samples_for(job_samples: usize) -> usize {
@@ -67,46 +89,48 @@ pub(crate) fn lm_normal_equations(
     for (&t, &c) in job.texels.iter().zip(job.cluster) {
         lists[c as usize].push(t);
     }
-    // Jobs of one lumitexel a cluster (the per-texel gradients of a split) read the data
-    // set's own samples: a lumitexel's are contiguous there already, and member runs of
-    // them would be made once and never used again.
-    let resident = lists
-        .iter()
-        .all(|l| l.len() <= 1)
-        .then(|| gpu.ensure_uploaded(data));
+    // A cluster's samples as contiguous ranges of the data set's own (consecutive member
+    // lumitexels merged). Where they are long, or every cluster is one lumitexel (the
+    // per-texel gradients of a split), tiles read the data set's samples in place (last
+    // step masked): no member runs to make, which on lavapipe cost a quarter of the
+    // clustering's LM time. Scattered members (short ranges) get member runs instead,
+    // whose tiles are full.
+    let ranges: Vec<Vec<(usize, usize)>> = lists.iter().map(|l| sample_ranges(data, l)).collect();
+    let range_count: usize = ranges.iter().map(Vec::len).sum();
+    let range_samples: usize = ranges.iter().flatten().map(|(a, b)| b - a).sum();
+    let in_place = lists.iter().all(|l| l.len() <= 1)
+        || range_samples >= MIN_IN_PLACE_RUN * range_count.max(1);
+    let resident = in_place.then(|| gpu.ensure_uploaded(data));
     let mut members = None;
     let mut batches = Vec::new();
     // Real samples per cluster (what enters its sums).
     let mut cluster_samples = vec![0u64; clusters];
     if let Some(up) = &resident {
-        let single: Vec<u32> = lists
-            .iter()
-            .map(|l| l.first().copied().unwrap_or(0))
-            .collect();
-        let job_samples: usize = lists
-            .iter()
-            .filter_map(|l| l.first())
-            .map(|&t| data.samples_of(t as usize))
-            .sum();
-        let tile_samples = tile_samples_for(job_samples);
-        for (c, list) in lists.iter().enumerate() {
-            cluster_samples[c] = list
-                .first()
-                .map_or(0, |&t| data.samples_of(t as usize) as u64);
+        let tile_samples = tile_samples_for(range_samples);
+        let mut tiles_of: Vec<Vec<GpuTile>> = vec![Vec::new(); up.chunks.len()];
+        for (c, cluster_ranges) in ranges.iter().enumerate() {
+            for &(start, end) in cluster_ranges {
+                cluster_samples[c] += (end - start) as u64;
+                let mut s = start;
+                while s < end {
+                    let k = up.chunks.partition_point(|ch| ch.base + ch.len <= s);
+                    let chunk = &up.chunks[k];
+                    let count = (end.min(chunk.base + chunk.len) - s).min(tile_samples);
+                    // In cluster order, as reduce_tiles expects.
+                    tiles_of[k].push(GpuTile {
+                        cluster: c as u32,
+                        start: (s - chunk.base) as u32,
+                        count: count as u32,
+                        pad: 0,
+                    });
+                    s += count;
+                }
+            }
         }
-        let per_chunk = GpuBackend::pieces(up, data, &single, tile_samples);
-        for (chunk, pieces) in up.chunks.iter().zip(per_chunk) {
-            // `pieces` lists clusters in order; an empty cluster has no piece.
-            let tiles: Vec<GpuTile> = pieces
-                .iter()
-                .filter(|(c, _)| !lists[*c].is_empty())
-                .map(|&(c, seg)| GpuTile {
-                    cluster: c as u32,
-                    start: seg.start,
-                    count: seg.count,
-                    pad: 0,
-                })
-                .collect();
+        for (chunk, mut tiles) in up.chunks.iter().zip(tiles_of) {
+            // Ranges have any length: within a cluster, tiles of like length side by side
+            // keep a SIMD group's loops even (unsorted, the LM passes took 30% longer).
+            tiles.sort_by_key(|t| (t.cluster, t.count));
             push_batches(&mut batches, &chunk.samples, tiles, clusters);
         }
     } else {
