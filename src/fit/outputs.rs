@@ -97,18 +97,23 @@ fn write_fit_files(
         &outcome.projection,
         &outcome.maps,
     )?);
-    written.extend(write_previews(
-        out, scan, prepared, outcome, options, progress,
-    )?);
+    let (previews, rerenderings) = write_previews(out, scan, prepared, outcome, options, progress)?;
+    written.extend(previews);
     outcome.report.seconds.export = t.elapsed().as_secs_f64();
     written.push(crate::fit::report_html::write_report_html(
-        out, scan, prepared, outcome, options,
+        out,
+        prepared,
+        outcome,
+        options,
+        &rerenderings,
     )?);
     crate::io::atomic::write_json(&out.join("report.json"), &outcome.report)?;
     written.push(out.join("report.json"));
     Ok(written)
 }
 
+/// The preview PNGs, and for report.html its row of each photograph beside its
+/// re-rendering (each rendered once, for both).
 pub(crate) fn write_previews(
     out: &Path,
     scan: &Scan,
@@ -116,7 +121,7 @@ pub(crate) fn write_previews(
     outcome: &FitOutcome,
     options: &FitOptions,
     progress: &dyn crate::progress::Progress,
-) -> Result<Vec<PathBuf>, FitError> {
+) -> Result<(Vec<PathBuf>, Vec<String>), FitError> {
     let dir = out.join("previews");
     let maps = &outcome.maps;
     let (w, h) = (maps.width, maps.height);
@@ -188,6 +193,7 @@ pub(crate) fn write_previews(
         appearance: &appearance,
     };
     let bar = progress.bar(count as u64, "previews");
+    let mut rows = Vec::with_capacity(count);
     for i in 0..count {
         let k = i * scan.images.len() / count.max(1);
         let entry = &scan.images[k];
@@ -201,8 +207,11 @@ pub(crate) fn write_previews(
         let path = dir.join(format!("photo_vs_render_{k:03}.png"));
         side.write_png(&path)?;
         written.push(path);
+        rows.push(crate::fit::report_html::rerendering_row(
+            out, scan, i, k, &photo, &rendered,
+        )?);
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(written)
+    Ok((written, rows))
 }

@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use base64::Engine;
 
 use crate::fit::pipeline::Prepared;
-use crate::fit::render::{FitAppearance, PixelSampling, Renderer};
 use crate::fit::{FitError, FitOptions, FitOutcome};
 use crate::io::error::ExportError;
 use crate::io::png::{cluster_palette, srgb8, viridis, RgbImage};
@@ -17,6 +16,57 @@ use crate::io::scan::Scan;
 use crate::io::textures::{png8, Channels};
 use crate::model::atlas::NO_TEXEL;
 use crate::model::lafortune::{Lafortune, SampleGeometry};
+
+/// The report's row for preview `i` (photograph `k`): the photograph, its re-rendering and
+/// their difference, from the rendering the preview PNG was made of (rendered once).
+pub(crate) fn rerendering_row(
+    out: &Path,
+    scan: &Scan,
+    i: usize,
+    k: usize,
+    photo: &crate::model::photo::Photo,
+    rendered: &[[f32; 3]],
+) -> Result<String, FitError> {
+    let path = out.join("report.html");
+    let entry = &scan.images[k];
+    let camera = &scan.cameras[entry.camera];
+    let light = &scan.lights[entry.light];
+    let mut html = String::new();
+    let scale = crate::io::png::exposure(&photo.rgb);
+    let (w, h) = (photo.width, photo.height);
+    let lum = |p: &[f32; 3]| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
+    let reference = 0.9 / scale;
+    let diff_range = 0.2f32;
+    let mut diff = RgbImage::new(w, h, [0, 0, 0]);
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for p in 0..w * h {
+        let d = (lum(&rendered[p]) - lum(&photo.rgb[p])).abs();
+        if photo.rgb[p] != [0.0; 3] || rendered[p] != [0.0; 3] {
+            diff.pixels[p] = viridis(d / reference / diff_range);
+        }
+        for ch in 0..3 {
+            num += ((rendered[p][ch] - photo.rgb[p][ch]) as f64).powi(2);
+            den += (photo.rgb[p][ch] as f64).powi(2);
+        }
+    }
+    let ph = crate::io::png::tonemap_scaled(w, h, &photo.rgb, scale);
+    let re = crate::io::png::tonemap_scaled(w, h, &rendered, scale);
+    let _ = write!(
+        html,
+        "<div><figure><img src=\"{}\" alt=\"photograph\"><figcaption>photograph {} ({}, {})</figcaption></figure>\
+<figure><img src=\"{}\" alt=\"re-rendering\"><figcaption>re-rendering: relative RMS {:.2}%</figcaption></figure>\
+<figure><img src=\"{}\" alt=\"difference\"><figcaption>|render − photo| {}</figcaption></figure></div>",
+        data_uri(&ph, &path)?,
+        esc(&entry.name),
+        esc(&camera.id),
+        esc(&light.id),
+        data_uri(&re, &path)?,
+        100.0 * (num / den.max(1e-300)).sqrt(),
+        data_uri(&diff, &path)?,
+        colour_bar(0.0, 100.0 * diff_range as f64, "% of the p99 luminance", &format!("cb_diff{i}"))
+    );
+    Ok(html)
+}
 
 fn data_uri(img: &RgbImage, path: &Path) -> Result<String, ExportError> {
     let values: Vec<f32> = img
@@ -257,10 +307,10 @@ fn atlas_maps(prepared: &Prepared, outcome: &FitOutcome) -> Vec<(&'static str, R
 /// Write `out/report.html` (before `report.json`, which stays the last file).
 pub fn write_report_html(
     out: &Path,
-    scan: &Scan,
     prepared: &Prepared,
     outcome: &FitOutcome,
     options: &FitOptions,
+    rerenderings: &[String],
 ) -> Result<PathBuf, FitError> {
     let path = out.join("report.html");
     let report = serde_json::to_value(&outcome.report).map_err(|source| ExportError::Json {
@@ -474,57 +524,9 @@ td.l,th.l{text-align:left}.maps{display:flex;flex-wrap:wrap;gap:18px}.map{width:
     }
     html += "</div>";
     // Photographs beside re-renderings
-    let count = options.previews.min(scan.images.len());
     html += "<h2>Photographs, re-renderings and their difference</h2><p>Each row: the photograph, the fit rendered with the same camera and light (direct light, 4 samples per pixel), and |render − photo| per pixel (luminance) relative to the photograph's 99th-percentile luminance. Same exposure for photograph and render.</p><div class=views>";
-    let appearance = FitAppearance {
-        materials: &outcome.materials,
-        maps: &outcome.maps,
-    };
-    let renderer = Renderer {
-        mesh: &scan.mesh,
-        bvh: &prepared.bvh,
-        appearance: &appearance,
-    };
-    for i in 0..count {
-        let k = i * scan.images.len() / count.max(1);
-        let entry = &scan.images[k];
-        let camera = &scan.cameras[entry.camera];
-        let light = &scan.lights[entry.light];
-        let photo = scan.load_photo(k)?;
-        let rendered = renderer.render(camera, light, 4, PixelSampling::Stratified, 0.0);
-        let scale = crate::io::png::exposure(&photo.rgb);
-        let (w, h) = (photo.width, photo.height);
-        let lum = |p: &[f32; 3]| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
-        let reference = 0.9 / scale;
-        let diff_range = 0.2f32;
-        let mut diff = RgbImage::new(w, h, [0, 0, 0]);
-        let (mut num, mut den) = (0.0f64, 0.0f64);
-        for p in 0..w * h {
-            let d = (lum(&rendered[p]) - lum(&photo.rgb[p])).abs();
-            if photo.rgb[p] != [0.0; 3] || rendered[p] != [0.0; 3] {
-                diff.pixels[p] = viridis(d / reference / diff_range);
-            }
-            for ch in 0..3 {
-                num += ((rendered[p][ch] - photo.rgb[p][ch]) as f64).powi(2);
-                den += (photo.rgb[p][ch] as f64).powi(2);
-            }
-        }
-        let ph = crate::io::png::tonemap_scaled(w, h, &photo.rgb, scale);
-        let re = crate::io::png::tonemap_scaled(w, h, &rendered, scale);
-        let _ = write!(
-            html,
-            "<div><figure><img src=\"{}\" alt=\"photograph\"><figcaption>photograph {} ({}, {})</figcaption></figure>\
-<figure><img src=\"{}\" alt=\"re-rendering\"><figcaption>re-rendering: relative RMS {:.2}%</figcaption></figure>\
-<figure><img src=\"{}\" alt=\"difference\"><figcaption>|render − photo| {}</figcaption></figure></div>",
-            data_uri(&ph, &path)?,
-            esc(&entry.name),
-            esc(&camera.id),
-            esc(&light.id),
-            data_uri(&re, &path)?,
-            100.0 * (num / den.max(1e-300)).sqrt(),
-            data_uri(&diff, &path)?,
-            colour_bar(0.0, 100.0 * diff_range as f64, "% of the p99 luminance", &format!("cb_diff{i}"))
-        );
+    for row in rerenderings {
+        html += row;
     }
     html += "</div><h2>Options</h2><pre>";
     html += &esc(&serde_json::to_string_pretty(&report.get("options")).unwrap_or_default());
