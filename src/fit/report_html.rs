@@ -50,7 +50,7 @@ pub(crate) fn rerendering_row(
         }
     }
     let ph = crate::io::png::tonemap_scaled(w, h, &photo.rgb, scale);
-    let re = crate::io::png::tonemap_scaled(w, h, &rendered, scale);
+    let re = crate::io::png::tonemap_scaled(w, h, rendered, scale);
     let _ = write!(
         html,
         "<div><figure><img src=\"{}\" alt=\"photograph\"><figcaption>photograph {} ({}, {})</figcaption></figure>\
