@@ -1,6 +1,6 @@
-//! Host side of `shaders/lm_normal_equations.wgsl`: tiles of the data set's samples in place
-//! or of member runs, `tile_sums`
-//! and `reduce_tiles`, and only the small per-cluster sums read back.
+//! Host side of `shaders/lm_normal_equations.wgsl`: tiles of the data set's samples in
+//! place or of member runs, `tile_sums` and `reduce_tiles`, and only the small
+//! per-cluster sums read back.
 
 use crate::backend::gpu::dispatch::params_words;
 use crate::backend::gpu::resident::SampleTexture;
@@ -92,7 +92,7 @@ pub(crate) fn lm_normal_equations(
     // A cluster's samples as contiguous ranges of the data set's own (consecutive member
     // lumitexels merged). Where they are long, or every cluster is one lumitexel (the
     // per-texel gradients of a split), tiles read the data set's samples in place (last
-    // step masked): no member runs to make, which on lavapipe cost a quarter of the
+    // step masked): no member runs to make, which on lavapipe took a fifth of the
     // clustering's LM time. Scattered members (short ranges) get member runs instead,
     // whose tiles are full.
     let ranges: Vec<Vec<(usize, usize)>> = lists.iter().map(|l| sample_ranges(data, l)).collect();
