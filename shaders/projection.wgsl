@@ -105,6 +105,7 @@ fn add_channel(q: ProjectionSums, g: SampleGeometry, b: f32, channel: u32, basis
     out.ll2 = fma(lo, vec4<f32>(lo.z), q.ll2);
     out.ll3 = fma(lo, vec4<f32>(lo.w), q.ll3);
     if (u.basis > 4u) {
+        // Basis BRDFs 5 to 8 are still loaded per sample (hoisting them too was not tried).
         let hi = basis_columns(g, load_basis4(channel, 4u), 4u);
         out.atb_hi = fma(hi, vec4<f32>(b), q.atb_hi);
         out.lh0 = fma(hi, vec4<f32>(lo.x), q.lh0);
