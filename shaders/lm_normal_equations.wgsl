@@ -2,11 +2,12 @@
 // over all samples of its lumitexels, each sample weighted 1/n_t (the seed's mean per
 // lumitexel). Mirrors src/backend/cpu/lm_normal_equations.rs.
 //
-// The samples are the job's: grouped by cluster, each cluster's a contiguous run cut into
-// tiles (member runs padded to whole steps, or single lumitexels read from the data set's
-// samples, whose last step is masked). Pass 1 (tile_sums): one thread per tile sums its
-// samples in order, for each channel. Pass 2 (reduce_tiles): one thread per (cluster, channel, value) sums its
-// cluster's tile partials in order. No atomics: results are identical from run to run.
+// The samples are the job's, cut into tiles of one cluster each: contiguous ranges of
+// the data set's own samples (the last step of each masked), or member runs (a scattered
+// cluster's samples gathered and padded to whole steps). Pass 1 (tile_sums): one thread
+// per tile sums its samples in order, for each channel. Pass 2 (reduce_tiles): one thread
+// per (cluster, channel, value) sums its cluster's tile partials in order. No atomics:
+// results are identical from run to run.
 //
 // JᵀJ is accumulated in blocks of the packed gradient (Params a, b, c), so every
 // accumulator has a fixed place; blocks a lobe count does not use fold away.

@@ -202,13 +202,21 @@ pub(crate) fn write_previews(
         let photo = scan.load_photo(k)?;
         let rendered = renderer.render(camera, light, 4, PixelSampling::Stratified, 0.0);
         let scale = crate::io::png::exposure(&photo.rgb);
-        let side = tonemap_scaled(photo.width, photo.height, &photo.rgb, scale)
-            .beside(&tonemap_scaled(photo.width, photo.height, &rendered, scale));
+        let shown = crate::fit::report_html::Rerendering {
+            photo: &photo,
+            rendered: &rendered,
+            scale,
+            photo_image: tonemap_scaled(photo.width, photo.height, &photo.rgb, scale),
+            rendered_image: tonemap_scaled(photo.width, photo.height, &rendered, scale),
+        };
         let path = dir.join(format!("photo_vs_render_{k:03}.png"));
-        side.write_png(&path)?;
+        shown
+            .photo_image
+            .beside(&shown.rendered_image)
+            .write_png(&path)?;
         written.push(path);
         rows.push(crate::fit::report_html::rerendering_row(
-            out, scan, i, k, &photo, &rendered,
+            out, scan, i, k, &shown,
         )?);
         bar.inc(1);
     }

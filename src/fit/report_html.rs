@@ -17,6 +17,17 @@ use crate::io::textures::{png8, Channels};
 use crate::model::atlas::NO_TEXEL;
 use crate::model::lafortune::{Lafortune, SampleGeometry};
 
+/// A photograph and the fit's rendering of it at one exposure, tonemapped: what a preview
+/// PNG shows and the report's row of it is made from.
+pub(crate) struct Rerendering<'a> {
+    pub photo: &'a crate::model::photo::Photo,
+    pub rendered: &'a [[f32; 3]],
+    /// [`crate::io::png::exposure`] of the photograph.
+    pub scale: f32,
+    pub photo_image: RgbImage,
+    pub rendered_image: RgbImage,
+}
+
 /// The report's row for preview `i` (photograph `k`): the photograph, its re-rendering and
 /// their difference, from the rendering the preview PNG was made of (rendered once).
 pub(crate) fn rerendering_row(
@@ -24,15 +35,14 @@ pub(crate) fn rerendering_row(
     scan: &Scan,
     i: usize,
     k: usize,
-    photo: &crate::model::photo::Photo,
-    rendered: &[[f32; 3]],
+    shown: &Rerendering,
 ) -> Result<String, FitError> {
     let path = out.join("report.html");
     let entry = &scan.images[k];
     let camera = &scan.cameras[entry.camera];
     let light = &scan.lights[entry.light];
     let mut html = String::new();
-    let scale = crate::io::png::exposure(&photo.rgb);
+    let (photo, rendered, scale) = (shown.photo, shown.rendered, shown.scale);
     let (w, h) = (photo.width, photo.height);
     let lum = |p: &[f32; 3]| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
     let reference = 0.9 / scale;
@@ -49,18 +59,16 @@ pub(crate) fn rerendering_row(
             den += (photo.rgb[p][ch] as f64).powi(2);
         }
     }
-    let ph = crate::io::png::tonemap_scaled(w, h, &photo.rgb, scale);
-    let re = crate::io::png::tonemap_scaled(w, h, rendered, scale);
     let _ = write!(
         html,
         "<div><figure><img src=\"{}\" alt=\"photograph\"><figcaption>photograph {} ({}, {})</figcaption></figure>\
 <figure><img src=\"{}\" alt=\"re-rendering\"><figcaption>re-rendering: relative RMS {:.2}%</figcaption></figure>\
 <figure><img src=\"{}\" alt=\"difference\"><figcaption>|render − photo| {}</figcaption></figure></div>",
-        data_uri(&ph, &path)?,
+        data_uri(&shown.photo_image, &path)?,
         esc(&entry.name),
         esc(&camera.id),
         esc(&light.id),
-        data_uri(&re, &path)?,
+        data_uri(&shown.rendered_image, &path)?,
         100.0 * (num / den.max(1e-300)).sqrt(),
         data_uri(&diff, &path)?,
         colour_bar(0.0, 100.0 * diff_range as f64, "% of the p99 luminance", &format!("cb_diff{i}"))

@@ -49,6 +49,17 @@ pub fn validate(name: &str, source: &str) -> Result<naga::Module, String> {
     Ok(module)
 }
 
+/// The size naga lays out for the global variable `name` of `module`.
+#[cfg(test)]
+fn global_size(module: &naga::Module, layouter: &naga::proc::Layouter, name: &str) -> usize {
+    let (_, global) = module
+        .global_variables
+        .iter()
+        .find(|(_, g)| g.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("no global {name}"));
+    layouter[global.ty].size as usize
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -162,13 +173,8 @@ mod tests {
                     "resample_image declares every shared struct"
                 );
                 // The uniform array of a batch's images holds MAX_BATCH_IMAGES.
-                let (_, images) = module
-                    .global_variables
-                    .iter()
-                    .find(|(_, g)| g.name.as_deref() == Some("images"))
-                    .expect("images");
                 assert_eq!(
-                    layouter[images.ty].size as usize,
+                    global_size(&module, &layouter, "images"),
                     v::MAX_BATCH_IMAGES * std::mem::size_of::<v::GpuImage>()
                 );
             }
@@ -202,13 +208,8 @@ mod tests {
             std::mem::size_of::<crate::backend::gpu::normal_fit::NormalFitUniforms>()
         );
         // The basis uniform array holds NORMAL_FIT_MAX_BASIS BRDFs × 3 channels × 3 vectors.
-        let (_, basis_params) = module
-            .global_variables
-            .iter()
-            .find(|(_, g)| g.name.as_deref() == Some("basis_params"))
-            .expect("basis_params");
         assert_eq!(
-            layouter[basis_params.ty].size as usize,
+            global_size(&module, &layouter, "basis_params"),
             crate::backend::gpu::normal_fit::NORMAL_FIT_MAX_BASIS * 3 * 12 * 4
         );
         // Samples share the other kernels' two-texel layout.
